@@ -1,0 +1,473 @@
+"""The visloc command line: map build|info|delete, locate, methods, eval loo|queries|mapsize, demo.
+
+Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
+4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
+7 unusable dataset; 8 query with too few features.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from visloc.config import DEFAULT_METHOD, METHODS, ImageOptions, SiftOptions, get_method
+from visloc.engine import LocalExecutor
+from visloc.errors import InsufficientFeaturesError, VislocError
+from visloc.io.datasets import LAYOUTS, SevenScenesOptions, read_dataset
+from visloc.mapping.build import FeatureSettings, build_map
+from visloc.store import MapStore
+from visloc.types import Localization
+
+app = typer.Typer(
+    help="visloc: indoor visual localization. Build a map from images, then locate photos in it.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+map_app = typer.Typer(help="Build and inspect maps.", no_args_is_help=True)
+eval_app = typer.Typer(help="Measure localization quality.", no_args_is_help=True)
+app.add_typer(map_app, name="map")
+app.add_typer(eval_app, name="eval")
+
+console = Console()
+err_console = Console(stderr=True)
+
+DbOption = Annotated[str, typer.Option("--db", help="SQLite file path or SQLAlchemy URL.")]
+MapOption = Annotated[str | None, typer.Option("--map", help="Map name (default: the only one).")]
+MethodOption = Annotated[str, typer.Option("--method", help=f"One of: {', '.join(METHODS)}.")]
+SetOption = Annotated[
+    list[str] | None, typer.Option("--set", help="Override an option: section.field=value.")
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+WorkersOption = Annotated[int, typer.Option("--workers", help="Worker threads (0 = per CPU).")]
+
+
+def data_root() -> Path:
+    """Where the shared data lives: $VISLOC_DATA, default ../shared/data."""
+    return Path(os.environ.get("VISLOC_DATA", "../shared/data"))
+
+
+@contextmanager
+def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
+    """A rich progress bar on stderr, as a (done, total) callback."""
+    if not enabled:
+        yield lambda _done, _total: None
+        return
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=False,
+    ) as progress:
+        task = progress.add_task(description, total=None)
+
+        def update(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        yield update
+
+
+def _print_json(data: Any) -> None:
+    sys.stdout.write(json.dumps(data, indent=2, default=str) + "\n")
+
+
+# -- map ------------------------------------------------------------------------------------
+
+
+@map_app.command("build")
+def map_build(
+    data: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    db: DbOption = "visloc.db",
+    layout: Annotated[str, typer.Option(help=f"One of: {', '.join(LAYOUTS)}.")] = "folders",
+    name: Annotated[str | None, typer.Option(help="Map name (default: folder name).")] = None,
+    group: Annotated[int, typer.Option(help="sequence: consecutive images per place.")] = 1,
+    stride: Annotated[int, typer.Option(help="7scenes: take every N-th frame.")] = 1,
+    offset: Annotated[int, typer.Option(help="7scenes: first frame taken.")] = 0,
+    places: Annotated[int, typer.Option(help="7scenes: number of places to derive.")] = 10,
+    heading_weight: Annotated[
+        float, typer.Option(help="7scenes: metres per unit of viewing direction.")
+    ] = 1.0,
+    n_features: Annotated[int, typer.Option(help="SIFT features per image (0 = all).")] = 0,
+    contrast_threshold: Annotated[float, typer.Option(help="SIFT contrast threshold.")] = 0.04,
+    max_side: Annotated[int, typer.Option(help="Scale images down to this longer side.")] = 1024,
+    min_features: Annotated[int, typer.Option(help="Skip images with fewer features.")] = 25,
+    replace: Annotated[bool, typer.Option(help="Rebuild a map of the same name.")] = False,
+    skip_bad: Annotated[
+        bool, typer.Option(help="List unreadable images instead of failing.")
+    ] = False,
+    workers: WorkersOption = 0,
+    as_json: JsonOption = False,
+) -> None:
+    """Build a map from a dataset folder into the database (one transaction)."""
+    dataset = read_dataset(
+        data,
+        layout,
+        group=group,  # type: ignore[arg-type]
+        seven_scenes=SevenScenesOptions(stride, offset, places, heading_weight),
+    )
+    settings = FeatureSettings(
+        image=ImageOptions(max_side=max_side),
+        sift=SiftOptions(
+            n_features=n_features, contrast_threshold=contrast_threshold, min_features=min_features
+        ),
+    )
+    map_name = name or data.resolve().name
+    with (
+        MapStore.open(db, create=True) as store,
+        LocalExecutor(workers) as executor,
+        progress_bar(f"features of {len(dataset.images)} images", not as_json) as progress,
+    ):
+        summary = build_map(
+            dataset,
+            store,
+            executor,
+            name=map_name,
+            settings=settings,
+            replace=replace,
+            skip_bad_images=skip_bad,
+            progress=progress,
+        )
+    if as_json:
+        _print_json(summary.to_dict())
+        return
+    console.print(
+        f"map [bold]{summary.map_name}[/]: {summary.places} places, {summary.edges} edges, "
+        f"{summary.images} images, {summary.features} features, {len(summary.skipped)} skipped, "
+        f"{summary.seconds:.1f} s"
+    )
+    for item in summary.skipped:
+        console.print(f"  skipped {item['image']}: {item['reason']}")
+    if summary.empty_places:
+        console.print(f"  places left without images: {', '.join(summary.empty_places)}")
+
+
+@map_app.command("info")
+def map_info(
+    db: DbOption = "visloc.db", map_name: MapOption = None, as_json: JsonOption = False
+) -> None:
+    """Describe the maps in a database."""
+    with MapStore.open(db) as store:
+        infos = [store.map_info(map_name)] if map_name else store.list_maps()
+    if as_json:
+        _print_json([vars(i) for i in infos])
+        return
+    table = Table("map", "layout", "places", "edges", "images", "features", "created")
+    for i in infos:
+        table.add_row(
+            i.name,
+            i.layout,
+            str(i.n_places),
+            str(i.n_edges),
+            str(i.n_images),
+            str(i.n_features),
+            i.created_at,
+        )
+    console.print(table)
+
+
+@map_app.command("delete")
+def map_delete(
+    map_name: Annotated[str, typer.Argument(help="Map to remove.")], db: DbOption = "visloc.db"
+) -> None:
+    """Remove a map and everything it owns."""
+    with MapStore.open(db) as store:
+        store.delete_map(map_name)
+    console.print(f"deleted map {map_name}")
+
+
+# -- locate ---------------------------------------------------------------------------------
+
+
+@app.command("methods")
+def methods(as_json: JsonOption = False) -> None:
+    """List the localization methods and every option they use."""
+    if as_json:
+        _print_json({name: m.to_dict() for name, m in METHODS.items()})
+        return
+    for name, m in METHODS.items():
+        default = " (default)" if name == DEFAULT_METHOD else ""
+        console.print(f"[bold]{name}[/]{default}: {m.description}")
+        options = m.to_dict()
+        console.print("  " + json.dumps({k: options[k] for k in ("matching", "decision")}))
+
+
+def print_localization(result: Localization) -> None:
+    """A readable rendering of one answer."""
+    colour = {"localized": "green", "uncertain": "yellow"}.get(result.status, "red")
+    console.print(
+        f"[bold {colour}]{result.status}[/] ({result.method}, {result.n_features} features)"
+    )
+    if result.place is not None:
+        console.print(f"  place {result.place}, image {result.image}, score {result.score:g}")
+    if result.position is not None:
+        console.print(
+            "  position of the matched view: "
+            + ", ".join(f"{v:.3f}" for v in result.position)
+            + " m"
+        )
+    if result.reason:
+        console.print(f"  {result.reason}")
+    if result.candidates:
+        table = Table("rank", "score", "fwd", "rev", "image", "place")
+        for rank, c in enumerate(result.candidates, start=1):
+            table.add_row(
+                str(rank), f"{c.score:g}", str(c.forward), str(c.reverse), c.image, c.place
+            )
+        console.print(table)
+    console.print("  " + ", ".join(f"{k} {v:.1f}" for k, v in result.timings.items()))
+
+
+@app.command("locate")
+def locate(
+    image: Annotated[Path, typer.Argument(help="Query image.")],
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    method: MethodOption = DEFAULT_METHOD,
+    overrides: SetOption = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Locate one image in a map. Exits 8 when the image has too few features."""
+    from visloc.io.images import load_image
+    from visloc.methods import create_localizer
+
+    config = get_method(method, overrides)
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+    localizer = create_localizer(config)
+    try:
+        localizer.prepare(map_data)
+        rgb = load_image(image, max_pixels=localizer.settings.image.max_pixels)
+        result = localizer.locate(rgb)
+    finally:
+        localizer.close()
+    if as_json:
+        _print_json(result.to_dict())
+    else:
+        print_localization(result)
+    if result.status == "insufficient_features":
+        raise InsufficientFeaturesError(result.reason or "too few features")
+
+
+# -- eval -----------------------------------------------------------------------------------
+
+ReportOption = Annotated[Path, typer.Option("--report", help="Folder for PNGs and report.html.")]
+
+
+def _finish(
+    metrics: dict[str, Any], sections: list, report: Path, title: str, as_json: bool
+) -> None:
+    from visloc.eval.report import write_report
+
+    page = write_report(report, title, sections, metrics)
+    if as_json:
+        _print_json(metrics)
+    else:
+        err_console.print(f"report: {page}")
+
+
+@eval_app.command("loo")
+def eval_loo(
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    method: MethodOption = "thesis-sift",
+    overrides: SetOption = None,
+    max_images: Annotated[int | None, typer.Option(help="Evenly sample this many images.")] = None,
+    report: ReportOption = Path("out/loo"),
+    workers: WorkersOption = 0,
+    as_json: JsonOption = False,
+) -> None:
+    """Leave-one-out: every image held out in turn; sum, max and 2·min scores compared."""
+    from visloc.eval.studies import loo_study
+
+    config = get_method(method, overrides)
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+    with LocalExecutor(workers) as executor, progress_bar("leave-one-out", not as_json) as bar:
+        metrics, section = loo_study(
+            map_data, config, executor, report, max_images=max_images, progress=bar
+        )
+    if not as_json:
+        table = Table("score", "accuracy", "error %", "AUC")
+        for s, m in metrics["scores"].items():
+            table.add_row(s, f"{m['accuracy']:.3f}", f"{m['error_pct']:.1f}", f"{m['auc']:.3f}")
+        console.print(table)
+        for s, m in metrics["scores"].items():
+            rows = Table("place", "images", "misclassified", "error %", title=f"score {s}")
+            for r in m["per_place"]:
+                rows.add_row(
+                    r["place"], str(r["images"]), str(r["misclassified"]), f"{r['error_pct']:.1f}"
+                )
+            console.print(rows)
+    _finish(metrics, [section], report, "visloc leave-one-out", as_json)
+
+
+@eval_app.command("mapsize")
+def eval_mapsize(
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    method: MethodOption = "thesis-sift",
+    overrides: SetOption = None,
+    budgets: Annotated[
+        str, typer.Option(help="Features kept per image, comma separated.")
+    ] = "25,50,100,200,400,800",
+    max_images: Annotated[int | None, typer.Option(help="Evenly sample this many images.")] = None,
+    report: ReportOption = Path("out/mapsize"),
+    workers: WorkersOption = 0,
+    as_json: JsonOption = False,
+) -> None:
+    """Error rate and localization time against the number of features per place."""
+    from visloc.errors import OptionError
+    from visloc.eval.studies import mapsize_study
+
+    try:
+        sizes = [int(b) for b in budgets.split(",") if b.strip()]
+    except ValueError as exc:
+        raise OptionError(f"--budgets expects whole numbers, got {budgets!r}") from exc
+    config = get_method(method, overrides)
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+    with LocalExecutor(workers) as executor, progress_bar("feature budgets", not as_json) as bar:
+        metrics, section = mapsize_study(
+            map_data, config, executor, report, budgets=sizes, max_images=max_images, progress=bar
+        )
+    if not as_json:
+        table = Table("features/image", "features/place", "error %", "ms/query")
+        for r in metrics["rows"]:
+            table.add_row(
+                str(r["features_per_image"]),
+                f"{r['mean_features_per_place']:.0f}",
+                f"{r['error_pct']:.1f}",
+                f"{r['ms_per_query']:.1f}",
+            )
+        console.print(table)
+    _finish(metrics, [section], report, "visloc map size", as_json)
+
+
+@eval_app.command("queries")
+def eval_queries(
+    db: DbOption = "visloc.db",
+    queries: Annotated[
+        Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")
+    ] = Path("."),
+    truth: Annotated[
+        Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")
+    ] = None,
+    layout: Annotated[
+        str, typer.Option(help="'folder' with --truth, or '7scenes' (truth from poses).")
+    ] = "folder",
+    stride: Annotated[int, typer.Option(help="7scenes: every N-th frame.")] = 1,
+    offset: Annotated[int, typer.Option(help="7scenes: first frame.")] = 0,
+    map_name: MapOption = None,
+    method: Annotated[
+        list[str] | None, typer.Option("--method", help="Method(s) to compare.")
+    ] = None,
+    overrides: SetOption = None,
+    report: ReportOption = Path("out/queries"),
+    as_json: JsonOption = False,
+) -> None:
+    """Locate a query set with ground truth: recall@1/@5, precision/recall, latency."""
+    from visloc.errors import OptionError
+    from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv, run_queries
+    from visloc.eval.studies import queries_section
+    from visloc.methods import create_localizer
+
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+    if layout == "7scenes":
+        query_list = queries_from_7scenes(queries, SevenScenesOptions(stride, offset), map_data)
+    elif layout == "folder":
+        if truth is None:
+            raise OptionError("--truth FILE is needed with --layout folder")
+        query_list = queries_from_truth_csv(queries, truth)
+    else:
+        raise OptionError(f"--layout must be 'folder' or '7scenes', got {layout!r}")
+    reports = []
+    for name in method or [DEFAULT_METHOD, "thesis-sift"]:
+        localizer = create_localizer(get_method(name, overrides))
+        try:
+            localizer.prepare(map_data)
+            with progress_bar(f"{name}: {len(query_list)} queries", not as_json) as bar:
+                reports.append(run_queries(localizer, map_data, query_list, bar))
+        finally:
+            localizer.close()
+    metrics = {
+        "map": map_data.info.name,
+        "queries": str(queries),
+        "methods": {r.method: r.metrics for r in reports},
+    }
+    if not as_json:
+        keys = [
+            "recall_at_1",
+            "recall_at_5",
+            "uncertain_share",
+            "precision_when_localized",
+            "median_latency_ms",
+        ]
+        table = Table("method", *keys)
+        for r in reports:
+            table.add_row(r.method, *(_cell(r.metrics.get(k)) for k in keys))
+        console.print(table)
+    section = queries_section(reports, report, queries.name or "queries")
+    _finish(metrics, [section], report, "visloc query evaluation", as_json)
+
+
+def _cell(value: Any) -> str:
+    return f"{value:.3f}" if isinstance(value, float) else str(value)
+
+
+# -- demo -----------------------------------------------------------------------------------
+
+
+@app.command("demo")
+def demo(
+    data: Annotated[
+        Path | None, typer.Option(help="Data folder (default $VISLOC_DATA or ../shared/data).")
+    ] = None,
+    db: DbOption = "out/demo.db",
+    report: ReportOption = Path("out/demo"),
+) -> None:
+    """Build a 7-Scenes map, locate held-out frames against the truth, write the HTML report."""
+    from visloc.demo import run_demo
+
+    run_demo(data or data_root(), db, report, console, progress_bar)
+
+
+def main() -> None:
+    """Console entry point: user errors become one line on stderr and a documented exit code."""
+    try:
+        app(standalone_mode=False)
+    except VislocError as exc:
+        err_console.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        err_console.print("aborted")
+        sys.exit(130)
+    except Exception as exc:  # click usage errors come through here as ClickException
+        import click
+
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        if os.environ.get("VISLOC_DEBUG"):
+            raise
+        err_console.print(
+            f"[red]internal error:[/] {type(exc).__name__}: {exc} "
+            "(set VISLOC_DEBUG=1 for a traceback)",
+            highlight=False,
+            soft_wrap=True,
+        )
+        sys.exit(1)

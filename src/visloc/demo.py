@@ -1,0 +1,142 @@
+"""`visloc demo`: the main job on the embedded default (SQLite file, local executor).
+
+Builds a map from every 4th 7-Scenes frame, locates held-out frames with the default method
+and the thesis method, prints them against the truth and writes the HTML report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from visloc.config import DEFAULT_METHOD, get_method
+from visloc.engine import LocalExecutor
+from visloc.errors import NotFoundError
+from visloc.eval.queries import queries_from_7scenes, run_queries
+from visloc.eval.report import Section, write_report
+from visloc.eval.studies import queries_section
+from visloc.io.datasets import SevenScenesOptions, read_7scenes
+from visloc.mapping.build import build_map
+from visloc.methods import create_localizer
+from visloc.store import MapStore
+
+SCENE = "7scenes-redkitchen"
+MAP_STRIDE = 4
+QUERY_STRIDE, QUERY_OFFSET = 20, 2
+SHOWN = 8
+
+ProgressFactory = Callable[[str, bool], AbstractContextManager[Callable[[int, int], None]]]
+
+
+def run_demo(
+    data: Path, db: str, report_dir: Path, console: Console, progress_bar: ProgressFactory
+) -> Path:
+    """Run the demo; returns the report path."""
+    scene = data / SCENE
+    if not (scene / "camera-intrinsics.txt").is_file():
+        raise NotFoundError(
+            f"no 7-Scenes data at {scene}: point VISLOC_DATA (or --data) at the folder that "
+            f"holds {SCENE}/ (the project's shared data, ../shared/data from the repo root)"
+        )
+    dataset = read_7scenes(scene, SevenScenesOptions(stride=MAP_STRIDE))
+    console.print(
+        f"building map '{SCENE}' from {len(dataset.images)} frames (every {MAP_STRIDE}th) into {db}"
+    )
+    with MapStore.open(db, create=True) as store:
+        with LocalExecutor() as executor, progress_bar("features", True) as bar:
+            summary = build_map(dataset, store, executor, name=SCENE, replace=True, progress=bar)
+        console.print(
+            f"  {summary.places} places, {summary.edges} edges, {summary.images} images,"
+            f" {summary.features} features, {summary.seconds:.1f} s"
+        )
+        map_data = store.load_map(SCENE)
+    queries = queries_from_7scenes(
+        scene, SevenScenesOptions(stride=QUERY_STRIDE, offset=QUERY_OFFSET), map_data
+    )
+    reports = []
+    for name in (DEFAULT_METHOD, "thesis-sift"):
+        localizer = create_localizer(get_method(name))
+        try:
+            localizer.prepare(map_data)
+            with progress_bar(f"{name}: {len(queries)} held-out frames", True) as bar:
+                reports.append(run_queries(localizer, map_data, queries, bar))
+        finally:
+            localizer.close()
+    default = reports[0]
+    truth = {q.name: q.truth_place for q in queries}
+    table = Table(
+        "query",
+        "true place",
+        "found",
+        "matched view",
+        "score",
+        "status",
+        "error m",
+        title=f"{SHOWN} held-out frames, method {default.method}",
+    )
+    for outcome in default.outcomes[:: max(1, len(default.outcomes) // SHOWN)][:SHOWN]:
+        mark = "[green]✓[/]" if outcome.correct_at[:1] == [True] else "[red]✗[/]"
+        table.add_row(
+            Path(outcome.query).name,
+            truth[outcome.query],
+            f"{mark} {outcome.place}",
+            Path(outcome.image or "").name,
+            f"{outcome.score:g}",
+            outcome.status,
+            f"{outcome.position_error_m:.2f}" if outcome.position_error_m is not None else "",
+        )
+    console.print(table)
+    summary_rows = Table("method", "recall@1", "recall@5", "uncertain", "median ms")
+    for r in reports:
+        m = r.metrics
+        summary_rows.add_row(
+            r.method,
+            f"{m['recall_at_1']:.3f}",
+            f"{m['recall_at_5']:.3f}",
+            f"{m['uncertain_share']:.3f}",
+            f"{m['median_latency_ms']:.0f}",
+        )
+    console.print(summary_rows)
+    sections = [
+        Section(
+            "Map",
+            f"{summary.images} frames of {SCENE} in {summary.places} places "
+            f"derived from camera poses; {summary.features} SIFT features.",
+            tables=[("build", [summary.to_dict() | {"skipped": len(summary.skipped)}])],
+        ),
+        queries_section(reports, report_dir, "7scenes held-out frames"),
+        Section(
+            "Answers",
+            tables=[
+                (
+                    f"{r.method}: per query",
+                    [
+                        {
+                            "query": o.query,
+                            "true place": truth[o.query],
+                            "place": o.place,
+                            "image": o.image,
+                            "score": o.score,
+                            "status": o.status,
+                            "correct": o.correct_at[:1] == [True],
+                            "position error m": o.position_error_m,
+                        }
+                        for o in r.outcomes
+                    ],
+                )
+                for r in reports
+            ],
+        ),
+    ]
+    page = write_report(
+        report_dir,
+        "visloc demo",
+        sections,
+        {"build": summary.to_dict(), "methods": {r.method: r.metrics for r in reports}},
+    )
+    console.print(f"report: {page}")
+    return page

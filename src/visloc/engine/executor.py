@@ -1,0 +1,53 @@
+"""The local executor: an ordered map over a bounded thread pool.
+
+OpenCV, NumPy's BLAS and Pillow's decoders release the GIL, so threads give real parallelism
+for visloc's stages without pickling images or maps into worker processes.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Protocol, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def default_workers() -> int:
+    """One worker per CPU this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class Executor(Protocol):
+    """Runs a function over items, yielding results in input order."""
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]: ...
+
+    def close(self) -> None: ...
+
+
+class LocalExecutor:
+    """A bounded thread pool (``workers = 0`` means one per CPU)."""
+
+    def __init__(self, workers: int = 0) -> None:
+        self.workers = workers if workers > 0 else default_workers()
+        self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="visloc")
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+        """Results of ``fn`` over ``items`` in order; the first exception is re-raised."""
+        return self._pool.map(fn, items)
+
+    def close(self) -> None:
+        """Stop the pool."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

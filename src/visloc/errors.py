@@ -1,0 +1,63 @@
+"""Errors a user can cause, each with the CLI exit code that reports it.
+
+Every error raised on purpose by visloc derives from :class:`VislocError`; the CLI prints its
+message on one line and exits with its ``exit_code``, and the HTTP service maps it to a 4xx.
+"""
+
+from __future__ import annotations
+
+
+class VislocError(Exception):
+    """Base class: a problem with the user's input or environment, not a bug."""
+
+    exit_code = 1
+    http_status = 400
+
+
+class ImageError(VislocError):
+    """An image could not be decoded: corrupt, truncated, empty, unknown format or too large."""
+
+    exit_code = 3
+    http_status = 422
+
+
+class NotFoundError(VislocError):
+    """A file, folder or map that was named does not exist."""
+
+    exit_code = 4
+    http_status = 404
+
+
+class DatabaseError(VislocError):
+    """The database URL is malformed or the server does not answer."""
+
+    exit_code = 5
+    http_status = 424
+
+
+class IncompatibleMapError(VislocError):
+    """The map was built by another schema version or with settings the request cannot use."""
+
+    exit_code = 6
+    http_status = 409
+
+
+class DatasetError(VislocError):
+    """A dataset folder has nothing usable in it (no images, an empty place, no poses...)."""
+
+    exit_code = 7
+    http_status = 422
+
+
+class InsufficientFeaturesError(VislocError):
+    """A query image has too few features to localize (the camera should turn and retry)."""
+
+    exit_code = 8
+    http_status = 422
+
+
+class OptionError(VislocError):
+    """An option value is out of range or names something unknown."""
+
+    exit_code = 2
+    http_status = 422

@@ -1,0 +1,1 @@
+"""Evaluation: leave-one-out, query sets, map size; plots and an HTML report."""

@@ -1,0 +1,21 @@
+"""Local feature extraction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from visloc.config import ImageOptions, SiftOptions
+from visloc.features.sift import extract_sift
+from visloc.io.images import limit_size, to_gray
+from visloc.types import Features
+
+
+def extract_features(rgb: np.ndarray, image: ImageOptions, sift: SiftOptions) -> Features:
+    """SIFT features of an RGB image at the working resolution, keypoints in original pixels."""
+    working, scale = limit_size(to_gray(rgb), image.max_side)
+    features = extract_sift(working, sift)
+    if scale == 1.0:
+        return features
+    keypoints = features.keypoints.copy()
+    keypoints[:, :3] /= scale
+    return Features(keypoints, features.descriptors)

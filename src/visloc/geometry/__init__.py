@@ -1,0 +1,1 @@
+"""Geometry stages: places from camera poses, pose comparisons."""

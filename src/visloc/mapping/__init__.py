@@ -1,0 +1,1 @@
+"""Map building: ingest -> features -> places -> store."""

@@ -1,0 +1,1 @@
+"""Descriptor matching: nearest neighbours, ratio test, forward/reverse counts, scores."""

@@ -1,0 +1,133 @@
+"""Two-nearest-neighbour search (FLANN k-d trees or exact brute force) and match counting.
+
+Everything here works on whole descriptor arrays: one matrix product or one k-d tree query per
+image pair, never a Python loop over descriptors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from visloc.config import MatchOptions
+
+#: Below this many distance evaluations (n_a * n_b) the exact matrix product beats building and
+#: querying k-d trees on this class of machine; measured by ``bench/matching.py``
+#: (docs/benchmarks.md).
+AUTO_BRUTE_MAX_PRODUCT = 2_000_000
+
+_FLANN_KDTREE = 1
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """For each query row: its nearest neighbour's index and the two smallest squared distances."""
+
+    index: np.ndarray  # int64 (N,)
+    sqdist: np.ndarray  # float32 (N, 2)
+
+
+@dataclass(frozen=True)
+class MatchCounts:
+    """Matches between a query A and an image B that pass the ratio test."""
+
+    forward: int  # A -> B
+    reverse: int  # B -> A
+    mutual: int  # both directions agree and both pass
+
+
+class KdTreeIndex:
+    """A FLANN randomised k-d tree forest over one descriptor set, kept for repeated queries."""
+
+    def __init__(self, descriptors: np.ndarray, options: MatchOptions) -> None:
+        self.size = len(descriptors)
+        self._checks = options.flann_checks
+        self._index = cv2.flann_Index(
+            np.ascontiguousarray(descriptors, dtype=np.float32),
+            {"algorithm": _FLANN_KDTREE, "trees": options.flann_trees},
+        )
+
+    def two_nearest(self, queries: np.ndarray) -> Neighbours:
+        """Approximate two nearest neighbours of each query row (squared L2 distances)."""
+        index, sqdist = self._index.knnSearch(
+            np.ascontiguousarray(queries, dtype=np.float32), 2, params={"checks": self._checks}
+        )
+        return Neighbours(index[:, 0].astype(np.int64), sqdist.astype(np.float32))
+
+
+def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Exact squared Euclidean distances between rows of a (N, D) and b (M, D): (N, M)."""
+    a = a.astype(np.float32, copy=False)
+    b = b.astype(np.float32, copy=False)
+    d = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :]
+    d -= 2.0 * (a @ b.T)
+    np.maximum(d, 0.0, out=d)
+    return d
+
+
+def two_nearest(distances: np.ndarray, axis: int) -> Neighbours:
+    """Nearest and second-nearest entries along ``axis`` of a distance matrix (>= 2 long).
+
+    axis=1 gives each row's neighbours among the columns, axis=0 each column's among the rows.
+    The best entry is masked in place and restored, which is much faster than a partial sort.
+    """
+    best = distances.argmin(axis=axis)
+    others = np.arange(distances.shape[1 - axis])
+    at = (others, best) if axis == 1 else (best, others)
+    best_sqdist = distances[at].copy()
+    distances[at] = np.inf
+    second_sqdist = distances.min(axis=axis)
+    distances[at] = best_sqdist
+    return Neighbours(best.astype(np.int64), np.stack([best_sqdist, second_sqdist], axis=1))
+
+
+def ratio_test(neighbours: Neighbours, ratio_squared: float) -> np.ndarray:
+    """Boolean mask of rows whose (d_best / d_second)^2 < ratio_squared."""
+    return neighbours.sqdist[:, 0] < ratio_squared * neighbours.sqdist[:, 1]
+
+
+def use_brute_force(n_a: int, n_b: int, options: MatchOptions) -> bool:
+    """Whether a pair of this size is matched by matrix product rather than k-d trees."""
+    if options.matcher == "auto":
+        return n_a * n_b <= AUTO_BRUTE_MAX_PRODUCT
+    return options.matcher == "brute"
+
+
+def count_from_neighbours(
+    forward: Neighbours, reverse: Neighbours, ratio_squared: float
+) -> MatchCounts:
+    """Forward, reverse and mutual match counts from both directions' two nearest neighbours."""
+    forward_ok = ratio_test(forward, ratio_squared)
+    reverse_ok = ratio_test(reverse, ratio_squared)
+    best_in_b = forward.index
+    # Row i of A and its best B agree when B's best neighbour in A is i again.
+    agrees = reverse.index[best_in_b] == np.arange(len(best_in_b))
+    mutual = forward_ok & agrees & reverse_ok[best_in_b]
+    return MatchCounts(int(forward_ok.sum()), int(reverse_ok.sum()), int(mutual.sum()))
+
+
+def match_counts(
+    a: np.ndarray,
+    b: np.ndarray,
+    options: MatchOptions,
+    a_index: KdTreeIndex | None = None,
+    b_index: KdTreeIndex | None = None,
+) -> MatchCounts:
+    """Ratio-test matches from A to B (forward), from B to A (reverse) and mutual ones.
+
+    ``a`` and ``b`` are float32 descriptor arrays. Brute force computes one distance matrix and
+    reads both directions from it; FLANN queries a k-d tree built on each side (pass prebuilt
+    trees to reuse them across pairs).
+    """
+    if len(a) < 2 or len(b) < 2:
+        return MatchCounts(0, 0, 0)
+    if use_brute_force(len(a), len(b), options):
+        distances = squared_distances(a, b)
+        forward = two_nearest(distances, axis=1)
+        reverse = two_nearest(distances, axis=0)
+    else:
+        forward = (b_index or KdTreeIndex(b, options)).two_nearest(a)
+        reverse = (a_index or KdTreeIndex(a, options)).two_nearest(b)
+    return count_from_neighbours(forward, reverse, options.ratio_squared)

@@ -1,0 +1,35 @@
+"""The Localizer protocol and the factory that builds one from a method config."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from visloc.config import MethodConfig
+from visloc.store import MapData
+from visloc.types import Camera, Localization
+
+
+class Localizer(Protocol):
+    """Prepare once from a map, then answer queries."""
+
+    config: MethodConfig
+
+    def prepare(self, map_data: MapData) -> None:
+        """Load what queries need from the map (indexes, descriptor arrays...)."""
+
+    def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
+        """Where was this RGB image taken?"""
+
+    def close(self) -> None:
+        """Release worker pools."""
+
+
+def create_localizer(config: MethodConfig) -> Localizer:
+    """A Localizer for the method's ``localizer`` kind."""
+    if config.localizer == "node-matching":
+        from visloc.methods.node_matching import NodeMatchingLocalizer
+
+        return NodeMatchingLocalizer(config)
+    raise ValueError(f"no localizer of kind {config.localizer!r}")
