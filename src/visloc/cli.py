@@ -59,24 +59,33 @@ def data_root() -> Path:
 
 @contextmanager
 def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
-    """A rich progress bar on stderr, as a (done, total) callback."""
-    if not enabled:
-        yield lambda _done, _total: None
-        return
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=err_console,
-        transient=False,
-    ) as progress:
-        task = progress.add_task(description, total=None)
+    """A rich progress bar on stderr, as a (done, total) callback.
 
-        def update(done: int, total: int) -> None:
-            progress.update(task, completed=done, total=total)
+    The bar appears on the first update, so work that fails before it starts prints only its
+    error line.
+    """
+    state: dict[str, Any] = {}
 
+    def update(done: int, total: int) -> None:
+        if not enabled:
+            return
+        if "progress" not in state:
+            progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=err_console,
+            )
+            progress.start()
+            state["progress"], state["task"] = progress, progress.add_task(description)
+        state["progress"].update(state["task"], completed=done, total=total)
+
+    try:
         yield update
+    finally:
+        if "progress" in state:
+            state["progress"].stop()
 
 
 def _print_json(data: Any) -> None:
@@ -444,10 +453,18 @@ def demo(
     run_demo(data or data_root(), db, report, console, progress_bar)
 
 
+def _is_usage_error(exc: Exception) -> bool:
+    # Typer ships its own copy of click's exceptions; both kinds carry show() and exit_code.
+    import click
+
+    kinds = tuple(k for k in (getattr(typer, "TyperException", None), click.ClickException) if k)
+    return isinstance(exc, kinds) and hasattr(exc, "show") and hasattr(exc, "exit_code")
+
+
 def main() -> None:
     """Console entry point: user errors become one line on stderr and a documented exit code."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
     except VislocError as exc:
         err_console.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
@@ -456,12 +473,10 @@ def main() -> None:
     except (typer.Abort, KeyboardInterrupt):
         err_console.print("aborted")
         sys.exit(130)
-    except Exception as exc:  # click usage errors come through here as ClickException
-        import click
-
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
+    except Exception as exc:
+        if _is_usage_error(exc):
+            exc.show()  # type: ignore[attr-defined]
+            sys.exit(exc.exit_code)  # type: ignore[attr-defined]
         if os.environ.get("VISLOC_DEBUG"):
             raise
         err_console.print(
@@ -471,3 +486,4 @@ def main() -> None:
             soft_wrap=True,
         )
         sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)

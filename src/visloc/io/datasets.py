@@ -87,8 +87,9 @@ def read_folders(root: Path) -> Dataset:
         if not files:
             raise DatasetError(f"place folder {folder} holds no images")
         places.append(PlaceSpec(folder.name))
+        start = len(images)
         images.extend(
-            ImageRecord(str(f.relative_to(root)), f, folder.name, len(images) + i)
+            ImageRecord(str(f.relative_to(root)), f, folder.name, start + i)
             for i, f in enumerate(files)
         )
     return Dataset(root, "folders", images, places, [])

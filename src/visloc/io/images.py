@@ -59,7 +59,7 @@ def decode_image(
     except UnidentifiedImageError as exc:
         raise ImageError(f"{name}: not an image, or a format visloc cannot read") from exc
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
-        raise ImageError(f"{name}: image exceeds the pixel limit ({exc})") from exc
+        raise ImageError(f"{name}: image exceeds the limit of {max_pixels} pixels ({exc})") from exc
     except (OSError, ValueError, SyntaxError) as exc:
         raise ImageError(f"{name}: corrupt or truncated image ({exc})") from exc
     return np.ascontiguousarray(rgb)

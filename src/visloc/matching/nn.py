@@ -16,7 +16,7 @@ from visloc.config import MatchOptions
 #: Below this many distance evaluations (n_a * n_b) the exact matrix product beats building and
 #: querying k-d trees on this class of machine; measured by ``bench/matching.py``
 #: (docs/benchmarks.md).
-AUTO_BRUTE_MAX_PRODUCT = 2_000_000
+AUTO_BRUTE_MAX_PRODUCT = 4_000_000
 
 _FLANN_KDTREE = 1
 

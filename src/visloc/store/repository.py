@@ -82,7 +82,7 @@ def _now() -> str:
 def _describe(url: str) -> str:
     try:
         return make_url(url).render_as_string(hide_password=True)
-    except sa_exc.ArgumentError:
+    except (sa_exc.ArgumentError, ValueError):
         return url
 
 
@@ -131,8 +131,8 @@ class MapStore:
         shown = _describe(url)
         try:
             parsed = make_url(url)
-        except sa_exc.ArgumentError as exc:
-            raise DatabaseError(f"not a database URL: {target!r}") from exc
+        except (sa_exc.ArgumentError, ValueError) as exc:
+            raise DatabaseError(f"not a database URL: {shown}") from exc
         if parsed.get_backend_name() == "sqlite":
             path = Path(parsed.database or "")
             if not create and not path.is_file():

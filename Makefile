@@ -1,0 +1,34 @@
+# Two jobs on a fresh machine: `make demo` (the main job) and `make test` (the whole suite).
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+export VISLOC_DATA ?= $(abspath ../shared/data)
+
+.PHONY: install demo test lint bench clean
+
+$(BIN)/visloc: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+install: $(BIN)/visloc
+
+## Build a 7-Scenes map in out/demo.db (SQLite), locate held-out frames, write out/demo/report.html
+demo: install
+	$(BIN)/visloc demo --db out/demo.db --report out/demo
+
+## Install, start a throw-away PostgreSQL on loopback, lint, run every test
+test: install
+	$(BIN)/ruff check src tests bench
+	url="$$(scripts/postgres.sh start)" && VISLOC_TEST_POSTGRES_URL="$$url" $(BIN)/python -m pytest -ra
+
+lint: install
+	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff format --check src tests bench
+
+bench: install
+	cd bench && ../$(BIN)/python matching.py && ../$(BIN)/python scaling.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -1,0 +1,44 @@
+"""Shared helpers of the benchmark scripts: data location, machine description, timing."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+
+def data_root() -> Path:
+    """$VISLOC_DATA, default ../shared/data relative to the repository root."""
+    here = Path(__file__).resolve().parents[1]
+    root = Path(os.environ.get("VISLOC_DATA", here.parent / "shared" / "data"))
+    if not (root / "7scenes-redkitchen").is_dir():
+        raise SystemExit(f"benchmark data not found at {root}: set VISLOC_DATA")
+    return root
+
+
+def machine() -> str:
+    """One line naming the machine the numbers come from."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+
+
+def median_ms(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time of fn in milliseconds over repeats (after one warm-up call)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1000.0)
+    return float(np.median(times))

@@ -1,0 +1,40 @@
+import numpy as np
+
+from visloc.geometry.places import (
+    assign_to_places,
+    cluster_poses,
+    rotation_angle_deg,
+    trajectory_edges,
+)
+
+
+def _pose(x: float, y: float, yaw_deg: float = 0.0) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    pose = np.eye(4)
+    pose[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]  # yaw about the y axis
+    pose[:3, 3] = [x, y, 0]
+    return pose
+
+
+def test_clusters_are_numbered_in_visit_order():
+    poses = np.stack([_pose(5, 0)] * 3 + [_pose(0, 0)] * 3 + [_pose(5, 0)] * 2)
+    labels, centres = cluster_poses(poses, 2)
+    assert labels.tolist() == [0, 0, 0, 1, 1, 1, 0, 0]
+    assert np.allclose(centres[0][:3], [5, 0, 0]) and np.allclose(centres[1][:3], [0, 0, 0])
+
+
+def test_heading_separates_views_from_one_spot():
+    poses = np.stack([_pose(0, 0, 0)] * 4 + [_pose(0, 0, 180)] * 4)
+    labels, centres = cluster_poses(poses, 2, heading_weight=1.0)
+    assert labels.tolist() == [0] * 4 + [1] * 4
+    assert assign_to_places(np.stack([_pose(0.1, 0, 170)]), centres, 1.0).tolist() == [1]
+
+
+def test_trajectory_edges_count_transitions_once_per_pair():
+    assert trajectory_edges(np.array([0, 0, 1, 1, 0, 2, 2])) == [(0, 1, 2), (0, 2, 1)]
+    assert trajectory_edges(np.array([3, 3])) == []
+
+
+def test_rotation_angle():
+    assert rotation_angle_deg(_pose(0, 0, 0), _pose(1, 1, 90)) == np.float64(90.0)
+    assert abs(rotation_angle_deg(_pose(0, 0, 10), _pose(0, 0, -20)) - 30.0) < 1e-9

@@ -1,0 +1,104 @@
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from tests.conftest import REPO
+from tests.synthetic import write_image, write_places
+from visloc.engine import LocalExecutor
+from visloc.errors import DatasetError, ImageError
+from visloc.io.datasets import read_folders
+from visloc.mapping.build import FeatureSettings, build_map
+from visloc.store import MapStore
+
+
+def test_build_stores_places_images_and_features(tmp_path, db_target):
+    write_places(tmp_path / "data", n_places=3, views=2)
+    write_image(tmp_path / "data" / "room-1" / "blank.png", np.full((120, 160, 3), 90, np.uint8))
+    dataset = read_folders(tmp_path / "data")
+    seen = []
+    with MapStore.open(db_target, create=True) as store, LocalExecutor(2) as executor:
+        summary = build_map(
+            dataset,
+            store,
+            executor,
+            name="rooms",
+            progress=lambda done, total: seen.append((done, total)),
+        )
+        data = store.load_map("rooms")
+    assert (summary.places, summary.images) == (3, 6)
+    assert summary.skipped == [{"image": "room-1/blank.png", "reason": "0 features < 25"}]
+    assert seen[-1] == (7, 7)
+    assert sorted(data.place_name(i.place_id) for i in data.images) == [
+        "room-0",
+        "room-0",
+        "room-1",
+        "room-1",
+        "room-2",
+        "room-2",
+    ]
+    assert summary.features == sum(len(f) for f in data.features.values())
+    assert FeatureSettings.from_dict(data.info.feature_options) == FeatureSettings()
+
+
+def test_corrupt_image_stops_the_build_and_writes_nothing(tmp_path):
+    write_places(tmp_path / "data", n_places=2, views=2)
+    (tmp_path / "data" / "room-0" / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0garbage")
+    dataset = read_folders(tmp_path / "data")
+    db = str(tmp_path / "m.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor(2) as executor:
+        with pytest.raises(ImageError, match=r"broken\.jpg"):
+            build_map(dataset, store, executor, name="rooms")
+        assert store.list_maps() == []
+        summary = build_map(dataset, store, executor, name="rooms", skip_bad_images=True)
+    assert [s["image"] for s in summary.skipped] == ["room-0/broken.jpg"]
+    assert summary.images == 4
+
+
+def test_nothing_usable_is_an_error(tmp_path):
+    write_image(tmp_path / "data" / "a" / "flat.png", np.full((50, 50, 3), 7, np.uint8))
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(1) as ex:
+        with pytest.raises(DatasetError, match="nothing to build"):
+            build_map(read_folders(tmp_path / "data"), store, ex, name="x")
+        assert store.list_maps() == []
+
+
+KILLER = textwrap.dedent("""
+    import os, signal, sys
+    from pathlib import Path
+    from visloc.engine import LocalExecutor
+    from visloc.io.datasets import read_folders
+    from visloc.mapping.build import build_map
+    from visloc.store import MapStore
+
+    def die(done, total):
+        if done == 4:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    store = MapStore.open(sys.argv[1], create=True)
+    with LocalExecutor(1) as executor:
+        build_map(read_folders(Path(sys.argv[2])), store, executor, name=sys.argv[3],
+                  replace=True, progress=die)
+""")
+
+
+def test_kill_mid_build_leaves_the_database_as_it_was(tmp_path, db_target):
+    write_places(tmp_path / "data", n_places=3, views=2)
+    dataset = read_folders(tmp_path / "data")
+    with MapStore.open(db_target, create=True) as store, LocalExecutor(2) as executor:
+        build_map(dataset, store, executor, name="old")
+    for name in ("new", "old"):  # a fresh map, then a replacement of the existing one
+        run = subprocess.run(
+            [sys.executable, "-c", KILLER, db_target, str(tmp_path / "data"), name],
+            cwd=REPO,
+            capture_output=True,
+            timeout=120,
+        )
+        assert run.returncode == -9, run.stderr.decode()
+        with MapStore.open(db_target) as store:
+            maps = store.list_maps()
+            assert [m.name for m in maps] == ["old"]
+            assert maps[0].n_images == 6
+            assert len(store.load_map("old").features) == 6

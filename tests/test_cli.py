@@ -1,0 +1,163 @@
+"""The command line, run as a real subprocess: results, and bad input giving clean errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.io.test_images import huge_png_header
+from tests.synthetic import (
+    random_homography,
+    textured_scene,
+    warped_view,
+    write_image,
+    write_places,
+)
+
+
+def visloc(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "visloc", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=cwd,
+    )
+
+
+def assert_clean_failure(run: subprocess.CompletedProcess[str], code: int, text: str) -> None:
+    assert run.returncode == code, (run.returncode, run.stdout, run.stderr)
+    assert "Traceback" not in run.stderr + run.stdout
+    lines = [line for line in run.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, run.stderr
+    assert lines[0].startswith("error:") and text in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    write_places(root / "data", n_places=3, views=3)
+    db = root / "map.db"
+    run = visloc("map", "build", str(root / "data"), "--db", str(db), "--name", "rooms", "--json")
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["places"] == 3 and summary["images"] == 9
+    return root, db
+
+
+def test_locate_json(built):
+    root, db = built
+    scene = textured_scene(101)
+    query = write_image(root / "q.jpg", warped_view(scene, random_homography(5, scene.shape[:2])))
+    for method in ("thesis-sift", "visloc"):
+        run = visloc("locate", str(query), "--db", str(db), "--method", method, "--json")
+        assert run.returncode == 0, run.stderr
+        result = json.loads(run.stdout)
+        assert result["status"] == "localized" and result["place"] == "room-1"
+        assert result["method"] == method and len(result["candidates"]) == 5
+    readable = visloc("locate", str(query), "--db", str(db))
+    assert readable.returncode == 0 and "room-1" in readable.stdout
+
+
+def test_map_info(built):
+    _, db = built
+    run = visloc("map", "info", "--db", str(db), "--json")
+    assert run.returncode == 0
+    (info,) = json.loads(run.stdout)
+    assert info["name"] == "rooms" and info["n_images"] == 9
+
+
+def test_eval_loo_writes_tables_plots_and_report(built, tmp_path):
+    _, db = built
+    run = visloc("eval", "loo", "--db", str(db), "--report", str(tmp_path), "--json")
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(run.stdout)
+    assert set(metrics["scores"]) == {"sum", "max", "2min"}
+    assert metrics["scores"]["2min"]["accuracy"] == 1.0
+    for name in ("loo_roc.png", "loo_accuracy.png", "report.html", "metrics.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert "data:image/png;base64," in (tmp_path / "report.html").read_text()
+
+
+def test_rebuild_needs_replace(built):
+    root, db = built
+    run = visloc("map", "build", str(root / "data"), "--db", str(db), "--name", "rooms")
+    assert_clean_failure(run, 6, "already exists")
+
+
+def test_bad_query_images(built, tmp_path):
+    _, db = built
+    cases = {
+        "empty.jpg": (b"", 3, "empty file"),
+        "text.png": (b"just some words", 3, "not an image"),
+        "cut.jpg": (None, 3, "corrupt or truncated"),
+        "huge.png": (huge_png_header(200_000, 200_000), 3, "exceeds the limit"),
+    }
+    jpeg = tmp_path / "full.jpg"
+    write_image(jpeg, textured_scene(3))
+    for name, (data, code, text) in cases.items():
+        path = tmp_path / name
+        path.write_bytes(data if data is not None else jpeg.read_bytes()[:400])
+        assert_clean_failure(visloc("locate", str(path), "--db", str(db)), code, text)
+    assert_clean_failure(
+        visloc("locate", str(tmp_path / "missing.jpg"), "--db", str(db)), 4, "no image file"
+    )
+
+
+def test_query_without_features_exits_8(built, tmp_path):
+    _, db = built
+    flat = write_image(tmp_path / "flat.png", np.full((240, 320, 3), 200, np.uint8))
+    run = visloc("locate", str(flat), "--db", str(db), "--json")
+    assert run.returncode == 8
+    assert json.loads(run.stdout)["status"] == "insufficient_features"
+    assert "Traceback" not in run.stderr
+
+
+def test_missing_map_and_bad_databases(tmp_path, built):
+    root, _ = built
+    query = str(root / "data" / "room-0" / "view-0.png")
+    assert_clean_failure(
+        visloc("locate", query, "--db", str(tmp_path / "none.db")), 4, "no map database"
+    )
+    assert not (tmp_path / "none.db").exists()
+    assert_clean_failure(
+        visloc("locate", query, "--db", "postgresql+psycopg://u:pw@127.0.0.1:1/x"),
+        5,
+        "cannot use database",
+    )
+    assert_clean_failure(visloc("locate", query, "--db", "bogus://x/y"), 5, "unsupported")
+
+
+def test_bad_datasets(tmp_path):
+    db = str(tmp_path / "m.db")
+    (tmp_path / "data" / "empty-room").mkdir(parents=True)
+    write_places(tmp_path / "data", n_places=1, views=1)
+    assert_clean_failure(
+        visloc("map", "build", str(tmp_path / "data"), "--db", db), 7, "holds no images"
+    )
+    assert_clean_failure(
+        visloc("map", "build", str(tmp_path / "nowhere"), "--db", db), 4, "no dataset folder"
+    )
+    assert_clean_failure(
+        visloc("map", "build", str(tmp_path / "data"), "--db", db, "--layout", "weird"),
+        7,
+        "unknown layout",
+    )
+
+
+def test_bad_options(built):
+    root, db = built
+    query = str(root / "data" / "room-0" / "view-0.png")
+    assert_clean_failure(
+        visloc("locate", query, "--db", str(db), "--method", "nope"), 2, "unknown method"
+    )
+    assert_clean_failure(
+        visloc("locate", query, "--db", str(db), "--set", "matching.x=1"), 2, "unknown option"
+    )
+    usage = visloc("locate")
+    assert usage.returncode == 2 and "Traceback" not in usage.stderr

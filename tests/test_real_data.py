@@ -1,0 +1,95 @@
+"""Quality floors on the real images in $VISLOC_DATA (skipped, with the reason, where absent).
+
+The floors sit a little under what the methods reach on this data (docs/results.md), so a
+regression in any stage fails them.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from visloc.config import get_method
+from visloc.engine import LocalExecutor
+from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv, run_queries
+from visloc.eval.studies import loo_study
+from visloc.io.datasets import SevenScenesOptions, read_7scenes, read_sequence
+from visloc.mapping.build import build_map
+from visloc.methods import create_localizer
+from visloc.store import MapStore
+
+pytestmark = pytest.mark.data
+
+
+def _query_metrics(map_data, queries, method):
+    localizer = create_localizer(get_method(method))
+    localizer.prepare(map_data)
+    try:
+        return run_queries(localizer, map_data, queries).metrics
+    finally:
+        localizer.close()
+
+
+@pytest.fixture(scope="module")
+def kitchen(shared_data, tmp_path_factory):
+    """Every 8th 7-Scenes frame (100) as the map, 10 places derived from the poses."""
+    scene = shared_data / "7scenes-redkitchen"
+    db = str(tmp_path_factory.mktemp("kitchen") / "map.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
+        summary = build_map(
+            read_7scenes(scene, SevenScenesOptions(stride=8)), store, executor, name="kitchen"
+        )
+        map_data = store.load_map()
+    queries = queries_from_7scenes(scene, SevenScenesOptions(stride=40, offset=4), map_data)
+    return summary, map_data, queries
+
+
+def test_kitchen_map(kitchen):
+    summary, map_data, queries = kitchen
+    assert (summary.places, summary.images) == (10, 100)
+    assert summary.skipped == []
+    assert len(queries) == 20
+    assert len(map_data.edges) >= 9  # the trajectory visits every place
+
+
+@pytest.mark.parametrize(
+    ("method", "place_floor", "near_floor"), [("thesis-sift", 0.9, 0.9), ("visloc", 0.9, 0.9)]
+)
+def test_kitchen_held_out_frames(kitchen, method, place_floor, near_floor):
+    _, map_data, queries = kitchen
+    metrics = _query_metrics(map_data, queries, method)
+    assert metrics["recall_at_1"] >= place_floor
+    assert metrics["view_within_0.5m_30deg"] >= near_floor
+    assert metrics["median_position_error_m"] < 0.25
+
+
+def test_kitchen_leave_one_out(kitchen, tmp_path):
+    _, map_data, _ = kitchen
+    with LocalExecutor() as executor:
+        metrics, _ = loo_study(map_data, get_method("thesis-sift"), executor, tmp_path)
+    scores = metrics["scores"]
+    assert metrics["images"] == 100
+    assert scores["2min"]["accuracy"] >= 0.83  # measured 0.88
+    assert scores["sum"]["accuracy"] >= 0.83  # measured 0.88
+    assert scores["2min"]["auc"] >= 0.94  # measured 0.97
+    assert (tmp_path / "loo_roc.png").is_file()
+
+
+@pytest.fixture(scope="module")
+def corridor(shared_data, tmp_path_factory):
+    root = shared_data / "corridor"
+    db = str(tmp_path_factory.mktemp("corridor") / "map.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
+        build_map(read_sequence(root / "ref"), store, executor, name="corridor")
+        map_data = store.load_map()
+    return map_data, queries_from_truth_csv(root / "query", root / "ground_truth.csv")
+
+
+def test_corridor_recall(corridor):
+    map_data, queries = corridor
+    assert len(queries) == 111
+    thesis = _query_metrics(map_data, queries, "thesis-sift")
+    default = _query_metrics(map_data, queries, "visloc")
+    assert thesis["recall_at_1"] >= 0.38
+    assert default["recall_at_1"] >= 0.60
+    assert default["recall_at_1"] > thesis["recall_at_1"]
+    assert default["recall_at_5"] >= 0.85
