@@ -161,3 +161,20 @@ def test_bad_options(built):
     )
     usage = visloc("locate")
     assert usage.returncode == 2 and "Traceback" not in usage.stderr
+
+
+def test_map_from_unknown_settings_is_refused(tmp_path, built):
+    import shutil
+
+    from sqlalchemy import update
+
+    from visloc.store import MapStore, schema
+
+    root, db = built
+    copy = tmp_path / "copy.db"
+    shutil.copy(db, copy)
+    with MapStore.open(str(copy)) as store, store.engine.begin() as conn:
+        conn.execute(update(schema.maps).values(
+            feature_options='{"image": {"max_side": 0, "warp": 1}, "sift": {}}'))
+    query = str(root / "data" / "room-0" / "view-0.png")
+    assert_clean_failure(visloc("locate", query, "--db", str(copy)), 6, "rebuild the map")

@@ -366,10 +366,10 @@ def eval_mapsize(
 
 @eval_app.command("queries")
 def eval_queries(
-    db: DbOption = "visloc.db",
     queries: Annotated[
         Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")
-    ] = Path("."),
+    ],
+    db: DbOption = "visloc.db",
     truth: Annotated[
         Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")
     ] = None,
@@ -454,11 +454,16 @@ def demo(
 
 
 def _is_usage_error(exc: Exception) -> bool:
-    # Typer ships its own copy of click's exceptions; both kinds carry show() and exit_code.
-    import click
+    # Usage errors are click's ClickException; recent Typer vendors its own click, so both are
+    # recognised by what they carry (Typer's are TyperExceptions) rather than by importing click.
+    usage_kinds: tuple[type, ...] = (typer.TyperException,)
+    try:
+        import click
 
-    kinds = tuple(k for k in (getattr(typer, "TyperException", None), click.ClickException) if k)
-    return isinstance(exc, kinds) and hasattr(exc, "show") and hasattr(exc, "exit_code")
+        usage_kinds += (click.ClickException,)
+    except ImportError:
+        pass
+    return isinstance(exc, usage_kinds) and hasattr(exc, "show") and hasattr(exc, "exit_code")
 
 
 def main() -> None:

@@ -11,7 +11,7 @@ from typing import Any
 
 from visloc.config import ImageOptions, SiftOptions
 from visloc.engine import Executor
-from visloc.errors import DatasetError, ImageError
+from visloc.errors import DatasetError, ImageError, IncompatibleMapError
 from visloc.features import extract_features
 from visloc.io.datasets import Dataset, ImageRecord
 from visloc.io.images import decode_image, read_image_bytes
@@ -37,12 +37,18 @@ class FeatureSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FeatureSettings:
-        """The settings stored by :meth:`to_dict`."""
-        return cls(
-            image=ImageOptions(**data["image"]),
-            sift=SiftOptions(**data["sift"]),
-            extractor=data.get("extractor", EXTRACTOR),
-        )
+        """The settings stored by :meth:`to_dict`; unknown ones mean another visloc built it."""
+        try:
+            return cls(
+                image=ImageOptions(**data["image"]),
+                sift=SiftOptions(**data["sift"]),
+                extractor=data.get("extractor", EXTRACTOR),
+            )
+        except (KeyError, TypeError) as exc:
+            raise IncompatibleMapError(
+                f"the map's feature settings are not ones this visloc knows ({exc}): "
+                "rebuild the map with this version"
+            ) from exc
 
 
 @dataclass(frozen=True)

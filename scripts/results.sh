@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Reproduce docs/results.md: maps, leave-one-out, query sets and map-size curves on the shared
+# data. Metrics go to out/results/<study>/metrics.json, plots and report.html beside them.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+D="${VISLOC_DATA:-../shared/data}"
+V="${VISLOC:-.venv/bin/visloc}"
+O=out/results
+mkdir -p "$O"
+DB="$O/maps.db"
+rm -f "$DB" "$DB-wal" "$DB-shm"
+
+# 7-Scenes: every 4th frame (200) in 10 pose-derived places; held-out frames 2, 10, 18, ...
+$V map build "$D/7scenes-redkitchen" --layout 7scenes --stride 4 --name kitchen --db "$DB"
+$V eval loo --db "$DB" --map kitchen --report "$O/kitchen-loo" --json > /dev/null
+$V eval queries --db "$DB" --map kitchen --layout 7scenes --queries "$D/7scenes-redkitchen" \
+  --stride 8 --offset 2 --method visloc --method thesis-sift --report "$O/kitchen-queries" --json > /dev/null
+$V eval mapsize --db "$DB" --map kitchen --max-images 100 --budgets 25,50,100,200,400,800,2000 \
+  --report "$O/kitchen-mapsize" --json > /dev/null
+
+# 7-Scenes, sparse: every 20th frame (40) in 10 places; queries every 5th frame from 2.
+$V map build "$D/7scenes-redkitchen" --layout 7scenes --stride 20 --name kitchen-sparse --db "$DB"
+$V eval queries --db "$DB" --map kitchen-sparse --layout 7scenes --queries "$D/7scenes-redkitchen" \
+  --stride 5 --offset 2 --method visloc --method thesis-sift --report "$O/kitchen-sparse-queries" --json > /dev/null
+
+# Corridor: the reference pass as a sequence (one place per image), the second pass as queries.
+$V map build "$D/corridor/ref" --layout sequence --name corridor --db "$DB"
+$V eval queries --db "$DB" --map corridor --queries "$D/corridor/query" \
+  --truth "$D/corridor/ground_truth.csv" --method visloc --method thesis-sift \
+  --report "$O/corridor-queries" --json > /dev/null
+# Corridor in places of 3 consecutive images, for the leave-one-out study.
+$V map build "$D/corridor/ref" --layout sequence --group 3 --name corridor-3 --db "$DB"
+$V eval loo --db "$DB" --map corridor-3 --report "$O/corridor-loo" --json > /dev/null
+$V eval mapsize --db "$DB" --map corridor-3 --budgets 10,20,40,80,160 \
+  --report "$O/corridor-mapsize" --json > /dev/null
+echo "results in $O"
