@@ -174,7 +174,66 @@ def test_map_from_unknown_settings_is_refused(tmp_path, built):
     copy = tmp_path / "copy.db"
     shutil.copy(db, copy)
     with MapStore.open(str(copy)) as store, store.engine.begin() as conn:
-        conn.execute(update(schema.maps).values(
-            feature_options='{"image": {"max_side": 0, "warp": 1}, "sift": {}}'))
+        conn.execute(
+            update(schema.maps).values(
+                feature_options='{"image": {"max_side": 0, "warp": 1}, "sift": {}}'
+            )
+        )
     query = str(root / "data" / "room-0" / "view-0.png")
     assert_clean_failure(visloc("locate", query, "--db", str(copy)), 6, "rebuild the map")
+
+
+def test_hierarchical_build_and_locate(tmp_path):
+    data = tmp_path / "seq"
+    for room in range(2):
+        scene = textured_scene(100 + room)
+        for v in range(3):
+            view = warped_view(scene, random_homography(1000 * room + v, scene.shape[:2]))
+            write_image(data / f"{3 * room + v:03d}.png", view)
+    db = str(tmp_path / "m.db")
+    run = visloc(
+        "map",
+        "build",
+        str(data),
+        "--layout",
+        "sequence",
+        "--db",
+        db,
+        "--method",
+        "hierarchical",
+        "--set",
+        "vocabulary.max_words=150",
+        "--set",
+        "vocabulary.global_max_words=300",
+        "--json",
+    )
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["method"] == "hierarchical" and summary["places"] == 2
+    scene = textured_scene(101)
+    query = write_image(tmp_path / "q.png", warped_view(scene, random_homography(9, (240, 320))))
+    run = visloc("locate", str(query), "--db", db, "--method", "hierarchical", "--json")
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout)
+    assert result["status"] == "localized" and result["image"] in {"003.png", "004.png", "005.png"}
+    assert result["details"]["places"][0]["place"] == result["place"]
+    bad = visloc(
+        "map",
+        "build",
+        str(data),
+        "--layout",
+        "sequence",
+        "--db",
+        db,
+        "--name",
+        "x",
+        "--method",
+        "hierarchical",
+        "--set",
+        "vocabulary.nope=1",
+    )
+    assert_clean_failure(bad, 2, "unknown option")
+    plain = visloc("map", "build", str(data), "--layout", "sequence", "--db", db, "--name", "p")
+    assert plain.returncode == 0
+    refused = visloc("locate", str(query), "--db", db, "--map", "p", "--method", "hierarchical")
+    assert_clean_failure(refused, 6, "no hierarchical index")

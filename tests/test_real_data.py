@@ -57,8 +57,8 @@ def test_kitchen_map(kitchen):
 def test_kitchen_held_out_frames(kitchen, method, place_floor, near_floor):
     _, map_data, queries = kitchen
     metrics = _query_metrics(map_data, queries, method)
-    assert metrics["recall_at_1"] >= place_floor
-    assert metrics["view_within_0.5m_30deg"] >= near_floor
+    assert metrics["place_recall_at_1"] >= place_floor
+    assert metrics["recall_at_1"] >= near_floor  # the returned view within 0.5 m and 30°
     assert metrics["median_position_error_m"] < 0.25
 
 
@@ -93,3 +93,39 @@ def test_corridor_recall(corridor):
     assert default["recall_at_1"] >= 0.60
     assert default["recall_at_1"] > thesis["recall_at_1"]
     assert default["recall_at_5"] >= 0.85
+
+
+@pytest.fixture(scope="module")
+def kitchen_hierarchical(shared_data, tmp_path_factory):
+    """Every 10th 7-Scenes frame with colour-derived Places and per-Place vocabularies."""
+    from visloc.config import VocabularyOptions
+    from visloc.mapping.hierarchical import HierarchicalBuildOptions, HierarchicalMapBuilder
+
+    scene = shared_data / "7scenes-redkitchen"
+    builder = HierarchicalMapBuilder(
+        HierarchicalBuildOptions(vocabulary=VocabularyOptions(global_max_words=1024))
+    )
+    db = str(tmp_path_factory.mktemp("kitchen-h") / "map.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
+        summary = build_map(
+            read_7scenes(scene, SevenScenesOptions(stride=10)),
+            store,
+            executor,
+            name="kitchen-h",
+            builder=builder,
+        )
+        map_data = store.load_map()
+    queries = queries_from_7scenes(scene, SevenScenesOptions(stride=40, offset=5), map_data)
+    return summary, map_data, queries
+
+
+@pytest.mark.parametrize(
+    ("method", "floor"), [("hierarchical", 0.85), ("hierarchical-global", 0.9)]
+)
+def test_kitchen_hierarchical(kitchen_hierarchical, method, floor):
+    summary, map_data, queries = kitchen_hierarchical
+    assert 15 <= summary.places <= 45  # measured 30 Places for 80 frames
+    metrics = _query_metrics(map_data, queries, method)
+    assert metrics["recall_at_1"] >= floor  # measured 0.95 and 1.0
+    assert metrics["false_positive_rate"] <= 0.1
+    assert metrics["median_position_error_m"] < 0.2

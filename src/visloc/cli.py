@@ -24,7 +24,7 @@ from visloc.config import DEFAULT_METHOD, METHODS, ImageOptions, SiftOptions, ge
 from visloc.engine import LocalExecutor
 from visloc.errors import InsufficientFeaturesError, VislocError
 from visloc.io.datasets import LAYOUTS, SevenScenesOptions, read_dataset
-from visloc.mapping.build import FeatureSettings, build_map
+from visloc.mapping.build import FeatureSettings, MapMethodBuilder, build_map
 from visloc.store import MapStore
 from visloc.types import Localization
 
@@ -112,6 +112,11 @@ def map_build(
     contrast_threshold: Annotated[float, typer.Option(help="SIFT contrast threshold.")] = 0.04,
     max_side: Annotated[int, typer.Option(help="Scale images down to this longer side.")] = 1024,
     min_features: Annotated[int, typer.Option(help="Skip images with fewer features.")] = 25,
+    method: Annotated[
+        str | None,
+        typer.Option("--method", help="Also build this method's index (e.g. hierarchical)."),
+    ] = None,
+    overrides: SetOption = None,
     replace: Annotated[bool, typer.Option(help="Rebuild a map of the same name.")] = False,
     skip_bad: Annotated[
         bool, typer.Option(help="List unreadable images instead of failing.")
@@ -132,11 +137,13 @@ def map_build(
             n_features=n_features, contrast_threshold=contrast_threshold, min_features=min_features
         ),
     )
+    builder = map_builder(method, overrides or [])
     map_name = name or data.resolve().name
     with (
         MapStore.open(db, create=True) as store,
         LocalExecutor(workers) as executor,
         progress_bar(f"features of {len(dataset.images)} images", not as_json) as progress,
+        progress_bar("method index", not as_json) as artefact_progress,
     ):
         summary = build_map(
             dataset,
@@ -147,6 +154,8 @@ def map_build(
             replace=replace,
             skip_bad_images=skip_bad,
             progress=progress,
+            builder=builder,
+            artefact_progress=artefact_progress,
         )
     if as_json:
         _print_json(summary.to_dict())
@@ -160,6 +169,22 @@ def map_build(
         console.print(f"  skipped {item['image']}: {item['reason']}")
     if summary.empty_places:
         console.print(f"  places left without images: {', '.join(summary.empty_places)}")
+
+
+def map_builder(method: str | None, overrides: list[str]) -> MapMethodBuilder | None:
+    """The build-side hooks of a method, with ``--set`` overrides of its build options."""
+    from visloc.config import apply_overrides
+    from visloc.errors import OptionError
+
+    if method is None or get_method(method).localizer == "node-matching":
+        if overrides:
+            raise OptionError("--set on map build needs a --method that has build options")
+        return None
+    if get_method(method).localizer == "hierarchical":
+        from visloc.mapping.hierarchical import HierarchicalBuildOptions, HierarchicalMapBuilder
+
+        return HierarchicalMapBuilder(apply_overrides(HierarchicalBuildOptions(), overrides))
+    raise OptionError(f"method {method!r} has no map-building step")
 
 
 @map_app.command("info")
@@ -366,9 +391,7 @@ def eval_mapsize(
 
 @eval_app.command("queries")
 def eval_queries(
-    queries: Annotated[
-        Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")
-    ],
+    queries: Annotated[Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")],
     db: DbOption = "visloc.db",
     truth: Annotated[
         Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")
@@ -391,9 +414,11 @@ def eval_queries(
     from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv, run_queries
     from visloc.eval.studies import queries_section
     from visloc.methods import create_localizer
+    from visloc.methods.base import map_bytes_needed
 
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name)
+        stored = store.stored_bytes(map_data.info.name)
     if layout == "7scenes":
         query_list = queries_from_7scenes(queries, SevenScenesOptions(stride, offset), map_data)
     elif layout == "folder":
@@ -409,6 +434,7 @@ def eval_queries(
             localizer.prepare(map_data)
             with progress_bar(f"{name}: {len(query_list)} queries", not as_json) as bar:
                 reports.append(run_queries(localizer, map_data, query_list, bar))
+            reports[-1].metrics["map_bytes"] = map_bytes_needed(localizer.config, stored)
         finally:
             localizer.close()
     metrics = {
@@ -428,7 +454,7 @@ def eval_queries(
         for r in reports:
             table.add_row(r.method, *(_cell(r.metrics.get(k)) for k in keys))
         console.print(table)
-    section = queries_section(reports, report, queries.name or "queries")
+    section = queries_section(reports, report, queries.name or "queries", map_data)
     _finish(metrics, [section], report, "visloc query evaluation", as_json)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from visloc.errors import OptionError
 
@@ -55,6 +55,44 @@ class MatchOptions:
     mutual: bool = False
 
 
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Colour-segment signatures (Tseng et al.): segmentation and expanded colour histograms."""
+
+    width: int = 320
+    height: int = 240
+    #: Felzenszwalb-Huttenlocher: Gaussian sigma, the scale k and the minimum segment size.
+    sigma: float = 0.5
+    k: float = 500.0
+    min_size: int = 50
+    #: The S largest segments are kept per image.
+    n_segments: int = 12
+    #: Hue bins (plus one achromatic bin for pixels below this HSI saturation).
+    n_bins: int = 8
+    achromatic_saturation: float = 0.1
+
+
+@dataclass(frozen=True)
+class ColourClusterOptions:
+    """Algorithm 1's thresholds: centroid distance, histogram dissimilarity, similar segments."""
+
+    max_distance: float = 0.1
+    max_difference: float = 0.1
+    min_similar: int = 4
+
+
+@dataclass(frozen=True)
+class VocabularyOptions:
+    """Per-Place (and global) visual vocabularies by Lloyd's k-means."""
+
+    features_per_word: float = 10.0
+    min_words: int = 50
+    max_words: int = 1000
+    global_max_words: int = 4096
+    iterations: int = 20
+    seed: int = 0
+
+
 ScoreName = Literal["2min", "sum", "max", "mutual"]
 
 
@@ -72,6 +110,18 @@ class DecisionOptions:
 
 
 @dataclass(frozen=True)
+class RetrievalOptions:
+    """Image retrieval by visual words (the hierarchical method)."""
+
+    #: "paper": u_k = log(N_i / N_k) (Tseng et al.); "idf": log(n_images / N_k).
+    weighting: Literal["paper", "idf"] = "paper"
+    #: Search the images of this many most similar Places (the paper: 1).
+    places_considered: int = 1
+    #: Off: skip the colour-signature Place stage and rank all images with one vocabulary.
+    place_stage: bool = True
+
+
+@dataclass(frozen=True)
 class MethodConfig:
     """A localization method: which Localizer runs it and with which stage options."""
 
@@ -80,6 +130,7 @@ class MethodConfig:
     localizer: str
     matching: MatchOptions = field(default_factory=MatchOptions)
     decision: DecisionOptions = field(default_factory=DecisionOptions)
+    retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
 
     def to_dict(self) -> dict[str, Any]:
         """All options as plain JSON types."""
@@ -87,37 +138,59 @@ class MethodConfig:
 
     def with_overrides(self, assignments: list[str]) -> MethodConfig:
         """A copy with ``section.field=value`` assignments applied (values parsed as JSON)."""
-        config = self
-        for assignment in assignments:
-            config = _apply_override(config, assignment)
-        return config
+        return apply_overrides(self, assignments)
 
 
-def _apply_override(config: MethodConfig, assignment: str) -> MethodConfig:
+Options = TypeVar("Options")
+
+
+def apply_overrides(options: Options, assignments: list[str]) -> Options:
+    """A copy of an options dataclass with ``[section.]field=value`` assignments applied.
+
+    Values are parsed as JSON (``true``, ``0.5``, ``"brute"``; a bare word is a string) and must
+    have the type of the value they replace.
+    """
+    for assignment in assignments:
+        options = _apply_override(options, assignment)
+    return options
+
+
+def _apply_override(options: Any, assignment: str) -> Any:
     key, sep, raw = assignment.partition("=")
-    section_name, dot, field_name = key.strip().partition(".")
-    if not sep or not dot:
+    path = key.strip().split(".")
+    if not sep or not all(path):
         raise OptionError(f"--set expects section.field=value, got {assignment!r}")
-    section = getattr(config, section_name, None)
-    if not dataclasses.is_dataclass(section):
-        raise OptionError(f"unknown option section {section_name!r} in {assignment!r}")
-    known = {f.name: f for f in dataclasses.fields(section)}
-    if field_name not in known:
-        raise OptionError(f"unknown option {key!r}; {section_name} has {', '.join(sorted(known))}")
     try:
         value = json.loads(raw)
     except json.JSONDecodeError:
         value = raw
-    current = getattr(section, field_name)
-    if isinstance(current, bool) != isinstance(value, bool) or (
-        isinstance(current, int | float) and not isinstance(value, int | float)
-    ):
+    return _replace_path(options, path, value, key, raw)
+
+
+def _replace_path(options: Any, path: list[str], value: Any, key: str, raw: str) -> Any:
+    known = {f.name for f in dataclasses.fields(options)}
+    name = path[0]
+    if name not in known:
+        raise OptionError(f"unknown option {key!r}; choose among {', '.join(sorted(known))}")
+    current = getattr(options, name)
+    if len(path) > 1:
+        if not dataclasses.is_dataclass(current):
+            raise OptionError(f"unknown option {key!r}: {name} has no fields")
+        return dataclasses.replace(
+            options, **{name: _replace_path(current, path[1:], value, key, raw)}
+        )
+    if dataclasses.is_dataclass(current):
+        raise OptionError(f"{key!r} is a section: set one of its fields, as {key}.field=value")
+    wrong_type = (
+        isinstance(current, bool) != isinstance(value, bool)
+        or (isinstance(current, int | float) and not isinstance(value, int | float))
+        or (isinstance(current, str) and not isinstance(value, str))
+    )
+    if wrong_type:
         raise OptionError(f"option {key!r} expects a value like {current!r}, got {raw!r}")
     if isinstance(current, float):
         value = float(value)
-    return dataclasses.replace(
-        config, **{section_name: dataclasses.replace(section, **{field_name: value})}
-    )
+    return dataclasses.replace(options, **{name: value})
 
 
 METHODS: dict[str, MethodConfig] = {
@@ -139,6 +212,26 @@ METHODS: dict[str, MethodConfig] = {
         localizer="node-matching",
         matching=MatchOptions(ratio_squared=0.64, rootsift=True, mutual=True),
         decision=DecisionOptions(score="mutual", uncertain_below=12.0),
+    ),
+    "hierarchical": MethodConfig(
+        name="hierarchical",
+        description=(
+            "Hierarchical map (Tseng et al.): colour-segment signatures pick the Place, then "
+            "cosine similarity of weighted visual words in that Place's inverted index picks "
+            "the image; 'uncertain' (insufficient information) below 0.1."
+        ),
+        localizer="hierarchical",
+        decision=DecisionOptions(uncertain_below=0.1),
+    ),
+    "hierarchical-global": MethodConfig(
+        name="hierarchical-global",
+        description=(
+            "The hierarchical method with its Place stage off: one global vocabulary ranks "
+            "every map image."
+        ),
+        localizer="hierarchical",
+        decision=DecisionOptions(uncertain_below=0.1),
+        retrieval=RetrievalOptions(place_stage=False),
     ),
 }
 

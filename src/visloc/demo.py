@@ -108,7 +108,7 @@ def run_demo(
             f"derived from camera poses; {summary.features} SIFT features.",
             tables=[("build", [summary.to_dict() | {"skipped": len(summary.skipped)}])],
         ),
-        queries_section(reports, report_dir, "7scenes held-out frames"),
+        queries_section(reports, report_dir, "7scenes held-out frames", map_data),
         Section(
             "Answers",
             tables=[

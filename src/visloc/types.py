@@ -117,6 +117,8 @@ class Localization:
     pose: list[list[float]] | None = None
     reason: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    #: Method-specific detail (e.g. the Places the hierarchical method searched).
+    details: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A plain dict of JSON types."""

@@ -73,14 +73,27 @@ KILLER = textwrap.dedent("""
     from visloc.mapping.build import build_map
     from visloc.store import MapStore
 
-    def die(done, total):
+    class DieWhileWriting:
+        # Called inside the write transaction, after every image row is inserted.
+        method = "test"
+        def per_image(self, rgb):
+            return None
+        def regroup(self, dataset, extras):
+            return dataset
+        def artefacts(self, image_ids, places, descriptors, extras, progress=None):
+            assert len(image_ids) == 6
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    def die_extracting(done, total):
         if done == 4:
             os.kill(os.getpid(), signal.SIGKILL)
 
     store = MapStore.open(sys.argv[1], create=True)
+    kill_while_writing = sys.argv[4] == "writing"
     with LocalExecutor(1) as executor:
         build_map(read_folders(Path(sys.argv[2])), store, executor, name=sys.argv[3],
-                  replace=True, progress=die)
+                  replace=True, progress=None if kill_while_writing else die_extracting,
+                  builder=DieWhileWriting() if kill_while_writing else None)
 """)
 
 
@@ -89,9 +102,11 @@ def test_kill_mid_build_leaves_the_database_as_it_was(tmp_path, db_target):
     dataset = read_folders(tmp_path / "data")
     with MapStore.open(db_target, create=True) as store, LocalExecutor(2) as executor:
         build_map(dataset, store, executor, name="old")
-    for name in ("new", "old"):  # a fresh map, then a replacement of the existing one
+    # A fresh map and a replacement of the existing one, killed while writing rows inside the
+    # transaction; and a fresh one killed while extracting features, before it.
+    for name, phase in [("new", "writing"), ("old", "writing"), ("new", "extracting")]:
         run = subprocess.run(
-            [sys.executable, "-c", KILLER, db_target, str(tmp_path / "data"), name],
+            [sys.executable, "-c", KILLER, db_target, str(tmp_path / "data"), name, phase],
             cwd=REPO,
             capture_output=True,
             timeout=120,

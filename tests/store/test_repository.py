@@ -177,3 +177,14 @@ def test_array_codec():
     with pytest.raises(IncompatibleMapError, match="object"):
         decode_array(b"", {"dtype": "O", "shape": [0]})
     assert json.dumps(spec)
+
+
+def test_stored_bytes(db_target):
+    with MapStore.open(db_target, create=True) as store:
+        _write(store)
+        sizes = store.stored_bytes("m")
+    n = 30 + 31 + 32
+    assert sizes["keypoints"] == n * 4 * 4
+    assert sizes["descriptors"] == n * 128
+    assert sizes["points3d"] == 30 * 3 * 4 and sizes["colours"] == 30 * 3
+    assert sizes["artefacts:m"] == 6 * 8

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -78,4 +79,57 @@ def line_plot(
     if len(series) > 1:
         ax.legend()
     ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def top_view(positions: np.ndarray) -> np.ndarray:
+    """2-D top view of 3-D positions: the plane of the trajectory's two main directions (PCA)."""
+    centred = positions - positions.mean(axis=0)
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
+    return centred @ axes[:2].T
+
+
+def place_graph_plot(
+    positions: np.ndarray,
+    place_index: np.ndarray,
+    edges: list[tuple[int, int]],
+    path: Path,
+    title: str,
+) -> Path:
+    """Map views in top view coloured by Place, the trajectory, and the Place graph's edges."""
+    xy = top_view(positions)
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    ax.plot(xy[:, 0], xy[:, 1], color="#cccccc", linewidth=0.8, zorder=1)
+    cmap = plt.get_cmap("tab20")
+    n_places = int(place_index.max()) + 1
+    centres = np.array([xy[place_index == p].mean(axis=0) for p in range(n_places)])
+    for a, b in edges:
+        ax.plot(*centres[[a, b]].T, color="black", linewidth=1.0, alpha=0.6, zorder=2)
+    ax.scatter(xy[:, 0], xy[:, 1], c=[cmap(p % 20) for p in place_index], s=14, zorder=3)
+    ax.scatter(
+        *centres.T,
+        c=[cmap(p % 20) for p in range(n_places)],
+        s=90,
+        marker="s",
+        edgecolors="black",
+        zorder=4,
+    )
+    for p, (x, y) in enumerate(centres):
+        ax.annotate(str(p), (x, y), ha="center", va="center", fontsize=6, zorder=5)
+    ax.set(xlabel="m (main direction)", ylabel="m (second direction)", title=title)
+    ax.set_aspect("equal", adjustable="datalim")
+    return _save(fig, path)
+
+
+def histogram_plot(
+    values: dict[str, list[float]], path: Path, *, xlabel: str, title: str, bins: int = 30
+) -> Path:
+    """Overlaid histograms, one per named series."""
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    finite = [v for series in values.values() for v in series if np.isfinite(v)]
+    edges = np.linspace(0, max(finite) if finite else 1.0, bins + 1)
+    for name, series in values.items():
+        ax.hist(series, bins=edges, alpha=0.55, label=name)
+    ax.set(xlabel=xlabel, ylabel="queries", title=title)
+    ax.legend()
     return _save(fig, path)

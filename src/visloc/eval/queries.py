@@ -55,29 +55,46 @@ def queries_from_truth_csv(folder: Path, truth_file: Path) -> list[Query]:
 
 
 def queries_from_7scenes(root: Path, options: SevenScenesOptions, map_data: MapData) -> list[Query]:
-    """7-Scenes frames as queries; the true place is the map place whose pose centre is nearest."""
-    centres = [p.attributes.get("centre") for p in map_data.places]
-    if any(c is None for c in centres):
-        raise DatasetError(
-            f"map {map_data.info.name!r} has no pose-derived places to score against"
-        )
-    weight = float(map_data.places[0].attributes.get("heading_weight", 1.0))
+    """7-Scenes frames not in the map as queries, with their true poses.
+
+    Where the map's places were derived from poses, each query's true place is the place whose
+    pose centre is nearest (the same rule that made the places).
+    """
+    if not any(i.pose is not None for i in map_data.images):
+        raise DatasetError(f"map {map_data.info.name!r} has no poses to score 7-Scenes queries")
     map_names = {Path(i.name).name for i in map_data.images}
     records = [r for r in seven_scenes_records(root, options) if Path(r.name).name not in map_names]
     if not records:
         raise DatasetError("every chosen frame is in the map: pick another --stride/--offset")
     poses = np.stack([r.pose for r in records])
-    labels = assign_to_places(poses, np.array(centres), weight)
+    centres = [p.attributes.get("centre") for p in map_data.places]
+    places: list[str | None] = [None] * len(records)
+    if all(c is not None for c in centres):
+        weight = float(map_data.places[0].attributes.get("heading_weight", 1.0))
+        nearest = assign_to_places(poses, np.array(centres), weight)
+        places = [map_data.places[k].name for k in nearest]
     return [
-        Query(r.name, r.path, truth_place=map_data.places[k].name, pose=r.pose)
-        for r, k in zip(records, labels, strict=True)
+        Query(r.name, r.path, truth_place=place, pose=r.pose)
+        for r, place in zip(records, places, strict=True)
     ]
 
 
-def is_correct(query: Query, candidate: Candidate) -> bool:
-    """A candidate is right when it is an acceptable image, or else in the query's true place."""
+def view_is_near(query_pose: np.ndarray, view_pose: np.ndarray | None) -> bool:
+    """The one definition of a correct view for every method: within 0.5 m and 30 degrees."""
+    if view_pose is None:
+        return False
+    distance = float(np.linalg.norm(query_pose[:3, 3] - view_pose[:3, 3]))
+    angle = float(rotation_angle_deg(query_pose, view_pose))
+    return distance <= NEAR_METRES and angle <= NEAR_DEGREES
+
+
+def is_correct(query: Query, candidate: Candidate, poses: dict[str, np.ndarray | None]) -> bool:
+    """Right when the candidate is an acceptable image (truth CSV), else a view near the
+    query's true pose (7-Scenes), else in the query's true place."""
     if query.truth_images:
         return Path(candidate.image).name in query.truth_images
+    if query.pose is not None:
+        return view_is_near(query.pose, poses.get(candidate.image))
     return candidate.place == query.truth_place
 
 
@@ -94,6 +111,7 @@ class QueryOutcome:
     latency_ms: float
     position_error_m: float | None = None
     rotation_error_deg: float | None = None
+    place_correct: bool | None = None
     error: str | None = None
 
 
@@ -130,11 +148,13 @@ def run_queries(
             query=query.name,
             status=result.status,
             score=float(result.score or 0.0),
-            correct_at=[is_correct(query, c) for c in result.candidates],
+            correct_at=[is_correct(query, c, poses) for c in result.candidates],
             place=result.place,
             image=result.image,
             latency_ms=latency,
         )
+        if query.truth_place is not None and result.place is not None:
+            outcome.place_correct = result.place == query.truth_place
         matched_pose = poses.get(result.image) if result.image else None
         if query.pose is not None and matched_pose is not None:
             outcome.position_error_m = float(
@@ -171,22 +191,21 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
         ),
         "errors": sum(s == "error" for s in status),
         "precision_when_localized": float(top1[localized].mean()) if localized.any() else None,
+        # A confident wrong answer: localized, and the answer is not correct.
+        "false_positive_rate": float(np.mean(localized & ~top1)),
         "median_latency_ms": float(np.median(latencies)) if latencies else None,
     }
+    places = [o.place_correct for o in outcomes if o.place_correct is not None]
+    if places:
+        metrics["place_recall_at_1"] = float(np.mean(places))
     errors = [o.position_error_m for o in outcomes if o.position_error_m is not None]
     if errors:
         rotations = [o.rotation_error_deg for o in outcomes if o.rotation_error_deg is not None]
-        near = [
-            o.position_error_m <= NEAR_METRES and (o.rotation_error_deg or 0.0) <= NEAR_DEGREES
-            for o in outcomes
-            if o.position_error_m is not None
-        ]
         metrics.update(
             {
                 "median_position_error_m": float(np.median(errors)),
                 "mean_position_error_m": float(np.mean(errors)),
                 "median_rotation_error_deg": float(np.median(rotations)),
-                f"view_within_{NEAR_METRES}m_{NEAR_DEGREES:g}deg": float(np.mean(near)),
             }
         )
     order = np.argsort(-scores, kind="stable")

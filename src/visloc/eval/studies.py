@@ -162,16 +162,55 @@ def mapsize_study(
     return metrics, section
 
 
-def queries_section(reports: list[QueryReport], out_dir: Path, label: str) -> Section:
-    """The report section of one or more query-set runs (one per method)."""
-    pr = plots.pr_plot(
-        {r.method: (r.pr_curve["recall"], r.pr_curve["precision"]) for r in reports},
-        out_dir / f"pr_{label}.png",
-    )
-    rows = [{"method": r.method, **{k: v for k, v in r.metrics.items()}} for r in reports]
+def queries_section(
+    reports: list[QueryReport], out_dir: Path, label: str, map_data: MapData | None = None
+) -> Section:
+    """The report section of one or more query-set runs (one per method).
+
+    Where the map has poses it adds the Place graph over the trajectory (top view) and a
+    histogram of the distance from each query's true position to its returned view.
+    """
+    slug = "".join(c if c.isalnum() else "-" for c in label)
+    figures = [
+        plots.pr_plot(
+            {r.method: (r.pr_curve["recall"], r.pr_curve["precision"]) for r in reports},
+            out_dir / f"pr_{slug}.png",
+        )
+    ]
+    errors = {
+        r.method: [o.position_error_m for o in r.outcomes if o.position_error_m is not None]
+        for r in reports
+    }
+    if any(errors.values()):
+        figures.append(
+            plots.histogram_plot(
+                errors,
+                out_dir / f"position_error_{slug}.png",
+                xlabel="distance from the true position to the returned view (m)",
+                title="Position error of the returned view",
+            )
+        )
+    if map_data is not None and all(i.pose is not None for i in map_data.images):
+        figures.append(place_graph_figure(map_data, out_dir / f"places_{slug}.png"))
+    rows = [{"method": r.method, **dict(r.metrics)} for r in reports]
     return Section(
         title=f"Query set: {label}",
         text="recall@k counts a query when a correct map image is among the top k answers.",
         tables=[("metrics", rows)],
-        figures=[pr],
+        figures=figures,
+    )
+
+
+def place_graph_figure(map_data: MapData, path: Path) -> Path:
+    """The map's Places and edges drawn over its camera trajectory, top view."""
+    index_of = {p.id: k for k, p in enumerate(map_data.places)}
+    positions = np.stack([i.pose[:3, 3] for i in map_data.images if i.pose is not None])
+    place_index = np.array([index_of[i.place_id] for i in map_data.images])
+    edges = [(index_of[a], index_of[b]) for a, b, _ in map_data.edges]
+    return plots.place_graph_plot(
+        positions,
+        place_index,
+        edges,
+        path,
+        title=f"{map_data.info.name}: {len(map_data.places)} Places over the trajectory",
     )

@@ -7,7 +7,9 @@ import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
+
+import numpy as np
 
 from visloc.config import ImageOptions, SiftOptions
 from visloc.engine import Executor
@@ -61,6 +63,29 @@ class ExtractedImage:
     height: int = 0
     content_hash: str = ""
     skipped: str | None = None
+    extra: Any = None
+
+
+class MapMethodBuilder(Protocol):
+    """What a method adds to a map build: a per-image stage, new Places, artefacts."""
+
+    method: str
+
+    def per_image(self, rgb: np.ndarray) -> Any:
+        """Computed beside the features of each image (e.g. a colour signature)."""
+
+    def regroup(self, dataset: Dataset, extras: list[Any]) -> Dataset:
+        """The dataset with the method's own Places (images in the same order), or as it was."""
+
+    def artefacts(
+        self,
+        image_ids: list[int],
+        places: list[str],
+        descriptors: list[np.ndarray],
+        extras: list[Any],
+        progress: ProgressCallback | None = None,
+    ) -> list[tuple[str, dict[str, Any], dict[str, np.ndarray]]]:
+        """(name, options, arrays) of each artefact to store with the map."""
 
 
 @dataclass
@@ -75,6 +100,8 @@ class BuildSummary:
     skipped: list[dict[str, str]]
     empty_places: list[str]
     seconds: float
+    method: str | None = None
+    artefacts: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -82,7 +109,10 @@ class BuildSummary:
 
 
 def extract_image(
-    record: ImageRecord, settings: FeatureSettings, skip_bad_images: bool = False
+    record: ImageRecord,
+    settings: FeatureSettings,
+    skip_bad_images: bool = False,
+    per_image: Callable[[np.ndarray], Any] | None = None,
 ) -> ExtractedImage:
     """Read, decode and describe one image; too few features marks it skipped."""
     data = read_image_bytes(record.path)
@@ -98,7 +128,8 @@ def extract_image(
     if len(features) < settings.sift.min_features:
         reason = f"{len(features)} features < {settings.sift.min_features}"
         return ExtractedImage(record, None, width, height, digest, skipped=reason)
-    return ExtractedImage(record, features, width, height, digest)
+    extra = per_image(rgb) if per_image is not None else None
+    return ExtractedImage(record, features, width, height, digest, extra=extra)
 
 
 def build_map(
@@ -111,21 +142,45 @@ def build_map(
     replace: bool = False,
     skip_bad_images: bool = False,
     progress: ProgressCallback | None = None,
+    builder: MapMethodBuilder | None = None,
+    artefact_progress: ProgressCallback | None = None,
 ) -> BuildSummary:
-    """Extract features of every image on the executor and write the map in one transaction.
+    """Extract features of every image on the executor, then write the map in one transaction.
 
     Nothing is written unless the whole build succeeds. Images with fewer than
     ``settings.sift.min_features`` features are skipped and listed; unreadable images stop the
-    build unless ``skip_bad_images``.
+    build unless ``skip_bad_images``. A method's ``builder`` may compute a per-image extra,
+    replace the dataset's Places and add artefacts (vocabularies, signatures...).
     """
     settings = settings or FeatureSettings()
     if not dataset.images:
         raise DatasetError(f"{dataset.root} has no images to build a map from")
+    store.check_new_map(name, replace=replace)
     started = time.perf_counter()
-    total = len(dataset.images)
-    skipped: list[dict[str, str]] = []
-    n_images = n_features = 0
-    images_per_place = dict.fromkeys((p.name for p in dataset.places), 0)
+    per_image = builder.per_image if builder is not None else None
+    extracted: list[ExtractedImage] = []
+    results = executor.map(
+        lambda r: extract_image(r, settings, skip_bad_images, per_image), dataset.images
+    )
+    for done, result in enumerate(results, start=1):
+        extracted.append(result)
+        if progress is not None:
+            progress(done, len(dataset.images))
+    kept = [e for e in extracted if e.features is not None]
+    skipped = [
+        {"image": e.record.name, "reason": e.skipped or ""} for e in extracted if e.features is None
+    ]
+    if not kept:
+        raise DatasetError(
+            f"no image of {dataset.root} has {settings.sift.min_features} or more features; "
+            "nothing to build"
+        )
+    if builder is not None:
+        dataset = builder.regroup(
+            dataclasses.replace(dataset, images=[e.record for e in kept]),
+            [e.extra for e in kept],
+        )
+        kept = [dataclasses.replace(e, record=r) for e, r in zip(kept, dataset.images, strict=True)]
     with store.write_map(
         name,
         layout=dataset.layout,
@@ -138,45 +193,46 @@ def build_map(
         }
         for source, target, weight in dataset.edges:
             writer.add_edge(place_ids[source], place_ids[target], weight)
-        results = executor.map(
-            lambda r: extract_image(r, settings, skip_bad_images), dataset.images
-        )
-        for done, result in enumerate(results, start=1):
-            if result.features is None:
-                skipped.append({"image": result.record.name, "reason": result.skipped or ""})
-            else:
-                writer.add_image(
-                    place_id=place_ids[result.record.place],
-                    name=result.record.name,
-                    path=str(result.record.path),
-                    content_hash=result.content_hash,
-                    sequence_index=result.record.sequence_index,
-                    width=result.width,
-                    height=result.height,
-                    extractor=settings.extractor,
-                    features=result.features,
-                    pose=result.record.pose,
-                    intrinsics=result.record.intrinsics,
-                )
-                n_images += 1
-                n_features += len(result.features)
-                images_per_place[result.record.place] += 1
-            if progress is not None:
-                progress(done, total)
-        if n_images == 0:
-            raise DatasetError(
-                f"no image of {dataset.root} has {settings.sift.min_features} or more features; "
-                "nothing to build"
+        image_ids = [
+            writer.add_image(
+                place_id=place_ids[e.record.place],
+                name=e.record.name,
+                path=str(e.record.path),
+                content_hash=e.content_hash,
+                sequence_index=e.record.sequence_index,
+                width=e.width,
+                height=e.height,
+                extractor=settings.extractor,
+                features=e.features,
+                pose=e.record.pose,
+                intrinsics=e.record.intrinsics,
             )
+            for e in kept
+            if e.features is not None
+        ]
+        artefact_names: list[str] = []
+        if builder is not None:
+            for artefact, options, arrays in builder.artefacts(
+                image_ids,
+                [e.record.place for e in kept],
+                [e.features.descriptors for e in kept if e.features is not None],
+                [e.extra for e in kept],
+                artefact_progress,
+            ):
+                writer.add_artefact(builder.method, artefact, options, arrays)
+                artefact_names.append(artefact)
+        used = {e.record.place for e in kept}
         summary = BuildSummary(
             map_name=name,
             places=len(dataset.places),
-            images=n_images,
-            features=n_features,
+            images=len(kept),
+            features=sum(len(e.features) for e in kept if e.features is not None),
             edges=len(dataset.edges),
             skipped=skipped,
-            empty_places=[p for p, n in images_per_place.items() if n == 0],
+            empty_places=[p.name for p in dataset.places if p.name not in used],
             seconds=round(time.perf_counter() - started, 3),
+            method=builder.method if builder is not None else None,
+            artefacts=len(artefact_names),
         )
         writer.set_summary(summary.to_dict())
     return summary

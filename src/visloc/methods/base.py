@@ -26,10 +26,25 @@ class Localizer(Protocol):
         """Release worker pools."""
 
 
+def map_bytes_needed(config: MethodConfig, stored: dict[str, int]) -> int:
+    """Bytes of a map's stored arrays that the method localizes from (see MapStore.stored_bytes).
+
+    Node matching needs every keypoint and descriptor; the hierarchical method only its
+    signatures, vocabularies and inverted indexes.
+    """
+    if config.localizer == "hierarchical":
+        return stored.get("artefacts:hierarchical", 0)
+    return stored.get("keypoints", 0) + stored.get("descriptors", 0)
+
+
 def create_localizer(config: MethodConfig) -> Localizer:
     """A Localizer for the method's ``localizer`` kind."""
     if config.localizer == "node-matching":
         from visloc.methods.node_matching import NodeMatchingLocalizer
 
         return NodeMatchingLocalizer(config)
+    if config.localizer == "hierarchical":
+        from visloc.methods.hierarchical import HierarchicalLocalizer
+
+        return HierarchicalLocalizer(config)
     raise ValueError(f"no localizer of kind {config.localizer!r}")

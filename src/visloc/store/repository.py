@@ -59,6 +59,10 @@ class MapData:
     edges: list[tuple[int, int, float]]
     images: list[StoredImage]
     features: dict[int, Features] = field(default_factory=dict)
+    #: (method, name) -> (options, arrays) of every artefact stored with the map.
+    artefacts: dict[tuple[str, str], tuple[dict[str, Any], dict[str, np.ndarray]]] = field(
+        default_factory=dict
+    )
 
     def place_name(self, place_id: int) -> str:
         """Name of the place with this id."""
@@ -211,15 +215,8 @@ class MapStore:
         in the same transaction, so readers see the old map or the new one, never a mixture.
         """
         with self.engine.connect() as conn, conn.begin():
-            existing = conn.execute(
-                select(schema.maps.c.id).where(schema.maps.c.name == name)
-            ).scalar_one_or_none()
+            existing = _refuse_existing(conn, name, replace, self.description)
             if existing is not None:
-                if not replace:
-                    raise IncompatibleMapError(
-                        f"a map named {name!r} already exists in {self.description} "
-                        "(use --replace to rebuild it, or --name for another)"
-                    )
                 _delete_map(conn, existing)
             map_id = conn.execute(
                 insert(schema.maps).values(
@@ -233,6 +230,11 @@ class MapStore:
                 )
             ).inserted_primary_key[0]
             yield MapWriter(conn, map_id)
+
+    def check_new_map(self, name: str, *, replace: bool = False) -> None:
+        """Fail early, before a long build, when ``name`` is taken and may not be replaced."""
+        with self.engine.connect() as conn:
+            _refuse_existing(conn, name, replace, self.description)
 
     def delete_map(self, name: str) -> None:
         """Remove a map and everything it owns."""
@@ -299,7 +301,30 @@ class MapStore:
             data = MapData(info, places, edge_list, image_list)
             if with_features:
                 data.features = self._load_features(conn, map_id)
+                data.artefacts = self._load_artefacts(conn, map_id)
             return data
+
+    def _load_artefacts(
+        self, conn: Connection, map_id: int
+    ) -> dict[tuple[str, str], tuple[dict[str, Any], dict[str, np.ndarray]]]:
+        rows = (
+            conn.execute(select(schema.artefacts).where(schema.artefacts.c.map_id == map_id))
+            .mappings()
+            .all()
+        )
+        arrays: dict[int, dict[str, np.ndarray]] = {row["id"]: {} for row in rows}
+        if rows:
+            for a in conn.execute(
+                select(schema.artefact_arrays).where(
+                    schema.artefact_arrays.c.artefact_id.in_(list(arrays))
+                )
+            ).mappings():
+                spec = {"dtype": a["dtype"], "shape": json.loads(a["shape"])}
+                arrays[a["artefact_id"]][a["name"]] = decode_array(a["data"], spec)
+        return {
+            (row["method"], row["name"]): (json.loads(row["options"]), arrays[row["id"]])
+            for row in rows
+        }
 
     def _load_features(self, conn: Connection, map_id: int) -> dict[int, Features]:
         rows = conn.execute(
@@ -323,31 +348,39 @@ class MapStore:
     ) -> tuple[dict[str, Any], dict[str, np.ndarray]] | None:
         """A method artefact's options and arrays, or None where the map has none by that name."""
         with self.engine.connect() as conn:
-            map_id = self._map_id(conn, map_name)
-            row = (
-                conn.execute(
-                    select(schema.artefacts).where(
-                        schema.artefacts.c.map_id == map_id,
-                        schema.artefacts.c.method == method,
-                        schema.artefacts.c.name == name,
-                    )
-                )
-                .mappings()
-                .one_or_none()
-            )
-            if row is None:
-                return None
-            arrays = {
-                a["name"]: decode_array(
-                    a["data"], {"dtype": a["dtype"], "shape": json.loads(a["shape"])}
-                )
-                for a in conn.execute(
-                    select(schema.artefact_arrays).where(
-                        schema.artefact_arrays.c.artefact_id == row["id"]
-                    )
-                ).mappings()
+            return self._load_artefacts(conn, self._map_id(conn, map_name)).get((method, name))
+
+    def stored_bytes(self, name: str | None = None) -> dict[str, int]:
+        """Bytes of array data a map holds: its feature blobs, and each method's artefacts."""
+        with self.engine.connect() as conn:
+            map_id = self._map_id(conn, name)
+            f = schema.features.c
+            blob_sizes = [
+                func.coalesce(func.sum(func.length(column)), 0)
+                for column in (f.keypoints, f.descriptors, f.points3d, f.colours)
+            ]
+            keypoints, descriptors, points, colours = conn.execute(
+                select(*blob_sizes)
+                .select_from(schema.features.join(schema.images))
+                .where(schema.images.c.map_id == map_id)
+            ).one()
+            sizes = {
+                "keypoints": int(keypoints),
+                "descriptors": int(descriptors),
+                "points3d": int(points),
+                "colours": int(colours),
             }
-            return json.loads(row["options"]), arrays
+            per_method = conn.execute(
+                select(
+                    schema.artefacts.c.method,
+                    func.coalesce(func.sum(func.length(schema.artefact_arrays.c.data)), 0),
+                )
+                .select_from(schema.artefacts.join(schema.artefact_arrays))
+                .where(schema.artefacts.c.map_id == map_id)
+                .group_by(schema.artefacts.c.method)
+            ).all()
+            sizes.update({f"artefacts:{method}": int(n) for method, n in per_method})
+            return sizes
 
     def _map_id(self, conn: Connection, name: str | None) -> int:
         rows = conn.execute(select(schema.maps.c.id, schema.maps.c.name)).all()
@@ -505,6 +538,19 @@ class MapWriter:
             .where(schema.maps.c.id == self.map_id)
             .values(summary=json.dumps(summary, sort_keys=True))
         )
+
+
+def _refuse_existing(conn: Connection, name: str, replace: bool, description: str) -> int | None:
+    """The id of the map called ``name`` (None if none); an error when it may not be replaced."""
+    existing = conn.execute(
+        select(schema.maps.c.id).where(schema.maps.c.name == name)
+    ).scalar_one_or_none()
+    if existing is not None and not replace:
+        raise IncompatibleMapError(
+            f"a map named {name!r} already exists in {description} "
+            "(use --replace to rebuild it, or --name for another)"
+        )
+    return existing
 
 
 def _delete_map(conn: Connection, map_id: int) -> None:

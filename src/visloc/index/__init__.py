@@ -1,0 +1,1 @@
+"""Indexing stages: visual vocabularies, inverted indexes, codebooks."""

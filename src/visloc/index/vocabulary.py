@@ -1,0 +1,159 @@
+"""Visual vocabularies (Lloyd's k-means), binary word vectors, tf-idf weights, inverted index.
+
+Image j of a Place becomes the binary vector z_j (z_jk = 1 when word k occurs in it), weighted by
+u_k. Two weightings:
+
+* ``paper`` (Tseng et al.): ``u_k = log(N_i / N_k)``, N_i the number of feature occurrences in
+  the Place, N_k the number of the Place's images that contain word k;
+* ``idf``: the standard ``u_k = log(n_images / N_k)``.
+
+The inverted index (word -> images) is a sparse matrix; the query's cosine similarity to every
+image is one sparse product over the words it contains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import faiss
+import numpy as np
+from scipy import sparse
+from sklearn.cluster import kmeans_plusplus
+
+Weighting = Literal["paper", "idf"]
+
+
+def vocabulary_size(
+    n_descriptors: int, features_per_word: float, min_words: int, max_words: int
+) -> int:
+    """Words for a descriptor set: one per ``features_per_word`` features, clamped."""
+    k = round(n_descriptors / max(features_per_word, 1e-9))
+    return int(max(1, min(n_descriptors, max(min_words, min(max_words, k)))))
+
+
+#: k-means++ seeding looks at most this many descriptors (a random sample of larger sets).
+SEEDING_SAMPLE = 50_000
+
+
+def train_vocabulary(
+    descriptors: np.ndarray, n_words: int, seed: int = 0, iterations: int = 20
+) -> np.ndarray:
+    """(n_words, D) float32 word centres: k-means++ seeding, then Lloyd's iterations (faiss).
+
+    faiss alone seeds with random points, which can leave two true clusters under one word;
+    k-means++ (scikit-learn) spreads the seeds first.
+    """
+    data = np.ascontiguousarray(descriptors, dtype=np.float32)
+    if n_words >= len(data):
+        return data.copy()
+    rng = np.random.default_rng(seed)
+    sample = (
+        data
+        if len(data) <= SEEDING_SAMPLE
+        else data[rng.choice(len(data), SEEDING_SAMPLE, replace=False)]
+    )
+    # One candidate per seed (no greedy trials): k-means++ spread at O(sample x words) cost.
+    seeds, _ = kmeans_plusplus(sample, n_words, random_state=seed, n_local_trials=1)
+    kmeans = faiss.Kmeans(
+        data.shape[1],
+        n_words,
+        niter=iterations,
+        seed=seed,
+        max_points_per_centroid=1_000_000,
+        min_points_per_centroid=1,  # small Places are meant to have few features per word
+        verbose=False,
+    )
+    kmeans.train(data, init_centroids=np.ascontiguousarray(seeds, dtype=np.float32))
+    return np.ascontiguousarray(kmeans.centroids, dtype=np.float32)
+
+
+class Quantizer:
+    """Nearest-word assignment against a fixed vocabulary (exact, faiss flat L2)."""
+
+    def __init__(self, words: np.ndarray) -> None:
+        self.n_words = len(words)
+        self._index = faiss.IndexFlatL2(words.shape[1])
+        self._index.add(np.ascontiguousarray(words, dtype=np.float32))
+
+    def assign(self, descriptors: np.ndarray) -> np.ndarray:
+        """Word index of each descriptor (int64)."""
+        if len(descriptors) == 0:
+            return np.zeros(0, np.int64)
+        _, index = self._index.search(np.ascontiguousarray(descriptors, dtype=np.float32), 1)
+        return index[:, 0].astype(np.int64)
+
+
+def presence_matrix(word_lists: list[np.ndarray], n_words: int) -> sparse.csr_matrix:
+    """Binary (n_images, n_words) matrix Z: z_jk = 1 when image j contains word k."""
+    rows = np.concatenate(
+        [np.full(len(w), j) for j, w in enumerate(word_lists)] or [np.zeros(0, np.int64)]
+    )
+    cols = np.concatenate(word_lists or [np.zeros(0, np.int64)])
+    z = sparse.csr_matrix(
+        (np.ones(len(cols), np.float32), (rows, cols)), shape=(len(word_lists), n_words)
+    )
+    z.data[:] = 1.0  # duplicates summed by the constructor: presence, not counts
+    return z
+
+
+def word_weights(
+    document_frequency: np.ndarray, n_occurrences: int, n_images: int, weighting: Weighting
+) -> np.ndarray:
+    """u_k per word; words no image contains get 0."""
+    df = document_frequency.astype(np.float64)
+    total = float(n_occurrences if weighting == "paper" else n_images)
+    with np.errstate(divide="ignore"):
+        weights = np.where(df > 0, np.log(total / np.maximum(df, 1.0)), 0.0)
+    return weights.astype(np.float32)
+
+
+@dataclass
+class InvertedIndex:
+    """A Place's (or the whole map's) vocabulary, word statistics and weighted image vectors."""
+
+    words: np.ndarray  # (K, D) float32
+    document_frequency: np.ndarray  # (K,) images containing each word
+    n_occurrences: int  # feature occurrences in the indexed images
+    presence: sparse.csr_matrix  # (n_images, K) binary
+    image_ids: np.ndarray  # (n_images,) map image ids
+
+    @classmethod
+    def build(
+        cls, words: np.ndarray, word_lists: list[np.ndarray], image_ids: np.ndarray
+    ) -> InvertedIndex:
+        """Index images given the word of each of their features."""
+        presence = presence_matrix(word_lists, len(words))
+        df = np.asarray(presence.sum(axis=0)).ravel().astype(np.int64)
+        n_occurrences = int(sum(len(w) for w in word_lists))
+        return cls(words, df, n_occurrences, presence, np.asarray(image_ids, np.int64))
+
+    def weighted(self, weighting: Weighting) -> WeightedIndex:
+        """Image vectors u ⊙ z_j with unit norms, ready for cosine queries."""
+        weights = word_weights(
+            self.document_frequency, self.n_occurrences, len(self.image_ids), weighting
+        )
+        vectors = self.presence.multiply(weights[None, :]).tocsr()
+        norms = np.sqrt(np.asarray(vectors.multiply(vectors).sum(axis=1)).ravel())
+        inverse = np.where(norms > 0, 1.0 / np.maximum(norms, 1e-30), 0.0)
+        unit = sparse.diags(inverse.astype(np.float32)) @ vectors
+        return WeightedIndex(weights, unit.T.tocsr(), self.image_ids)
+
+
+@dataclass
+class WeightedIndex:
+    """Word weights and the word -> image inverted index of unit-norm image vectors."""
+
+    weights: np.ndarray  # (K,)
+    inverted: sparse.csr_matrix  # (K, n_images): row k lists the images holding word k
+    image_ids: np.ndarray
+
+    def cosine(self, query_words: np.ndarray) -> np.ndarray:
+        """Cosine similarity of a query (its features' words) to every indexed image."""
+        present = np.unique(query_words)
+        query = self.weights[present].astype(np.float64)
+        norm = float(np.sqrt((query**2).sum()))
+        if norm == 0.0:
+            return np.zeros(len(self.image_ids))
+        # Only the rows (words) the query holds are touched: the inverted-index lookup.
+        return np.asarray(self.inverted[present].T @ (query / norm)).ravel()

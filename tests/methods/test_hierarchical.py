@@ -1,0 +1,126 @@
+import numpy as np
+import pytest
+
+from tests.synthetic import random_homography, textured_scene, warped_view, write_image
+from visloc.config import ColourClusterOptions, VocabularyOptions, get_method
+from visloc.engine import LocalExecutor
+from visloc.errors import IncompatibleMapError
+from visloc.io.datasets import read_folders, read_sequence
+from visloc.mapping.build import build_map
+from visloc.mapping.hierarchical import HierarchicalBuildOptions, HierarchicalMapBuilder
+from visloc.methods import create_localizer
+from visloc.store import MapStore
+
+SMALL_VOCABULARY = VocabularyOptions(
+    features_per_word=5, min_words=20, max_words=200, global_max_words=400
+)
+
+
+def _query(room: int, seed: int = 77) -> np.ndarray:
+    scene = textured_scene(100 + room)
+    return warped_view(scene, random_homography(seed + room, scene.shape[:2], 1.5))
+
+
+@pytest.fixture(scope="module")
+def sequence_map(tmp_path_factory):
+    """A corridor-like sequence: three views of room 0, then of room 1, then of room 2."""
+    root = tmp_path_factory.mktemp("sequence")
+    for room in range(3):
+        scene = textured_scene(100 + room)
+        for v in range(3):
+            view = warped_view(scene, random_homography(1000 * room + v, scene.shape[:2]))
+            write_image(root / "data" / f"{3 * room + v:03d}.png", view)
+    builder = HierarchicalMapBuilder(HierarchicalBuildOptions(vocabulary=SMALL_VOCABULARY))
+    with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        summary = build_map(read_sequence(root / "data"), store, ex, name="seq", builder=builder)
+        return summary, store.load_map()
+
+
+def test_algorithm_1_finds_the_three_rooms(sequence_map):
+    summary, map_data = sequence_map
+    assert summary.places == 3 and summary.edges == 2
+    by_place = {}
+    for image in map_data.images:
+        by_place.setdefault(map_data.place_name(image.place_id), []).append(image.name)
+    assert sorted(by_place.values()) == [
+        ["000.png", "001.png", "002.png"],
+        ["003.png", "004.png", "005.png"],
+        ["006.png", "007.png", "008.png"],
+    ]
+    assert summary.artefacts == 3 + 2  # signatures, three Places, global
+
+
+@pytest.mark.parametrize("method", ["hierarchical", "hierarchical-global"])
+@pytest.mark.parametrize("weighting", ["paper", "idf"])
+def test_new_views_are_found(sequence_map, method, weighting):
+    _, map_data = sequence_map
+    localizer = create_localizer(get_method(method, [f"retrieval.weighting={weighting}"]))
+    localizer.prepare(map_data)
+    for room in range(3):
+        result = localizer.locate(_query(room))
+        assert result.status == "localized", result.reason
+        assert result.image.startswith(f"00{3 * room}") or result.image[:3] in {
+            f"{3 * room + v:03d}" for v in range(3)
+        }
+        assert 0.1 <= result.score <= 1.0
+        if method == "hierarchical":
+            assert result.details["places"][0]["place"] == result.place
+            assert set(result.timings) == {"features_ms", "segments_ms", "place_ms", "retrieval_ms"}
+
+
+def test_place_ranking_puts_the_right_place_first(sequence_map):
+    _, map_data = sequence_map
+    localizer = create_localizer(get_method("hierarchical", ["retrieval.places_considered=2"]))
+    localizer.prepare(map_data)
+    from visloc.features.colour import segment_signature
+
+    for room in range(3):
+        ranking = localizer.place_ranking(
+            segment_signature(_query(room), localizer.segment_options).histograms
+        )
+        assert int(np.argmin(ranking)) == room
+        assert len(localizer.locate(_query(room)).details["places"]) == 2
+
+
+def test_an_unknown_place_gives_insufficient_information(sequence_map):
+    # With Place vocabularies this small (<= 200 words) binary word vectors saturate: unknown
+    # scenes still reach cosine ~0.6-0.7 and known ones >= 0.84, so the rule is tested at 0.8.
+    _, map_data = sequence_map
+    localizer = create_localizer(get_method("hierarchical", ["decision.uncertain_below=0.8"]))
+    localizer.prepare(map_data)
+    for seed in (4242, 5, 6):
+        result = localizer.locate(textured_scene(seed))
+        assert result.status == "uncertain"
+        assert result.reason.startswith("insufficient information")
+    assert localizer.locate(_query(0)).status == "localized"
+
+
+def test_given_places_are_kept_without_clustering(tmp_path):
+    from tests.synthetic import write_places
+
+    write_places(tmp_path / "data", n_places=2, views=2)
+    builder = HierarchicalMapBuilder(
+        HierarchicalBuildOptions(
+            vocabulary=SMALL_VOCABULARY,
+            cluster_places=False,
+            clustering=ColourClusterOptions(min_similar=1000),
+        )
+    )
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        summary = build_map(read_folders(tmp_path / "data"), store, ex, name="r", builder=builder)
+        data = store.load_map()
+    assert summary.places == 2 and [p.name for p in data.places] == ["room-0", "room-1"]
+    localizer = create_localizer(get_method("hierarchical"))
+    localizer.prepare(data)
+    assert localizer.locate(_query(1)).place == "room-1"
+
+
+def test_plain_map_is_refused(tmp_path):
+    from tests.synthetic import write_places
+
+    write_places(tmp_path / "data", n_places=1, views=2)
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        build_map(read_folders(tmp_path / "data"), store, ex, name="plain")
+        data = store.load_map()
+    with pytest.raises(IncompatibleMapError, match="--method hierarchical"):
+        create_localizer(get_method("hierarchical")).prepare(data)
