@@ -33,4 +33,31 @@ $V map build "$D/corridor/ref" --layout sequence --group 3 --name corridor-3 --d
 $V eval loo --db "$DB" --map corridor-3 --report "$O/corridor-loo" --json > /dev/null
 $V eval mapsize --db "$DB" --map corridor-3 --budgets 10,20,40,80,160 \
   --report "$O/corridor-mapsize" --json > /dev/null
+
+# Hierarchical map (Tseng et al.): one frame in five into the map (160), Places by Algorithm 1;
+# queries: 160 other frames (2, 7, 12, ...). Every method on the same split; "correct" = the
+# returned view within 0.5 m and 30 degrees of the query's true pose.
+$V map build "$D/7scenes-redkitchen" --layout 7scenes --stride 5 --method hierarchical \
+  --name kitchen-h --db "$DB"
+K=(--db "$DB" --map kitchen-h --layout 7scenes --queries "$D/7scenes-redkitchen" --stride 5 --offset 2)
+$V eval queries "${K[@]}" --method hierarchical --method hierarchical-global \
+  --method thesis-sift --method visloc --report "$O/kitchen-h-queries" --json > /dev/null
+$V eval queries "${K[@]}" --method hierarchical --set retrieval.weighting=idf \
+  --report "$O/kitchen-h-idf" --json > /dev/null
+$V eval queries "${K[@]}" --method hierarchical --set retrieval.places_considered=3 \
+  --report "$O/kitchen-h-top3" --json > /dev/null
+
+# Corridor and loop, hierarchical map: place recall (a returned view in the truth set).
+$V map build "$D/corridor/ref" --layout sequence --method hierarchical --name corridor-h --db "$DB"
+$V eval queries --db "$DB" --map corridor-h --queries "$D/corridor/query" \
+  --truth "$D/corridor/ground_truth.csv" --method hierarchical --method hierarchical-global \
+  --method thesis-sift --method visloc --report "$O/corridor-h-queries" --json > /dev/null
+# The loop's first traversal (images 1-40) as the map, the revisits (41-84) as queries.
+LOOP="$O/loop-first-pass"
+rm -rf "$LOOP" && mkdir -p "$LOOP"
+for i in $(seq 1 40); do ln -s "$(realpath "$D/rtabmap-loop/samples/$i.jpg")" "$LOOP/$i.jpg"; done
+$V map build "$LOOP" --layout sequence --method hierarchical --name loop-h --db "$DB"
+$V eval queries --db "$DB" --map loop-h --queries "$D/rtabmap-loop/samples" \
+  --truth "$D/rtabmap-loop/loop_closures.csv" --method hierarchical --method hierarchical-global \
+  --method thesis-sift --method visloc --report "$O/loop-h-queries" --json > /dev/null
 echo "results in $O"

@@ -41,6 +41,12 @@ def test_flat_folder_hints_at_sequence(tmp_path):
         read_folders(tmp_path / "missing")
 
 
+def test_sequence_is_in_natural_order(tmp_path):
+    for i in (10, 2, 1):
+        write_image(tmp_path / f"{i}.jpg", textured_scene(i, (40, 40)))
+    assert [i.name for i in read_sequence(tmp_path).images] == ["1.jpg", "2.jpg", "10.jpg"]
+
+
 def test_sequence_groups_and_edges(tmp_path):
     for i in range(5):
         write_image(tmp_path / f"{i:03d}.png", textured_scene(i, (40, 40)))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,8 +63,15 @@ class SevenScenesOptions:
     heading_weight: float = 1.0
 
 
+def natural_key(name: str) -> list[int | str]:
+    """Sort key that orders embedded numbers by value: 2.jpg before 10.jpg."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
 def _image_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    """Image files directly in ``folder``, in natural name order (capture order)."""
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    return sorted(files, key=lambda p: natural_key(p.name))
 
 
 def _require_folder(root: Path) -> Path:
