@@ -11,34 +11,39 @@ import argparse
 
 import numpy as np
 
+from common import data_root, machine
 from visloc.config import ColourClusterOptions, SegmentOptions
 from visloc.features.colour import segment_signature
 from visloc.io.datasets import SevenScenesOptions, seven_scenes_frames
 from visloc.io.images import load_image
 from visloc.mapping.colour_places import cluster_sequence
 
-from common import data_root, machine
-
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--stride", type=int, default=5)
     args = parser.parse_args()
-    frames = seven_scenes_frames(data_root() / "7scenes-redkitchen",
-                                 SevenScenesOptions(stride=args.stride))
+    frames = seven_scenes_frames(
+        data_root() / "7scenes-redkitchen", SevenScenesOptions(stride=args.stride)
+    )
     signatures = [segment_signature(load_image(f), SegmentOptions()) for f in frames]
     print(f"machine: {machine()}; {len(frames)} frames\n")
-    print("| max_distance | max_difference | min_similar | Places | images per Place "
-          "| largest Place |")
+    print(
+        "| max_distance | max_difference | min_similar | Places | images per Place "
+        "| largest Place |"
+    )
     print("|---|---|---|---|---|---|")
     for distance in (0.05, 0.1, 0.15):
         for difference in (0.05, 0.1, 0.15):
             for similar in (2, 3, 4, 5, 6):
                 labels = cluster_sequence(
-                    signatures, ColourClusterOptions(distance, difference, similar))
+                    signatures, ColourClusterOptions(distance, difference, similar)
+                )
                 sizes = np.bincount(labels)
-                print(f"| {distance} | {difference} | {similar} | {len(sizes)} | "
-                      f"{sizes.mean():.1f} | {sizes.max()} |")
+                print(
+                    f"| {distance} | {difference} | {similar} | {len(sizes)} | "
+                    f"{sizes.mean():.1f} | {sizes.max()} |"
+                )
 
 
 if __name__ == "__main__":

@@ -184,6 +184,10 @@ def map_builder(method: str | None, overrides: list[str]) -> MapMethodBuilder | 
         from visloc.mapping.hierarchical import HierarchicalBuildOptions, HierarchicalMapBuilder
 
         return HierarchicalMapBuilder(apply_overrides(HierarchicalBuildOptions(), overrides))
+    if get_method(method).localizer == "compact-topological":
+        from visloc.mapping.compact import CompactBuildOptions, CompactMapBuilder
+
+        return CompactMapBuilder(apply_overrides(CompactBuildOptions(), overrides))
     raise OptionError(f"method {method!r} has no map-building step")
 
 
@@ -270,13 +274,18 @@ def locate(
     map_name: MapOption = None,
     method: MethodOption = DEFAULT_METHOD,
     overrides: SetOption = None,
+    codebook: Annotated[
+        bool, typer.Option(help="compact-topological: match codewords, not keypoints.")
+    ] = False,
     as_json: JsonOption = False,
 ) -> None:
     """Locate one image in a map. Exits 8 when the image has too few features."""
     from visloc.io.images import load_image
     from visloc.methods import create_localizer
 
-    config = get_method(method, overrides)
+    config = get_method(
+        method, [*(overrides or []), *(["compact.codebook=true"] if codebook else [])]
+    )
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name)
     localizer = create_localizer(config)
@@ -410,8 +419,7 @@ def eval_queries(
     as_json: JsonOption = False,
 ) -> None:
     """Locate a query set with ground truth: recall@1/@5, precision/recall, latency."""
-    from visloc.errors import OptionError
-    from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv, run_queries
+    from visloc.eval.queries import run_queries
     from visloc.eval.studies import queries_section
     from visloc.methods import create_localizer
     from visloc.methods.base import map_bytes_needed
@@ -419,14 +427,7 @@ def eval_queries(
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name)
         stored = store.stored_bytes(map_data.info.name)
-    if layout == "7scenes":
-        query_list = queries_from_7scenes(queries, SevenScenesOptions(stride, offset), map_data)
-    elif layout == "folder":
-        if truth is None:
-            raise OptionError("--truth FILE is needed with --layout folder")
-        query_list = queries_from_truth_csv(queries, truth)
-    else:
-        raise OptionError(f"--layout must be 'folder' or '7scenes', got {layout!r}")
+    query_list = load_queries(queries, truth, layout, stride, offset, map_data)
     reports = []
     for name in method or [DEFAULT_METHOD, "thesis-sift"]:
         localizer = create_localizer(get_method(name, overrides))
@@ -456,6 +457,84 @@ def eval_queries(
         console.print(table)
     section = queries_section(reports, report, queries.name or "queries", map_data)
     _finish(metrics, [section], report, "visloc query evaluation", as_json)
+
+
+def load_queries(
+    queries: Path, truth: Path | None, layout: str, stride: int, offset: int, map_data: Any
+) -> list:
+    """Queries with their ground truth: a folder and a truth CSV, or 7-Scenes frames."""
+    from visloc.errors import OptionError
+    from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv
+
+    if layout == "7scenes":
+        return queries_from_7scenes(queries, SevenScenesOptions(stride, offset), map_data)
+    if layout == "folder":
+        if truth is None:
+            raise OptionError("--truth FILE is needed with --layout folder")
+        return queries_from_truth_csv(queries, truth)
+    raise OptionError(f"--layout must be 'folder' or '7scenes', got {layout!r}")
+
+
+@eval_app.command("compact")
+def eval_compact(
+    queries: Annotated[Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")],
+    db: DbOption = "visloc.db",
+    truth: Annotated[
+        Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")
+    ] = None,
+    layout: Annotated[str, typer.Option(help="'folder' with --truth, or '7scenes'.")] = "folder",
+    stride: Annotated[int, typer.Option(help="7scenes: every N-th frame.")] = 1,
+    offset: Annotated[int, typer.Option(help="7scenes: first frame.")] = 0,
+    map_name: MapOption = None,
+    psis: Annotated[
+        str, typer.Option(help="Category counts Ψ to compare.")
+    ] = "100,500,1000,1512,2000",
+    eliminate: Annotated[str, typer.Option(help="Shares eliminated to sweep.")] = "0.2,0.4,0.6,0.8",
+    overrides: SetOption = None,
+    report: ReportOption = Path("out/compact"),
+    as_json: JsonOption = False,
+) -> None:
+    """Compact map variants: precision at 60 % recall, accuracy, map size, time (Table 1)."""
+    from visloc.config import apply_overrides
+    from visloc.errors import OptionError
+    from visloc.eval.compact import compact_study
+    from visloc.mapping.compact import CompactBuildOptions
+
+    try:
+        psi_list = [int(v) for v in psis.split(",") if v.strip()]
+        shares = [float(v) for v in eliminate.split(",") if v.strip()]
+    except ValueError as exc:
+        raise OptionError(f"--psis and --eliminate take comma-separated numbers: {exc}") from exc
+    if not psi_list or any(not 0.0 <= s < 1.0 for s in shares):
+        raise OptionError("--psis needs a value; --eliminate shares must be in [0, 1)")
+    options = apply_overrides(CompactBuildOptions(), overrides or [])
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+    query_list = load_queries(queries, truth, layout, stride, offset, map_data)
+    with progress_bar("compact variants", not as_json) as bar:
+        metrics, section = compact_study(
+            map_data,
+            query_list,
+            report,
+            psis=psi_list,
+            eliminated=shares,
+            options=options,
+            progress=bar,
+        )
+    if not as_json:
+        table = Table("variant", "kept %", "P@60%R", "place acc", "features", "size %", "match ms")
+        for r in metrics["variants"]:
+            table.add_row(
+                r["variant"],
+                f"{r['kept_pct']:.1f}",
+                f"{r['precision_at_60_recall']:.3f}",
+                _cell(r["place_accuracy"]),
+                str(r["features"]),
+                f"{r['size_vs_plain_pct']:.1f}",
+                f"{r['matching_ms']:.1f}",
+            )
+        console.print(table)
+    _finish(metrics, [section], report, "visloc compact topological map", as_json)
 
 
 def _cell(value: Any) -> str:

@@ -122,6 +122,19 @@ class RetrievalOptions:
 
 
 @dataclass(frozen=True)
+class CompactOptions:
+    """Matching and voting of the compact topological map."""
+
+    #: Map features matched: "plain" (all), "outliers" (after outlier removal), "selected".
+    stage: Literal["plain", "outliers", "selected"] = "selected"
+    #: Match codewords instead of keypoints.
+    codebook: bool = False
+    #: Similarities as the paper states them (see visloc.matching.cosine for the cosine).
+    keypoint_similarity: float = 0.6
+    codeword_similarity: float = 0.5
+
+
+@dataclass(frozen=True)
 class MethodConfig:
     """A localization method: which Localizer runs it and with which stage options."""
 
@@ -131,6 +144,7 @@ class MethodConfig:
     matching: MatchOptions = field(default_factory=MatchOptions)
     decision: DecisionOptions = field(default_factory=DecisionOptions)
     retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
+    compact: CompactOptions = field(default_factory=CompactOptions)
 
     def to_dict(self) -> dict[str, Any]:
         """All options as plain JSON types."""
@@ -232,6 +246,16 @@ METHODS: dict[str, MethodConfig] = {
         localizer="hierarchical",
         decision=DecisionOptions(uncertain_below=0.1),
         retrieval=RetrievalOptions(place_stage=False),
+    ),
+    "compact-topological": MethodConfig(
+        name="compact-topological",
+        description=(
+            "Compact topological map (COLD study): k-means outlier removal, entropy-selected "
+            "features (48 % kept, Ψ = 500), cosine matching at similarity 60 %; each query "
+            "keypoint votes for the place of its match. --codebook matches codewords (50 %)."
+        ),
+        localizer="compact-topological",
+        decision=DecisionOptions(uncertain_below=8.0),
     ),
 }
 

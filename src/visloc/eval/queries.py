@@ -79,6 +79,11 @@ def queries_from_7scenes(root: Path, options: SevenScenesOptions, map_data: MapD
     ]
 
 
+def names_image(truth: frozenset[str], image: str) -> bool:
+    """Whether a truth list names a map image: by its path in the map, or its file name."""
+    return image in truth or Path(image).name in truth
+
+
 def view_is_near(query_pose: np.ndarray, view_pose: np.ndarray | None) -> bool:
     """The one definition of a correct view for every method: within 0.5 m and 30 degrees."""
     if view_pose is None:
@@ -92,7 +97,7 @@ def is_correct(query: Query, candidate: Candidate, poses: dict[str, np.ndarray |
     """Right when the candidate is an acceptable image (truth CSV), else a view near the
     query's true pose (7-Scenes), else in the query's true place."""
     if query.truth_images:
-        return Path(candidate.image).name in query.truth_images
+        return names_image(query.truth_images, candidate.image)
     if query.pose is not None:
         return view_is_near(query.pose, poses.get(candidate.image))
     return candidate.place == query.truth_place

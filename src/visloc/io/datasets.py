@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import csv
-import re
 import itertools
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal

@@ -34,6 +34,8 @@ def map_bytes_needed(config: MethodConfig, stored: dict[str, int]) -> int:
     """
     if config.localizer == "hierarchical":
         return stored.get("artefacts:hierarchical", 0)
+    if config.localizer == "compact-topological":
+        return stored.get("artefacts:compact-topological", 0)
     return stored.get("keypoints", 0) + stored.get("descriptors", 0)
 
 
@@ -47,4 +49,8 @@ def create_localizer(config: MethodConfig) -> Localizer:
         from visloc.methods.hierarchical import HierarchicalLocalizer
 
         return HierarchicalLocalizer(config)
+    if config.localizer == "compact-topological":
+        from visloc.methods.compact import CompactLocalizer
+
+        return CompactLocalizer(config)
     raise ValueError(f"no localizer of kind {config.localizer!r}")

@@ -1,0 +1,224 @@
+"""The compact-topological study: plain SIFT, outlier removal, entropy selection at each Ψ and
+codebooks, compared by precision at 60 % recall, place accuracy, map size and time.
+
+Every variant is evaluated through the same CompactLocalizer the CLI uses, on in-memory
+artefacts made by the same stages as the build; query features are extracted once.
+
+Precision at 60 % recall (the study's accuracy): the map's images are ranked by the query's
+votes; going down the ranking until 60 % of the correct images are found, the share of
+retrieved images that are correct. Correct images: those in the query's true place (7-Scenes,
+pose-derived places) or listed in its ground truth (corridor CSV).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from visloc.config import get_method
+from visloc.errors import DatasetError
+from visloc.eval import plots
+from visloc.eval.queries import Query, names_image
+from visloc.eval.report import Section
+from visloc.features import extract_features
+from visloc.io.images import load_image
+from visloc.mapping.build import FeatureSettings
+from visloc.mapping.compact import (
+    METHOD,
+    CompactBuildOptions,
+    MapRows,
+    compact_artefacts,
+    learn_selection,
+    remove_outliers,
+)
+from visloc.methods.compact import CompactLocalizer
+from visloc.store import MapData
+from visloc.types import Features
+
+RECALL_LEVEL = 0.6
+RECALL_GRID = np.linspace(0.1, 1.0, 10)
+
+
+def precision_at_recall(scores: np.ndarray, correct: np.ndarray, level: float) -> float:
+    """Precision of the ranking by score when ``level`` of the correct items are retrieved."""
+    order = np.argsort(-scores, kind="stable")
+    hits = np.cumsum(correct[order])
+    needed = math.ceil(level * correct.sum())
+    if needed == 0:
+        return float("nan")
+    depth = int(np.searchsorted(hits, needed)) + 1
+    return float(hits[depth - 1] / depth)
+
+
+def correct_images(query: Query, map_data: MapData) -> np.ndarray:
+    """Boolean over map images: which are right for this query."""
+    if query.truth_images:
+        return np.array([names_image(query.truth_images, i.name) for i in map_data.images])
+    if query.truth_place is None:
+        raise DatasetError("the compact study needs queries with a true place or true images")
+    return np.array([map_data.place_name(i.place_id) == query.truth_place for i in map_data.images])
+
+
+def _variant_map(map_data: MapData, artefacts: list) -> MapData:
+    return dataclasses.replace(
+        map_data, artefacts={(METHOD, name): (o, a) for name, o, a in artefacts}
+    )
+
+
+def compact_study(
+    map_data: MapData,
+    queries: list[Query],
+    out_dir: Path,
+    *,
+    psis: list[int],
+    eliminated: list[float],
+    options: CompactBuildOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[dict[str, Any], Section]:
+    """Run every variant on the queries; the table, Fig.-3-style sweep and PR curves."""
+    options = options or CompactBuildOptions()
+    settings = FeatureSettings.from_dict(map_data.info.feature_options)
+    query_features: list[Features] = []
+    extraction_ms = []
+    for query in queries:
+        started = time.perf_counter()
+        query_features.append(
+            extract_features(load_image(query.path), settings.image, settings.sift)
+        )
+        extraction_ms.append((time.perf_counter() - started) * 1000.0)
+    truth = [correct_images(q, map_data) for q in queries]
+    true_place = [q.truth_place for q in queries]
+    images = map_data.images
+    rows = MapRows.of(
+        [map_data.place_name(i.place_id) for i in images],
+        [map_data.features[i.id].descriptors for i in images],
+    )
+    image_ids = [i.id for i in images]
+    outlier_keep = remove_outliers(rows, options)
+    models = {
+        psi: learn_selection(
+            *rows.training(outlier_keep, options.train_share), len(rows.names), psi, options.seed
+        )
+        for psi in psis
+    }
+    default_psi = options.n_categories if options.n_categories in models else psis[0]
+    variants: list[tuple[str, dict[str, Any], MapData, str, bool]] = []
+    base = compact_artefacts(rows, image_ids, outlier_keep, models[default_psi], options)
+    variants.append(("plain SIFT", {"psi": None, "kept": 1.0}, map_data, "plain", False))
+    variants.append(
+        (
+            "outlier removal",
+            {"psi": None, "kept": float(outlier_keep.mean())},
+            _variant_map(map_data, base),
+            "outliers",
+            False,
+        )
+    )
+    for psi in psis:
+        for share in sorted(set(eliminated) | {1.0 - options.keep_fraction}):
+            kept = dataclasses.replace(options, keep_fraction=1.0 - share, n_categories=psi)
+            arts = compact_artefacts(rows, image_ids, outlier_keep, models[psi], kept)
+            selected = float(arts[0][2]["selected_keep"].mean())
+            variants.append(
+                (
+                    f"entropy Ψ={psi} eliminate {share:.0%}",
+                    {"psi": psi, "kept": selected, "eliminated": share},
+                    _variant_map(map_data, arts),
+                    "selected",
+                    False,
+                )
+            )
+            if psi == default_psi and abs(share - (1.0 - options.keep_fraction)) < 1e-9:
+                variants.append(
+                    (
+                        f"codebook Ψ={psi}",
+                        {"psi": psi, "kept": selected},
+                        _variant_map(map_data, arts),
+                        "selected",
+                        True,
+                    )
+                )
+    default_label = f"entropy Ψ={default_psi} eliminate {1.0 - options.keep_fraction:.0%}"
+    rows_out, curves = [], {}
+    for step, (label, info, variant_map, stage, codebook) in enumerate(variants, start=1):
+        config = get_method(
+            "compact-topological",
+            [f'compact.stage="{stage}"', f"compact.codebook={str(codebook).lower()}"],
+        )
+        localizer = CompactLocalizer(config)
+        localizer.prepare(variant_map)
+        precisions, place_hits, match_ms, pr = [], [], [], []
+        for features, correct, place in zip(query_features, truth, true_place, strict=True):
+            votes = localizer.vote(features)
+            precisions.append(precision_at_recall(votes.images, correct, RECALL_LEVEL))
+            pr.append([precision_at_recall(votes.images, correct, r) for r in RECALL_GRID])
+            match_ms.append(votes.match_ms)
+            if place is not None:
+                place_hits.append(localizer.place_names[int(np.argmax(votes.places))] == place)
+        n = localizer.n_map_features
+        row = {
+            "variant": label,
+            "psi": info["psi"],
+            "kept_pct": round(100.0 * info["kept"], 1),
+            "precision_at_60_recall": float(np.nanmean(precisions)),
+            "place_accuracy": float(np.mean(place_hits)) if place_hits else None,
+            "features": n,
+            # uint8 descriptor + 4 float32 keypoint numbers; codewords: 128 float32.
+            "bytes_stored": n * (128 * 4) if codebook else n * (128 + 4 * 4),
+            "bytes_at_8_per_number": n * 128 * 8 if codebook else n * (128 + 4) * 8,
+            "extraction_ms": float(np.median(extraction_ms)),
+            "matching_ms": float(np.median(match_ms)),
+        }
+        rows_out.append(row)
+        curves[label] = (RECALL_GRID.tolist(), np.nanmean(np.array(pr), axis=0).tolist())
+        if progress is not None:
+            progress(step, len(variants))
+    plain_bytes = rows_out[0]["bytes_at_8_per_number"]
+    for row in rows_out:
+        row["size_vs_plain_pct"] = round(100.0 * row["bytes_at_8_per_number"] / plain_bytes, 1)
+    sweep = {
+        f"Ψ={psi}": [
+            r["precision_at_60_recall"]
+            for r in rows_out
+            if r["psi"] == psi and r["variant"].startswith("entropy")
+        ]
+        for psi in psis
+    }
+    shares = sorted(set(eliminated) | {1.0 - options.keep_fraction})
+    figures = [
+        plots.line_plot(
+            [100 * s for s in shares],
+            sweep,
+            out_dir / "compact_selection.png",
+            xlabel="keypoints eliminated by entropy selection (%)",
+            ylabel="precision at 60 % recall",
+            title="Precision against the share eliminated (per Ψ)",
+        ),
+        plots.pr_plot(
+            {k: v for k, v in curves.items() if not k.startswith("entropy") or k == default_label},
+            out_dir / "compact_pr.png",
+        ),
+    ]
+    metrics = {
+        "map": map_data.info.name,
+        "queries": len(queries),
+        "outliers_removed_pct": round(100.0 * (1 - outlier_keep.mean()), 2),
+        "variants": rows_out,
+    }
+    section = Section(
+        title=f"Compact topological map on '{map_data.info.name}'",
+        text=(
+            f"{len(queries)} queries; outlier removal dropped "
+            f"{metrics['outliers_removed_pct']} % of keypoints. Precision at 60 % recall "
+            "ranks the map's images by the query's votes."
+        ),
+        tables=[("variants (like the paper's Table 1)", rows_out)],
+        figures=figures,
+    )
+    return metrics, section

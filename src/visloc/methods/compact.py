@@ -1,0 +1,173 @@
+"""The compact topological map (COLD study): query keypoints vote for the places of their
+cosine matches among the map's selected keypoints, or among its codewords.
+
+A match counts when its similarity passes the threshold (60 % for keypoints, 50 % for
+codewords, read as angles: visloc.matching.cosine). Each matching query keypoint gives one vote
+to its match's place; the place with most votes wins. For retrieval the same votes rank the
+map's images: a keypoint match votes for its image, a codeword match shares its vote among the
+images its members came from.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+from visloc.config import MethodConfig
+from visloc.errors import IncompatibleMapError
+from visloc.features import extract_features
+from visloc.mapping.build import FeatureSettings
+from visloc.mapping.compact import METHOD
+from visloc.matching.cosine import CosineIndex, similarity_to_cosine
+from visloc.store import MapData
+from visloc.types import Camera, Candidate, Features, Localization
+
+
+@dataclass(frozen=True)
+class Votes:
+    """One query's votes: per place (map place order) and per map image (map image order)."""
+
+    places: np.ndarray
+    images: np.ndarray
+    matched: int
+    match_ms: float
+
+
+class CompactLocalizer:
+    """Vote places by cosine matches to the compact map's keypoints or codewords."""
+
+    def __init__(self, config: MethodConfig) -> None:
+        self.config = config
+        self.settings: FeatureSettings | None = None
+
+    def prepare(self, map_data: MapData) -> None:
+        """Index the chosen map features (plain, outlier-free, selected) or the codewords."""
+        options = self.config.compact
+        masks = map_data.artefacts.get((METHOD, "masks"))
+        if masks is None and (options.stage != "plain" or options.codebook):
+            raise IncompatibleMapError(
+                f"map {map_data.info.name!r} has no compact index: build it with "
+                "'visloc map build ... --method compact-topological'"
+            )
+        self.settings = FeatureSettings.from_dict(map_data.info.feature_options)
+        self.place_names = [p.name for p in map_data.places]
+        place_index = {p.id: k for k, p in enumerate(map_data.places)}
+        self.images = map_data.images
+        self._image_place = np.array([place_index[i.place_id] for i in self.images])
+        position = {i.id: k for k, i in enumerate(self.images)}
+        if options.codebook:
+            _, arrays = map_data.artefacts[(METHOD, "codebook")]
+            names = map_data.artefacts[(METHOD, "codebook")][0]["places"]
+            remap = np.array([self.place_names.index(n) for n in names])
+            columns = np.array([position[int(i)] for i in arrays["image_ids"]])
+            refs = sparse.csr_matrix(
+                (arrays["refs_data"], arrays["refs_indices"], arrays["refs_indptr"]),
+                shape=(len(arrays["codewords"]), len(arrays["image_ids"])),
+            )
+            # Each codeword's vote is shared among its images by member count.
+            shares = sparse.diags(1.0 / np.maximum(np.asarray(refs.sum(axis=1)).ravel(), 1.0))
+            self._row_images = (shares @ refs).tocsr()[:, np.argsort(columns)]
+            self._row_place = remap[arrays["places"]]
+            self._index = CosineIndex(arrays["codewords"])
+            self._threshold = similarity_to_cosine(options.codeword_similarity)
+            self.n_map_features = len(arrays["codewords"])
+            return
+        descriptors = [map_data.features[i.id].descriptors for i in self.images]
+        row_image = np.repeat(np.arange(len(self.images)), [len(d) for d in descriptors])
+        keep = np.ones(len(row_image), dtype=bool)
+        if options.stage != "plain":
+            _, arrays = masks
+            flags = arrays["outlier_keep" if options.stage == "outliers" else "selected_keep"]
+            per_image = dict(
+                zip(
+                    arrays["image_ids"].tolist(),
+                    np.split(flags > 0, np.cumsum(arrays["counts"])[:-1]),
+                    strict=True,
+                )
+            )
+            keep = np.concatenate([per_image[i.id] for i in self.images])
+        stacked = np.concatenate(descriptors)[keep]
+        self._row_image = row_image[keep]
+        self._row_images = None
+        self._row_place = self._image_place[self._row_image]
+        self._index = CosineIndex(stacked.astype(np.float32))
+        self._threshold = similarity_to_cosine(options.keypoint_similarity)
+        self.n_map_features = len(stacked)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def vote(self, features: Features) -> Votes:
+        """Place and image votes of a query's features."""
+        started = time.perf_counter()
+        cosine, rows = self._index.best(features.descriptors.astype(np.float32))
+        rows = rows[cosine >= self._threshold]
+        places = np.bincount(self._row_place[rows], minlength=len(self.place_names))
+        if self._row_images is None:
+            images = np.bincount(self._row_image[rows], minlength=len(self.images))
+        else:
+            images = np.asarray(self._row_images[rows].sum(axis=0)).ravel()
+        return Votes(
+            places.astype(np.float64),
+            images.astype(np.float64),
+            len(rows),
+            (time.perf_counter() - started) * 1000.0,
+        )
+
+    def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
+        """Extract the query's features and vote."""
+        if self.settings is None:
+            raise RuntimeError("prepare() the localizer with a map first")
+        started = time.perf_counter()
+        features = extract_features(rgb, self.settings.image, self.settings.sift)
+        extracted = time.perf_counter()
+        if len(features) < self.settings.sift.min_features:
+            return Localization(
+                status="insufficient_features",
+                method=self.config.name,
+                n_features=len(features),
+                reason=f"{len(features)} features, fewer than {self.settings.sift.min_features}",
+                timings={"features_ms": round((extracted - started) * 1000.0, 3)},
+            )
+        votes = self.vote(features)
+        winner = int(np.argmax(votes.places))
+        # Images of the winning place first (by votes), then the rest.
+        order = np.lexsort((-votes.images, self._image_place != winner))
+        candidates = [
+            Candidate(
+                score=float(votes.images[k]),
+                image_id=self.images[k].id,
+                image=self.images[k].name,
+                place=self.place_names[self._image_place[k]],
+            )
+            for k in order[: self.config.decision.top_k]
+        ]
+        best = candidates[0]
+        score = float(votes.places[winner])
+        confident = score >= self.config.decision.uncertain_below
+        pose = self.images[order[0]].pose
+        return Localization(
+            status="localized" if confident else "uncertain",
+            method=self.config.name,
+            n_features=len(features),
+            place=self.place_names[winner],
+            image=best.image,
+            image_id=best.image_id,
+            score=score,
+            candidates=candidates,
+            position=None if pose is None else [float(v) for v in pose[:3, 3]],
+            reason=None
+            if confident
+            else (f"{score:g} votes, fewer than {self.config.decision.uncertain_below:g}"),
+            timings={
+                "features_ms": round((extracted - started) * 1000.0, 3),
+                "matching_ms": round(votes.match_ms, 3),
+            },
+            details={
+                "votes": {self.place_names[k]: int(v) for k, v in enumerate(votes.places) if v > 0},
+                "matched_keypoints": votes.matched,
+            },
+        )

@@ -1,0 +1,99 @@
+import numpy as np
+import pytest
+
+from tests.synthetic import random_homography, textured_scene, warped_view, write_places
+from visloc.config import get_method
+from visloc.engine import LocalExecutor
+from visloc.errors import IncompatibleMapError
+from visloc.eval.compact import compact_study, precision_at_recall
+from visloc.eval.queries import Query
+from visloc.io.datasets import read_folders
+from visloc.mapping.build import build_map
+from visloc.mapping.compact import CompactBuildOptions, CompactMapBuilder
+from visloc.methods import create_localizer
+from visloc.store import MapStore
+
+OPTIONS = CompactBuildOptions(n_categories=60, features_per_codeword=4)
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory):
+    root = tmp_path_factory.mktemp("compact")
+    write_places(root / "data", n_places=3, views=4)
+    with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        summary = build_map(read_folders(root / "data"), store, ex, name="rooms",
+                            builder=CompactMapBuilder(OPTIONS))
+        return root, summary, store.load_map()
+
+
+def _query(room: int) -> np.ndarray:
+    scene = textured_scene(100 + room)
+    return warped_view(scene, random_homography(55 + room, scene.shape[:2], 1.5))
+
+
+def test_build_stores_masks_categories_codebook(rooms):
+    _, summary, data = rooms
+    assert summary.artefacts == 3
+    options, masks = data.artefacts[("compact-topological", "masks")]
+    assert options["n_categories"] == 60 and options["places"] == ["room-0", "room-1", "room-2"]
+    assert masks["counts"].sum() == sum(len(f) for f in data.features.values())
+    outliers, selected = masks["outlier_keep"] > 0, masks["selected_keep"] > 0
+    assert not (selected & ~outliers).any(), "selection only keeps outlier-free keypoints"
+    assert 0.3 < selected.sum() / outliers.sum() < 0.7  # about 48 % kept
+    _, categories = data.artefacts[("compact-topological", "categories")]
+    assert categories["centres"].shape == (60, 128)
+
+
+@pytest.mark.parametrize("variant", [[], ['compact.stage="plain"'], ['compact.stage="outliers"'],
+                                     ["compact.codebook=true"]])
+def test_votes_find_the_room(rooms, variant):
+    _, _, data = rooms
+    localizer = create_localizer(get_method("compact-topological", variant))
+    localizer.prepare(data)
+    for room in range(3):
+        result = localizer.locate(_query(room))
+        assert result.place == f"room-{room}", result.details
+        assert result.status == "localized"
+        assert result.candidates[0].place == result.place
+        assert max(result.details["votes"], key=result.details["votes"].get) == result.place
+
+
+def test_precision_at_recall():
+    scores = np.array([9, 8, 7, 6, 5, 4])
+    correct = np.array([1, 0, 1, 0, 1, 1], dtype=bool)
+    # 60 % of 4 correct = 3 (ceil 2.4): found at depth 5 -> 3 / 5.
+    assert precision_at_recall(scores, correct, 0.6) == pytest.approx(0.6)
+    assert precision_at_recall(scores, correct, 0.25) == 1.0
+
+
+def test_study_runs_every_variant(rooms, tmp_path):
+    root, _, data = rooms
+    queries = []
+    for room in range(3):
+        path = root / f"q{room}.png"
+        from tests.synthetic import write_image
+
+        write_image(path, _query(room))
+        queries.append(Query(path.name, path, truth_place=f"room-{room}"))
+    metrics, _ = compact_study(data, queries, tmp_path, psis=[30, 60], eliminated=[0.3],
+                               options=OPTIONS)
+    labels = [r["variant"] for r in metrics["variants"]]
+    assert labels[:2] == ["plain SIFT", "outlier removal"]
+    assert "codebook Ψ=60" in labels and "entropy Ψ=30 eliminate 30%" in labels
+    for row in metrics["variants"]:
+        assert row["place_accuracy"] == 1.0
+    codebook = next(r for r in metrics["variants"] if r["variant"].startswith("codebook"))
+    assert codebook["features"] < metrics["variants"][0]["features"] / 3
+    assert (tmp_path / "compact_selection.png").is_file()
+
+
+def test_plain_map_needs_compact_build(tmp_path):
+    write_places(tmp_path / "data", n_places=1, views=2)
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        build_map(read_folders(tmp_path / "data"), store, ex, name="p")
+        data = store.load_map()
+    with pytest.raises(IncompatibleMapError, match="compact-topological"):
+        create_localizer(get_method("compact-topological")).prepare(data)
+    plain = create_localizer(get_method("compact-topological", ['compact.stage="plain"']))
+    plain.prepare(data)
+    assert plain.locate(_query(0)).place == "room-0"
