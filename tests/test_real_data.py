@@ -129,3 +129,28 @@ def test_kitchen_hierarchical(kitchen_hierarchical, method, floor):
     assert metrics["recall_at_1"] >= floor  # measured 0.95 and 1.0
     assert metrics["false_positive_rate"] <= 0.1
     assert metrics["median_position_error_m"] < 0.2
+
+
+def test_kitchen_compact_topological(shared_data, tmp_path):
+    """Every 10th frame, pose-derived places; 10 held-out queries; Ψ = 500, 52 % eliminated."""
+    from visloc.eval.compact import compact_study
+    from visloc.mapping.compact import CompactMapBuilder
+
+    scene = shared_data / "7scenes-redkitchen"
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
+        build_map(read_7scenes(scene, SevenScenesOptions(stride=10)), store, ex, name="c",
+                  builder=CompactMapBuilder())
+        map_data = store.load_map()
+    queries = queries_from_7scenes(scene, SevenScenesOptions(stride=80, offset=5), map_data)
+    metrics, _ = compact_study(map_data, queries, tmp_path, psis=[500], eliminated=[])
+    rows = {r["variant"]: r for r in metrics["variants"]}
+    # Measured on these 10 queries: outliers 7.5 %; place accuracy 0.9, 0.9, 0.7;
+    # precision at 60 % recall 0.59, 0.48, 0.64; codebook 4.3 % of the plain map.
+    assert 2.0 <= metrics["outliers_removed_pct"] <= 20.0
+    assert rows["plain SIFT"]["place_accuracy"] >= 0.8
+    assert rows["entropy Ψ=500 eliminate 52%"]["place_accuracy"] >= 0.8
+    assert rows["codebook Ψ=500"]["place_accuracy"] >= 0.6
+    assert rows["plain SIFT"]["precision_at_60_recall"] >= 0.5
+    assert rows["entropy Ψ=500 eliminate 52%"]["precision_at_60_recall"] >= 0.4
+    assert rows["codebook Ψ=500"]["precision_at_60_recall"] >= 0.55
+    assert rows["codebook Ψ=500"]["size_vs_plain_pct"] < 10.0
