@@ -93,7 +93,6 @@ def compact_study(
         )
         extraction_ms.append((time.perf_counter() - started) * 1000.0)
     truth = [correct_images(q, map_data) for q in queries]
-    true_place = [q.truth_place for q in queries]
     images = map_data.images
     rows = MapRows.of(
         [map_data.place_name(i.place_id) for i in images],
@@ -154,20 +153,22 @@ def compact_study(
         localizer = CompactLocalizer(config)
         localizer.prepare(variant_map)
         precisions, place_hits, match_ms, pr = [], [], [], []
-        for features, correct, place in zip(query_features, truth, true_place, strict=True):
+        image_place = np.array([localizer.place_names.index(map_data.place_name(i.place_id))
+                                for i in images])
+        for features, correct in zip(query_features, truth, strict=True):
             votes = localizer.vote(features)
             precisions.append(precision_at_recall(votes.images, correct, RECALL_LEVEL))
             pr.append([precision_at_recall(votes.images, correct, r) for r in RECALL_GRID])
             match_ms.append(votes.match_ms)
-            if place is not None:
-                place_hits.append(localizer.place_names[int(np.argmax(votes.places))] == place)
+            # The voted place is right when it holds a correct image.
+            place_hits.append(int(np.argmax(votes.places)) in set(image_place[correct]))
         n = localizer.n_map_features
         row = {
             "variant": label,
             "psi": info["psi"],
             "kept_pct": round(100.0 * info["kept"], 1),
             "precision_at_60_recall": float(np.nanmean(precisions)),
-            "place_accuracy": float(np.mean(place_hits)) if place_hits else None,
+            "place_accuracy": float(np.mean(place_hits)),
             "features": n,
             # uint8 descriptor + 4 float32 keypoint numbers; codewords: 128 float32.
             "bytes_stored": n * (128 * 4) if codebook else n * (128 + 4 * 4),
