@@ -306,6 +306,13 @@ def locate(
 # -- eval -----------------------------------------------------------------------------------
 
 ReportOption = Annotated[Path, typer.Option("--report", help="Folder for PNGs and report.html.")]
+QueriesOption = Annotated[Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")]
+TruthOption = Annotated[Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")]
+QueryLayoutOption = Annotated[
+    str, typer.Option("--layout", help="'folder' with --truth, or '7scenes' (truth from poses).")
+]
+StrideOption = Annotated[int, typer.Option(help="7scenes: every N-th frame.")]
+OffsetOption = Annotated[int, typer.Option(help="7scenes: first frame.")]
 
 
 def _finish(
@@ -400,16 +407,12 @@ def eval_mapsize(
 
 @eval_app.command("queries")
 def eval_queries(
-    queries: Annotated[Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")],
+    queries: QueriesOption,
     db: DbOption = "visloc.db",
-    truth: Annotated[
-        Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")
-    ] = None,
-    layout: Annotated[
-        str, typer.Option(help="'folder' with --truth, or '7scenes' (truth from poses).")
-    ] = "folder",
-    stride: Annotated[int, typer.Option(help="7scenes: every N-th frame.")] = 1,
-    offset: Annotated[int, typer.Option(help="7scenes: first frame.")] = 0,
+    truth: TruthOption = None,
+    layout: QueryLayoutOption = "folder",
+    stride: StrideOption = 1,
+    offset: OffsetOption = 0,
     map_name: MapOption = None,
     method: Annotated[
         list[str] | None, typer.Option("--method", help="Method(s) to compare.")
@@ -477,14 +480,12 @@ def load_queries(
 
 @eval_app.command("compact")
 def eval_compact(
-    queries: Annotated[Path, typer.Option(help="Folder of query images (or a 7-Scenes folder).")],
+    queries: QueriesOption,
     db: DbOption = "visloc.db",
-    truth: Annotated[
-        Path | None, typer.Option(help="Ground truth CSV query,matching_refs.")
-    ] = None,
-    layout: Annotated[str, typer.Option(help="'folder' with --truth, or '7scenes'.")] = "folder",
-    stride: Annotated[int, typer.Option(help="7scenes: every N-th frame.")] = 1,
-    offset: Annotated[int, typer.Option(help="7scenes: first frame.")] = 0,
+    truth: TruthOption = None,
+    layout: QueryLayoutOption = "folder",
+    stride: StrideOption = 1,
+    offset: OffsetOption = 0,
     map_name: MapOption = None,
     psis: Annotated[
         str, typer.Option(help="Category counts Ψ to compare.")

@@ -153,8 +153,9 @@ def compact_study(
         localizer = CompactLocalizer(config)
         localizer.prepare(variant_map)
         precisions, place_hits, match_ms, pr = [], [], [], []
-        image_place = np.array([localizer.place_names.index(map_data.place_name(i.place_id))
-                                for i in images])
+        image_place = np.array(
+            [localizer.place_names.index(map_data.place_name(i.place_id)) for i in images]
+        )
         for features, correct in zip(query_features, truth, strict=True):
             votes = localizer.vote(features)
             precisions.append(precision_at_recall(votes.images, correct, RECALL_LEVEL))

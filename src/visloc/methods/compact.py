@@ -16,12 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
-from visloc.config import MethodConfig
 from visloc.errors import IncompatibleMapError
-from visloc.features import extract_features
-from visloc.mapping.build import FeatureSettings
 from visloc.mapping.compact import METHOD
 from visloc.matching.cosine import CosineIndex, similarity_to_cosine
+from visloc.methods.base import FeatureLocalizer
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Features, Localization
 
@@ -36,12 +34,8 @@ class Votes:
     match_ms: float
 
 
-class CompactLocalizer:
+class CompactLocalizer(FeatureLocalizer):
     """Vote places by cosine matches to the compact map's keypoints or codewords."""
-
-    def __init__(self, config: MethodConfig) -> None:
-        self.config = config
-        self.settings: FeatureSettings | None = None
 
     def prepare(self, map_data: MapData) -> None:
         """Index the chosen map features (plain, outlier-free, selected) or the codewords."""
@@ -52,7 +46,7 @@ class CompactLocalizer:
                 f"map {map_data.info.name!r} has no compact index: build it with "
                 "'visloc map build ... --method compact-topological'"
             )
-        self.settings = FeatureSettings.from_dict(map_data.info.feature_options)
+        self.use_map_settings(map_data)
         self.place_names = [p.name for p in map_data.places]
         place_index = {p.id: k for k, p in enumerate(map_data.places)}
         self.images = map_data.images
@@ -97,9 +91,6 @@ class CompactLocalizer:
         self._threshold = similarity_to_cosine(options.keypoint_similarity)
         self.n_map_features = len(stacked)
 
-    def close(self) -> None:
-        """Nothing to release."""
-
     def vote(self, features: Features) -> Votes:
         """Place and image votes of a query's features."""
         started = time.perf_counter()
@@ -119,20 +110,12 @@ class CompactLocalizer:
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Extract the query's features and vote."""
-        if self.settings is None:
-            raise RuntimeError("prepare() the localizer with a map first")
-        started = time.perf_counter()
-        features = extract_features(rgb, self.settings.image, self.settings.sift)
-        extracted = time.perf_counter()
-        if len(features) < self.settings.sift.min_features:
-            return Localization(
-                status="insufficient_features",
-                method=self.config.name,
-                n_features=len(features),
-                reason=f"{len(features)} features, fewer than {self.settings.sift.min_features}",
-                timings={"features_ms": round((extracted - started) * 1000.0, 3)},
-            )
+        features, timings = self.extract(rgb)
+        too_few = self.too_few_features(features, timings)
+        if too_few is not None:
+            return too_few
         votes = self.vote(features)
+        timings["matching_ms"] = round(votes.match_ms, 3)
         winner = int(np.argmax(votes.places))
         # Images of the winning place first (by votes), then the rest.
         order = np.lexsort((-votes.images, self._image_place != winner))
@@ -145,27 +128,17 @@ class CompactLocalizer:
             )
             for k in order[: self.config.decision.top_k]
         ]
-        best = candidates[0]
         score = float(votes.places[winner])
-        confident = score >= self.config.decision.uncertain_below
-        pose = self.images[order[0]].pose
-        return Localization(
-            status="localized" if confident else "uncertain",
-            method=self.config.name,
-            n_features=len(features),
-            place=self.place_names[winner],
-            image=best.image,
-            image_id=best.image_id,
+        return self.answer(
+            features,
+            candidates,
+            pose=self.images[order[0]].pose,
             score=score,
-            candidates=candidates,
-            position=None if pose is None else [float(v) for v in pose[:3, 3]],
-            reason=None
-            if confident
-            else (f"{score:g} votes, fewer than {self.config.decision.uncertain_below:g}"),
-            timings={
-                "features_ms": round((extracted - started) * 1000.0, 3),
-                "matching_ms": round(votes.match_ms, 3),
-            },
+            place=self.place_names[winner],
+            uncertain_reason=(
+                f"{score:g} votes, fewer than {self.config.decision.uncertain_below:g}"
+            ),
+            timings=timings,
             details={
                 "votes": {self.place_names[k]: int(v) for k, v in enumerate(votes.places) if v > 0},
                 "matched_keypoints": votes.matched,

@@ -15,13 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visloc.config import MethodConfig, SegmentOptions
+from visloc.config import SegmentOptions
 from visloc.errors import IncompatibleMapError
-from visloc.features import extract_features
 from visloc.features.colour import dissimilarities, segment_signature
 from visloc.features.sift import descriptors_for_matching
 from visloc.index.vocabulary import Quantizer, WeightedIndex
-from visloc.mapping.build import FeatureSettings
 from visloc.mapping.hierarchical import (
     GLOBAL,
     METHOD,
@@ -29,6 +27,7 @@ from visloc.mapping.hierarchical import (
     index_from_arrays,
     place_artefact,
 )
+from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Localization
 
@@ -39,12 +38,8 @@ class _PlaceIndex:
     index: WeightedIndex
 
 
-class HierarchicalLocalizer:
+class HierarchicalLocalizer(FeatureLocalizer):
     """Place by colour signature, then image by cosine similarity of weighted visual words."""
-
-    def __init__(self, config: MethodConfig) -> None:
-        self.config = config
-        self.settings: FeatureSettings | None = None
 
     def prepare(self, map_data: MapData) -> None:
         """Load signatures and vocabularies from the map's hierarchical artefacts."""
@@ -54,7 +49,7 @@ class HierarchicalLocalizer:
                 f"map {map_data.info.name!r} has no hierarchical index: build it with "
                 "'visloc map build ... --method hierarchical'"
             )
-        self.settings = FeatureSettings.from_dict(map_data.info.feature_options)
+        self.use_map_settings(map_data)
         options, arrays = stored
         self.segment_options = SegmentOptions(**options["segments"])
         self._place_name_by_id = {p.id: p.name for p in map_data.places}
@@ -81,9 +76,6 @@ class HierarchicalLocalizer:
             index = index_from_arrays(vocab_arrays)
             self._indexes[key] = _PlaceIndex(Quantizer(index.words), index.weighted(weighting))
 
-    def close(self) -> None:
-        """Nothing to release."""
-
     def place_ranking(self, histograms: np.ndarray) -> np.ndarray:
         """Set-to-set dissimilarity of the query's segments to each Place (lower is closer)."""
         d = dissimilarities(histograms, self._place_histograms)  # (S_q, all place segments)
@@ -92,22 +84,15 @@ class HierarchicalLocalizer:
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Segment and describe the query, choose Places, rank their images by cosine."""
-        if self.settings is None:
-            raise RuntimeError("prepare() the localizer with a map first")
         retrieval, decision = self.config.retrieval, self.config.decision
+        features, timings = self.extract(rgb)
+        too_few = self.too_few_features(features, timings)
+        if too_few is not None:
+            return too_few
         started = time.perf_counter()
-        features = extract_features(rgb, self.settings.image, self.settings.sift)
-        extracted = time.perf_counter()
-        if len(features) < self.settings.sift.min_features:
-            return Localization(
-                status="insufficient_features",
-                method=self.config.name,
-                n_features=len(features),
-                reason=f"{len(features)} features, fewer than {self.settings.sift.min_features}",
-                timings={"features_ms": _ms(started, extracted)},
-            )
         signature = segment_signature(rgb, self.segment_options)
-        segmented = time.perf_counter()
+        timings["segments_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
         details: dict[str, object] = {}
         if retrieval.place_stage:
             ranking = self.place_ranking(signature.histograms)
@@ -118,7 +103,8 @@ class HierarchicalLocalizer:
             ]
         else:
             keys = [GLOBAL]
-        placed = time.perf_counter()
+        timings["place_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
         descriptors = descriptors_for_matching(features.descriptors, self._rootsift)
         ids, sims = [], []
         for key in keys:
@@ -136,38 +122,19 @@ class HierarchicalLocalizer:
             )
             for k in order
         ]
-        finished = time.perf_counter()
+        timings["retrieval_ms"] = elapsed_ms(started)
         best = candidates[0]
-        confident = best.score >= decision.uncertain_below
-        pose = self._images[best.image_id].pose
-        return Localization(
-            status="localized" if confident else "uncertain",
-            method=self.config.name,
-            n_features=len(features),
-            place=best.place,
-            image=best.image,
-            image_id=best.image_id,
-            score=best.score,
-            candidates=candidates,
-            position=None if pose is None else [float(v) for v in pose[:3, 3]],
-            reason=None
-            if confident
-            else (
+        return self.answer(
+            features,
+            candidates,
+            pose=self._images[best.image_id].pose,
+            uncertain_reason=(
                 f"insufficient information: best similarity {best.score:.3f} is below "
                 f"{decision.uncertain_below:g}"
             ),
-            timings={
-                "features_ms": _ms(started, extracted),
-                "segments_ms": _ms(extracted, segmented),
-                "place_ms": _ms(segmented, placed),
-                "retrieval_ms": _ms(placed, finished),
-            },
+            timings=timings,
             details=details,
         )
 
     def _place_of(self, image_id: int) -> str:
         return self._place_name_by_id[self._images[image_id].place_id]
-
-
-def _ms(start: float, end: float) -> float:
-    return round((end - start) * 1000.0, 3)

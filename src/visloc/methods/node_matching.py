@@ -16,11 +16,11 @@ import numpy as np
 from visloc.config import MethodConfig
 from visloc.engine import default_workers
 from visloc.errors import IncompatibleMapError
-from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
 from visloc.mapping.build import EXTRACTOR, FeatureSettings
 from visloc.matching.nn import KdTreeIndex, MatchCounts, match_counts, use_brute_force
 from visloc.matching.scores import image_scores
+from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Features, Localization
 
@@ -41,22 +41,14 @@ class _PlaceResult:
     counts: list[MatchCounts]
 
 
-class NodeMatchingLocalizer:
+class NodeMatchingLocalizer(FeatureLocalizer):
     """Match the query against all map images, one pool worker per place."""
 
     def __init__(self, config: MethodConfig) -> None:
-        self.config = config
+        super().__init__(config)
         self._places: dict[str, list[_MapImage]] = {}
         self._images: dict[int, _MapImage] = {}
-        self._settings: FeatureSettings | None = None
         self._pool: ThreadPoolExecutor | None = None
-
-    @property
-    def settings(self) -> FeatureSettings:
-        """The map's feature settings, which queries are extracted with."""
-        if self._settings is None:
-            raise RuntimeError("prepare() the localizer with a map first")
-        return self._settings
 
     def prepare(self, map_data: MapData) -> None:
         """Hold every image's matching descriptors in memory, grouped by place."""
@@ -66,7 +58,7 @@ class NodeMatchingLocalizer:
                 f"map {map_data.info.name!r} holds {settings.extractor!r} features; "
                 f"method {self.config.name!r} matches {EXTRACTOR!r} features"
             )
-        self._settings = settings
+        self.use_map_settings(map_data)
         use_root = self.config.matching.rootsift
         self._places = {p.name: [] for p in map_data.places}
         self._images = {}
@@ -97,26 +89,19 @@ class NodeMatchingLocalizer:
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Extract the query's features with the map's settings, then :meth:`locate_features`."""
-        started = time.perf_counter()
-        features = extract_features(rgb, self.settings.image, self.settings.sift)
-        extracted = time.perf_counter()
+        features, timings = self.extract(rgb)
         result = self.locate_features(features)
-        result.timings = {"features_ms": _ms(started, extracted), **result.timings}
+        result.timings = {**timings, **result.timings}
         return result
 
     def locate_features(self, features: Features) -> Localization:
         """Localize a query from its features."""
         if self._pool is None:
             raise RuntimeError("prepare() the localizer with a map first")
+        too_few = self.too_few_features(features, {})
+        if too_few is not None:
+            return too_few
         decision = self.config.decision
-        minimum = self.settings.sift.min_features
-        if len(features) < minimum:
-            return Localization(
-                status="insufficient_features",
-                method=self.config.name,
-                n_features=len(features),
-                reason=f"{len(features)} features, fewer than {minimum}: turn and try again",
-            )
         started = time.perf_counter()
         query = descriptors_for_matching(features.descriptors, self.config.matching.rootsift)
         query_tree = None
@@ -130,7 +115,8 @@ class NodeMatchingLocalizer:
                 lambda imgs: self._match_place(query, query_tree, imgs), self._places.values()
             )
         )
-        matched = time.perf_counter()
+        matching_ms = elapsed_ms(started)
+        decided = time.perf_counter()
         image_ids = np.concatenate([r.image_ids for r in per_place])
         counts = [c for r in per_place for c in r.counts]
         forward = np.array([c.forward for c in counts])
@@ -150,29 +136,15 @@ class NodeMatchingLocalizer:
             for k in order
         ]
         best = candidates[0]
-        best_image = self._images[best.image_id]
-        localized = best.score >= decision.uncertain_below
-        result = Localization(
-            status="localized" if localized else "uncertain",
-            method=self.config.name,
-            n_features=len(features),
-            place=best.place,
-            image=best.image,
-            image_id=best.image_id,
-            score=best.score,
-            candidates=candidates,
-            reason=None
-            if localized
-            else f"best score {best.score:g} is below {decision.uncertain_below:g}: try again",
-            timings={
-                "matching_ms": _ms(started, matched),
-                "decision_ms": _ms(matched, time.perf_counter()),
-            },
+        return self.answer(
+            features,
+            candidates,
+            pose=self._images[best.image_id].pose,
+            uncertain_reason=(
+                f"best score {best.score:g} is below {decision.uncertain_below:g}: try again"
+            ),
+            timings={"matching_ms": matching_ms, "decision_ms": elapsed_ms(decided)},
         )
-        if best_image.pose is not None:
-            # The matched view's position: where the map says this place was seen from.
-            result.position = [float(v) for v in best_image.pose[:3, 3]]
-        return result
 
     def _match_place(
         self, query: np.ndarray, query_tree: KdTreeIndex | None, images: list[_MapImage]
@@ -186,7 +158,3 @@ class NodeMatchingLocalizer:
                 image.tree = KdTreeIndex(image.descriptors, options)
             counts.append(match_counts(query, image.descriptors, options, query_tree, image.tree))
         return _PlaceResult(np.array([i.id for i in images], dtype=np.int64), counts)
-
-
-def _ms(start: float, end: float) -> float:
-    return round((end - start) * 1000.0, 3)
