@@ -79,7 +79,7 @@ def run_demo(
         title=f"{SHOWN} held-out frames, method {default.method}",
     )
     for outcome in default.outcomes[:: max(1, len(default.outcomes) // SHOWN)][:SHOWN]:
-        mark = "[green]✓[/]" if outcome.correct_at[:1] == [True] else "[red]✗[/]"
+        mark = "[green]✓[/]" if outcome.place_correct else "[red]✗[/]"
         table.add_row(
             Path(outcome.query).name,
             truth[outcome.query],
@@ -90,12 +90,16 @@ def run_demo(
             f"{outcome.position_error_m:.2f}" if outcome.position_error_m is not None else "",
         )
     console.print(table)
-    summary_rows = Table("method", "recall@1", "recall@5", "uncertain", "median ms")
+    summary_rows = Table(
+        "method", "view recall@1", "place recall@1", "recall@5", "uncertain", "median ms",
+        caption="view: the matched view within 0.5 m and 30° of the query's true pose",
+    )
     for r in reports:
         m = r.metrics
         summary_rows.add_row(
             r.method,
             f"{m['recall_at_1']:.3f}",
+            f"{m['place_recall_at_1']:.3f}",
             f"{m['recall_at_5']:.3f}",
             f"{m['uncertain_share']:.3f}",
             f"{m['median_latency_ms']:.0f}",
