@@ -242,27 +242,66 @@ def test_hierarchical_build_and_locate(tmp_path):
 def test_compact_build_locate_and_study(tmp_path):
     write_places(tmp_path / "data", n_places=2, views=3)
     db = str(tmp_path / "m.db")
-    run = visloc("map", "build", str(tmp_path / "data"), "--db", db, "--method",
-                 "compact-topological", "--set", "n_categories=40", "--json")
+    run = visloc(
+        "map",
+        "build",
+        str(tmp_path / "data"),
+        "--db",
+        db,
+        "--method",
+        "compact-topological",
+        "--set",
+        "n_categories=40",
+        "--json",
+    )
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["artefacts"] == 3
     scene = textured_scene(101)
-    query = write_image(tmp_path / "q" / "q.png",
-                        warped_view(scene, random_homography(4, scene.shape[:2])))
+    query = write_image(
+        tmp_path / "q" / "q.png", warped_view(scene, random_homography(4, scene.shape[:2]))
+    )
     for extra in ([], ["--codebook"]):
-        run = visloc("locate", str(query), "--db", db, "--method", "compact-topological",
-                     "--json", *extra)
+        run = visloc(
+            "locate", str(query), "--db", db, "--method", "compact-topological", "--json", *extra
+        )
         assert run.returncode == 0, run.stderr
         assert json.loads(run.stdout)["place"] == "room-1"
     truth = tmp_path / "truth.csv"
     truth.write_text("query,matching_refs\nq.png,room-1/view-0.png room-1/view-1.png\n")
-    run = visloc("eval", "compact", "--db", db, "--queries", str(tmp_path / "q"), "--truth",
-                 str(truth), "--psis", "20,40", "--eliminate", "0.5", "--report",
-                 str(tmp_path / "r"), "--json")
+    run = visloc(
+        "eval",
+        "compact",
+        "--db",
+        db,
+        "--queries",
+        str(tmp_path / "q"),
+        "--truth",
+        str(truth),
+        "--psis",
+        "20,40",
+        "--eliminate",
+        "0.5",
+        "--report",
+        str(tmp_path / "r"),
+        "--json",
+    )
     assert run.returncode == 0, run.stderr
     variants = json.loads(run.stdout)["variants"]
     assert [v["variant"] for v in variants][:2] == ["plain SIFT", "outlier removal"]
     assert (tmp_path / "r" / "report.html").is_file()
     assert_clean_failure(
-        visloc("eval", "compact", "--db", db, "--queries", str(tmp_path / "q"), "--truth",
-               str(truth), "--eliminate", "1.5"), 2, "--eliminate")
+        visloc(
+            "eval",
+            "compact",
+            "--db",
+            db,
+            "--queries",
+            str(tmp_path / "q"),
+            "--truth",
+            str(truth),
+            "--eliminate",
+            "1.5",
+        ),
+        2,
+        "--eliminate",
+    )

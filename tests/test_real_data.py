@@ -138,8 +138,13 @@ def test_kitchen_compact_topological(shared_data, tmp_path):
 
     scene = shared_data / "7scenes-redkitchen"
     with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
-        build_map(read_7scenes(scene, SevenScenesOptions(stride=10)), store, ex, name="c",
-                  builder=CompactMapBuilder())
+        build_map(
+            read_7scenes(scene, SevenScenesOptions(stride=10)),
+            store,
+            ex,
+            name="c",
+            builder=CompactMapBuilder(),
+        )
         map_data = store.load_map()
     queries = queries_from_7scenes(scene, SevenScenesOptions(stride=80, offset=5), map_data)
     metrics, _ = compact_study(map_data, queries, tmp_path, psis=[500], eliminated=[])

@@ -1,4 +1,4 @@
-"""The visloc command line: map build|info|delete, locate, methods, eval loo|queries|mapsize, demo.
+"""The visloc command line: map, locate, methods, eval (loo, queries, mapsize, compact), demo.
 
 Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
 4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;

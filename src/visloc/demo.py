@@ -91,7 +91,12 @@ def run_demo(
         )
     console.print(table)
     summary_rows = Table(
-        "method", "view recall@1", "place recall@1", "recall@5", "uncertain", "median ms",
+        "method",
+        "view recall@1",
+        "place recall@1",
+        "recall@5",
+        "uncertain",
+        "median ms",
         caption="view: the matched view within 0.5 m and 30° of the query's true pose",
     )
     for r in reports:

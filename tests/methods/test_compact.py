@@ -21,8 +21,9 @@ def rooms(tmp_path_factory):
     root = tmp_path_factory.mktemp("compact")
     write_places(root / "data", n_places=3, views=4)
     with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        summary = build_map(read_folders(root / "data"), store, ex, name="rooms",
-                            builder=CompactMapBuilder(OPTIONS))
+        summary = build_map(
+            read_folders(root / "data"), store, ex, name="rooms", builder=CompactMapBuilder(OPTIONS)
+        )
         return root, summary, store.load_map()
 
 
@@ -44,8 +45,10 @@ def test_build_stores_masks_categories_codebook(rooms):
     assert categories["centres"].shape == (60, 128)
 
 
-@pytest.mark.parametrize("variant", [[], ['compact.stage="plain"'], ['compact.stage="outliers"'],
-                                     ["compact.codebook=true"]])
+@pytest.mark.parametrize(
+    "variant",
+    [[], ['compact.stage="plain"'], ['compact.stage="outliers"'], ["compact.codebook=true"]],
+)
 def test_votes_find_the_room(rooms, variant):
     _, _, data = rooms
     localizer = create_localizer(get_method("compact-topological", variant))
@@ -75,8 +78,9 @@ def test_study_runs_every_variant(rooms, tmp_path):
 
         write_image(path, _query(room))
         queries.append(Query(path.name, path, truth_place=f"room-{room}"))
-    metrics, _ = compact_study(data, queries, tmp_path, psis=[30, 60], eliminated=[0.3],
-                               options=OPTIONS)
+    metrics, _ = compact_study(
+        data, queries, tmp_path, psis=[30, 60], eliminated=[0.3], options=OPTIONS
+    )
     labels = [r["variant"] for r in metrics["variants"]]
     assert labels[:2] == ["plain SIFT", "outlier removal"]
     assert "codebook Ψ=60" in labels and "entropy Ψ=30 eliminate 30%" in labels
