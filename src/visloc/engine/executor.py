@@ -9,10 +9,23 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from typing import Protocol, TypeVar
+
+from threadpoolctl import threadpool_limits
 
 T = TypeVar("T")
 R = TypeVar("R")
+
+
+@contextmanager
+def single_threaded_blas(enabled: bool = True) -> Iterator[None]:
+    """Hold BLAS (OpenBLAS, MKL) to one thread in this process for the duration."""
+    if not enabled:
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def default_workers() -> int:
@@ -39,8 +52,14 @@ class LocalExecutor:
         self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="visloc")
 
     def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
-        """Results of ``fn`` over ``items`` in order; the first exception is re-raised."""
-        return self._pool.map(fn, items)
+        """Results of ``fn`` over ``items`` in order; the first exception is re-raised.
+
+        While the results are consumed, BLAS runs single-threaded: the pool's threads already
+        fill the CPUs, and letting each matrix product spawn its own threads as well
+        oversubscribes them (leave-one-out ran 2.25x slower that way; docs/benchmarks.md).
+        """
+        with single_threaded_blas(self.workers > 1):
+            yield from self._pool.map(fn, items)
 
     def close(self) -> None:
         """Stop the pool."""

@@ -57,13 +57,13 @@ class HierarchicalLocalizer(FeatureLocalizer):
         self._images = {i.id: i for i in map_data.images}
         weighting = self.config.retrieval.weighting
         names = [place_of_image[int(i)] for i in arrays["image_ids"]]
-        segment_place = np.repeat(names, arrays["counts"])
         self.place_names = sorted(set(names), key=names.index)
-        order = np.argsort([self.place_names.index(p) for p in segment_place], kind="stable")
+        number = {name: k for k, name in enumerate(self.place_names)}
+        segment_place = np.repeat([number[n] for n in names], arrays["counts"])
+        # Segments grouped by Place, so each Place's columns are one contiguous block.
+        order = np.argsort(segment_place, kind="stable")
         self._place_histograms = arrays["histograms"][order]
-        counts = np.bincount(
-            [self.place_names.index(p) for p in segment_place], minlength=len(self.place_names)
-        )
+        counts = np.bincount(segment_place, minlength=len(self.place_names))
         self._place_starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         self._indexes: dict[str, _PlaceIndex] = {}
         wanted = self.place_names if self.config.retrieval.place_stage else []

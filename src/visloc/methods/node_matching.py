@@ -15,6 +15,7 @@ import numpy as np
 
 from visloc.config import MethodConfig
 from visloc.engine import default_workers
+from visloc.engine.executor import single_threaded_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features.sift import descriptors_for_matching
 from visloc.mapping.build import EXTRACTOR, FeatureSettings
@@ -49,6 +50,7 @@ class NodeMatchingLocalizer(FeatureLocalizer):
         self._places: dict[str, list[_MapImage]] = {}
         self._images: dict[int, _MapImage] = {}
         self._pool: ThreadPoolExecutor | None = None
+        self._workers = 1
 
     def prepare(self, map_data: MapData) -> None:
         """Hold every image's matching descriptors in memory, grouped by place."""
@@ -77,9 +79,8 @@ class NodeMatchingLocalizer(FeatureLocalizer):
         self._places = {name: imgs for name, imgs in self._places.items() if imgs}
         workers = self.config.decision.workers or default_workers()
         self.close()
-        self._pool = ThreadPoolExecutor(
-            max_workers=max(1, min(workers, len(self._places))), thread_name_prefix="place"
-        )
+        self._workers = max(1, min(workers, len(self._places)))
+        self._pool = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="place")
 
     def close(self) -> None:
         """Stop the place workers."""
@@ -110,11 +111,13 @@ class NodeMatchingLocalizer(FeatureLocalizer):
             for i in self._images.values()
         ):
             query_tree = KdTreeIndex(query, self.config.matching)
-        per_place = list(
-            self._pool.map(
-                lambda imgs: self._match_place(query, query_tree, imgs), self._places.values()
+        with single_threaded_blas(self._workers > 1):
+            per_place = list(
+                self._pool.map(
+                    lambda imgs: self._match_place(query, query_tree, imgs),
+                    self._places.values(),
+                )
             )
-        )
         matching_ms = elapsed_ms(started)
         decided = time.perf_counter()
         image_ids = np.concatenate([r.image_ids for r in per_place])
