@@ -1,0 +1,140 @@
+"""Camera pose from 2-D/3-D matches: PnP with RANSAC and refinement, and the paper's
+triangulation from angular relations (Hsiang et al.).
+
+Triangulation: for matched 3-D points m_i, m_j and the angle θ_ij between their viewing rays
+(from the pixels and K), the optical centre C satisfies
+``(m_i - C)·(m_j - C) = |m_i - C| |m_j - C| cos θ_ij``. Divided by the two lengths it becomes
+``cos∠(m_i - C, m_j - C) - cos θ_ij = 0``, solved for C by robust non-linear least squares
+(scipy, soft-L1 loss) over many pairs; the orientation then aligns the camera-frame rays with
+the world directions C -> m_i (Kabsch on unit vectors).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from visloc.geometry.rgbd import bearings
+from visloc.geometry.rigid import best_rotation
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """A camera-to-world pose and the matches it explains."""
+
+    camera_to_world: np.ndarray  # (4, 4)
+    inliers: np.ndarray  # bool (N,)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """The optical centre in world coordinates."""
+        return self.camera_to_world[:3, 3]
+
+
+def _robust_orientation(
+    rays: np.ndarray, directions: np.ndarray, tolerance: float, rounds: int = 10
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation aligning rays with directions, refitted on the rays within the median error
+    (or ``tolerance``, whichever is larger) until the set settles; then the final inliers."""
+    keep = np.ones(len(rays), dtype=bool)
+    for _ in range(rounds):
+        rotation = best_rotation(rays[keep], directions[keep])
+        error = np.arccos(np.clip(np.einsum("ij,ij->i", rays @ rotation.T, directions), -1, 1))
+        updated = error <= max(tolerance, float(np.median(error)))
+        if np.array_equal(updated, keep) or updated.sum() < 3:
+            break
+        keep = updated
+    inliers = error <= tolerance
+    if inliers.sum() >= 3:
+        rotation = best_rotation(rays[inliers], directions[inliers])
+    return rotation, inliers
+
+
+def _camera_to_world(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    rotation, _ = cv2.Rodrigues(rvec)
+    pose = np.eye(4)
+    pose[:3, :3] = rotation.T
+    pose[:3, 3] = (-rotation.T @ tvec).ravel()
+    return pose
+
+
+def estimate_pose_pnp(
+    points3d: np.ndarray,
+    pixels: np.ndarray,
+    K: np.ndarray,
+    *,
+    reprojection_px: float = 4.0,
+    iterations: int = 1000,
+    confidence: float = 0.999,
+    min_inliers: int = 12,
+) -> PoseEstimate | None:
+    """PnP + RANSAC (OpenCV, SQPnP minimal solver) then Levenberg-Marquardt on the inliers.
+
+    None when fewer than ``min_inliers`` matches agree: the pose is then unknown.
+    """
+    if len(points3d) < max(min_inliers, 4):
+        return None
+    objects = np.ascontiguousarray(points3d, dtype=np.float64)
+    images = np.ascontiguousarray(pixels, dtype=np.float64)
+    ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+        objects,
+        images,
+        K,
+        None,
+        iterationsCount=iterations,
+        reprojectionError=reprojection_px,
+        confidence=confidence,
+        flags=cv2.SOLVEPNP_SQPNP,
+    )
+    if not ok or inliers is None or len(inliers) < min_inliers:
+        return None
+    chosen = inliers.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(objects[chosen], images[chosen], K, None, rvec, tvec)
+    mask = np.zeros(len(points3d), dtype=bool)
+    mask[chosen] = True
+    return PoseEstimate(_camera_to_world(rvec, tvec), mask)
+
+
+def triangulate_centre(
+    points3d: np.ndarray,
+    pixels: np.ndarray,
+    K: np.ndarray,
+    initial: np.ndarray,
+    *,
+    max_pairs: int = 2000,
+    seed: int = 0,
+    loss_scale: float = 0.01,
+) -> PoseEstimate:
+    """The camera centre from angular relations between matched points, then its orientation.
+
+    ``initial`` is a starting centre (e.g. the winning map scan's). Inliers: matches whose
+    ray, after alignment, is within 2° of the direction to their 3-D point.
+    """
+    n = len(points3d)
+    rng = np.random.default_rng(seed)
+    i, j = np.triu_indices(n, k=1)
+    if len(i) > max_pairs:
+        keep = rng.choice(len(i), max_pairs, replace=False)
+        i, j = i[keep], j[keep]
+    rays = bearings(pixels, K)
+    cos_theta = np.einsum("ij,ij->i", rays[i], rays[j])
+
+    def residuals(centre: np.ndarray) -> np.ndarray:
+        a = points3d[i] - centre
+        b = points3d[j] - centre
+        cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        return cos - cos_theta
+
+    fit = least_squares(
+        residuals, np.asarray(initial, dtype=np.float64), loss="soft_l1", f_scale=loss_scale
+    )
+    centre = fit.x
+    directions = points3d - centre
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    rotation, inliers = _robust_orientation(rays, directions, np.radians(2.0))
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rotation, centre
+    return PoseEstimate(pose, inliers)
