@@ -305,3 +305,11 @@ def test_compact_build_locate_and_study(tmp_path):
         2,
         "--eliminate",
     )
+
+
+def test_asift_3d_needs_a_3d_map(built):
+    root, db = built
+    query = str(root / "data" / "room-0" / "view-0.png")
+    assert_clean_failure(
+        visloc("locate", query, "--db", str(db), "--method", "asift-3d"), 6, "no 3-D points"
+    )

@@ -159,3 +159,29 @@ def test_kitchen_compact_topological(shared_data, tmp_path):
     assert rows["entropy Ψ=500 eliminate 52%"]["precision_at_60_recall"] >= 0.4
     assert rows["codebook Ψ=500"]["precision_at_60_recall"] >= 0.55
     assert rows["codebook Ψ=500"]["size_vs_plain_pct"] < 10.0
+
+
+def test_asift_3d_metric_pose(shared_data, tmp_path):
+    """Every 20th frame as the 3D feature map; three held-out frames located metrically."""
+    import numpy as np
+
+    from visloc.geometry.places import rotation_angle_deg
+    from visloc.io.images import load_image
+
+    scene = shared_data / "7scenes-redkitchen"
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
+        build_map(read_7scenes(scene, SevenScenesOptions(stride=20)), store, ex, name="k3d")
+        map_data = store.load_map()
+    features = next(iter(map_data.features.values()))
+    assert np.isfinite(features.points3d).all(axis=1).mean() > 0.8
+    localizer = create_localizer(get_method("asift-3d"))
+    localizer.prepare(map_data)
+    for frame in (150, 333, 610):  # measured: 0.022 m 1.1°, 0.002 m 1.0°, 0.006 m 1.1°
+        result = localizer.locate(load_image(scene / "frames" / f"frame-{frame:06d}.color.jpg"))
+        truth = np.loadtxt(scene / "frames" / f"frame-{frame:06d}.pose.txt")
+        estimate = np.array(result.pose)
+        assert result.status == "localized"
+        assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.1
+        assert rotation_angle_deg(estimate, truth) < 3.0
+        triangulated = np.array(result.details["triangulated_position"])
+        assert np.linalg.norm(triangulated - truth[:3, 3]) < 0.1

@@ -135,6 +135,20 @@ class CompactOptions:
 
 
 @dataclass(frozen=True)
+class AsiftOptions:
+    """ASIFT view sampling (cv2.AffineFeature; OpenCV's defaults) and 2D-3D pose estimation."""
+
+    max_tilt: int = 5
+    min_tilt: int = 0
+    tilt_step: float = 1.4142135623730951
+    rotate_step_base: float = 72.0
+    #: PnP is run on this many scans with most ratio-test matches; most inliers wins.
+    scans_considered: int = 5
+    reprojection_px: float = 4.0
+    min_inliers: int = 12
+
+
+@dataclass(frozen=True)
 class MethodConfig:
     """A localization method: which Localizer runs it and with which stage options."""
 
@@ -145,6 +159,7 @@ class MethodConfig:
     decision: DecisionOptions = field(default_factory=DecisionOptions)
     retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
     compact: CompactOptions = field(default_factory=CompactOptions)
+    asift: AsiftOptions = field(default_factory=AsiftOptions)
 
     def to_dict(self) -> dict[str, Any]:
         """All options as plain JSON types."""
@@ -256,6 +271,17 @@ METHODS: dict[str, MethodConfig] = {
         ),
         localizer="compact-topological",
         decision=DecisionOptions(uncertain_below=8.0),
+    ),
+    "asift-3d": MethodConfig(
+        name="asift-3d",
+        description=(
+            "ASIFT on a 3D feature map (Hsiang et al.): ASIFT query features ratio-matched to "
+            "every RGB-D scan, PnP + RANSAC on the best scans, most inliers wins; metric pose "
+            "by PnP, triangulation from angular relations reported beside it."
+        ),
+        localizer="asift-3d",
+        matching=MatchOptions(ratio_squared=0.64),
+        decision=DecisionOptions(uncertain_below=12.0),
     ),
 }
 

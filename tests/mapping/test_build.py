@@ -117,3 +117,23 @@ def test_kill_mid_build_leaves_the_database_as_it_was(tmp_path, db_target):
             assert [m.name for m in maps] == ["old"]
             assert maps[0].n_images == 6
             assert len(store.load_map("old").features) == 6
+
+
+def test_world_points_from_depth():
+    from visloc.mapping.build import with_world_points
+    from visloc.types import Features
+
+    K = np.array([[500.0, 0, 4], [0, 500.0, 3], [0, 0, 1]])
+    depth = np.full((6, 8), 2000, np.uint16)
+    depth[:, 6:] = 0  # no depth on the right edge
+    pose = np.eye(4)
+    pose[:3, 3] = [1.0, 0.0, 0.0]
+    rgb = np.zeros((6, 8, 3), np.uint8)
+    rgb[3, 4] = (10, 20, 30)
+    features = Features(
+        np.array([[4, 3, 1, 0], [7, 3, 1, 0]], np.float32), np.zeros((2, 128), np.uint8)
+    )
+    out = with_world_points(features, rgb, depth, K, pose)
+    assert np.allclose(out.points3d[0], [1.0, 0.0, 2.0])
+    assert np.isnan(out.points3d[1]).all()
+    assert out.colours[0].tolist() == [10, 20, 30]

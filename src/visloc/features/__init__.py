@@ -4,16 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from visloc.config import ImageOptions, SiftOptions
+from visloc.config import AsiftOptions, ImageOptions, SiftOptions
 from visloc.features.sift import extract_sift
 from visloc.io.images import limit_size, to_gray
 from visloc.types import Features
 
 
-def extract_features(rgb: np.ndarray, image: ImageOptions, sift: SiftOptions) -> Features:
-    """SIFT features of an RGB image at the working resolution, keypoints in original pixels."""
+def extract_features(
+    rgb: np.ndarray, image: ImageOptions, sift: SiftOptions, affine: AsiftOptions | None = None
+) -> Features:
+    """SIFT (or, with ``affine``, ASIFT) features of an RGB image at the working resolution,
+    keypoints in original pixels."""
     working, scale = limit_size(to_gray(rgb), image.max_side)
-    features = extract_sift(working, sift)
+    if affine is None:
+        features = extract_sift(working, sift)
+    else:
+        from visloc.features.asift import extract_asift
+
+        features = extract_asift(working, sift, affine)
     if scale == 1.0:
         return features
     keypoints = features.keypoints.copy()

@@ -25,6 +25,11 @@ def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
         sigma=options.sigma,
     )
     keypoints, descriptors = sift.detectAndCompute(gray, None)
+    return keypoints_to_features(keypoints, descriptors)
+
+
+def keypoints_to_features(keypoints, descriptors) -> Features:
+    """OpenCV keypoints and descriptors as Features, sorted by decreasing response."""
     if not keypoints:
         return Features(np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8))
     # OpenCV hands keypoints back as Python objects; this one pass turns them into arrays.

@@ -71,7 +71,7 @@ def estimate_pose_pnp(
     confidence: float = 0.999,
     min_inliers: int = 12,
 ) -> PoseEstimate | None:
-    """PnP + RANSAC (OpenCV, SQPnP minimal solver) then Levenberg-Marquardt on the inliers.
+    """PnP + RANSAC (OpenCV, EPnP on minimal samples) then Levenberg-Marquardt on the inliers.
 
     None when fewer than ``min_inliers`` matches agree: the pose is then unknown.
     """
@@ -79,16 +79,19 @@ def estimate_pose_pnp(
         return None
     objects = np.ascontiguousarray(points3d, dtype=np.float64)
     images = np.ascontiguousarray(pixels, dtype=np.float64)
-    ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        objects,
-        images,
-        K,
-        None,
-        iterationsCount=iterations,
-        reprojectionError=reprojection_px,
-        confidence=confidence,
-        flags=cv2.SOLVEPNP_SQPNP,
-    )
+    try:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            objects,
+            images,
+            K,
+            None,
+            iterationsCount=iterations,
+            reprojectionError=reprojection_px,
+            confidence=confidence,
+            flags=cv2.SOLVEPNP_EPNP,
+        )
+    except cv2.error:  # degenerate input (e.g. all points on a line): no pose
+        return None
     if not ok or inliers is None or len(inliers) < min_inliers:
         return None
     chosen = inliers.ravel()

@@ -15,8 +15,9 @@ from visloc.config import ImageOptions, SiftOptions
 from visloc.engine import Executor
 from visloc.errors import DatasetError, ImageError, IncompatibleMapError
 from visloc.features import extract_features
+from visloc.geometry.rgbd import back_project, sample_depth, to_world
 from visloc.io.datasets import Dataset, ImageRecord
-from visloc.io.images import decode_image, read_image_bytes
+from visloc.io.images import decode_image, load_depth, read_image_bytes
 from visloc.store import MapStore
 from visloc.types import Features
 
@@ -128,8 +129,34 @@ def extract_image(
     if len(features) < settings.sift.min_features:
         reason = f"{len(features)} features < {settings.sift.min_features}"
         return ExtractedImage(record, None, width, height, digest, skipped=reason)
+    if record.depth_path is not None and record.intrinsics is not None and record.pose is not None:
+        features = with_world_points(
+            features, rgb, load_depth(record.depth_path), record.intrinsics, record.pose
+        )
     extra = per_image(rgb) if per_image is not None else None
     return ExtractedImage(record, features, width, height, digest, extra=extra)
+
+
+def with_world_points(
+    features: Features,
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    camera_to_world: np.ndarray,
+) -> Features:
+    """The features with each keypoint's world point (NaN where depth is invalid) and colour.
+
+    Depth is looked up at the colour keypoint (median of a 3x3 window, scaled when the depth
+    image has another size) and back-projected with the scan's K, taking colour and depth as
+    registered — 7-Scenes ships one K, and how far that holds is part of the 3D-map study.
+    """
+    pixels = features.keypoints[:, :2].astype(np.float64)
+    scale = np.array([depth.shape[1] / rgb.shape[1], depth.shape[0] / rgb.shape[0]])
+    metres = sample_depth(depth, pixels * scale)
+    points = to_world(back_project(pixels, metres, K), camera_to_world).astype(np.float32)
+    at = np.clip(np.rint(pixels).astype(np.int64), 0, [rgb.shape[1] - 1, rgb.shape[0] - 1])
+    colours = rgb[at[:, 1], at[:, 0]].astype(np.uint8)
+    return dataclasses.replace(features, points3d=points, colours=colours)
 
 
 def build_map(

@@ -131,3 +131,17 @@ def match_counts(
         forward = (b_index or KdTreeIndex(b, options)).two_nearest(a)
         reverse = (a_index or KdTreeIndex(a, options)).two_nearest(b)
     return count_from_neighbours(forward, reverse, options.ratio_squared)
+
+
+def ratio_matches(
+    a: np.ndarray, b: np.ndarray, options: MatchOptions, b_index: KdTreeIndex | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (rows of a, rows of b) of the forward matches that pass the ratio test."""
+    if len(a) == 0 or len(b) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if use_brute_force(len(a), len(b), options):
+        forward = two_nearest(squared_distances(a, b), axis=1)
+    else:
+        forward = (b_index or KdTreeIndex(b, options)).two_nearest(a)
+    keep = np.flatnonzero(ratio_test(forward, options.ratio_squared))
+    return keep, forward.index[keep]

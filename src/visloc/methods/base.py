@@ -56,6 +56,10 @@ def create_localizer(config: MethodConfig) -> Localizer:
         from visloc.methods.compact import CompactLocalizer
 
         return CompactLocalizer(config)
+    if config.localizer == "asift-3d":
+        from visloc.methods.asift3d import Asift3dLocalizer
+
+        return Asift3dLocalizer(config)
     raise ValueError(f"no localizer of kind {config.localizer!r}")
 
 

@@ -1,0 +1,162 @@
+"""ASIFT queries on a 3D feature map (Hsiang et al.): winner-take-all over RGB-D scans.
+
+The query's ASIFT features (computed once, shared by every scan's matching) are ratio-matched
+to each scan's SIFT features that have a 3-D point; the scans with most matches get PnP with
+RANSAC (their 2D-3D correspondences), and the scan with most inliers wins. The camera pose comes
+from PnP (refined by Levenberg-Marquardt); the paper's triangulation from angular relations,
+started at the winning scan's centre, is reported beside it. When no scan gives a pose, the
+answer names the best scan's place and says the pose is unknown — it never passes off the
+scan's own pose as the query's.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from visloc.errors import IncompatibleMapError
+from visloc.features.sift import descriptors_for_matching
+from visloc.geometry.pose import PoseEstimate, estimate_pose_pnp, triangulate_centre
+from visloc.matching.nn import KdTreeIndex, ratio_matches, use_brute_force
+from visloc.methods.base import FeatureLocalizer, elapsed_ms
+from visloc.store import MapData
+from visloc.types import Camera, Candidate, Localization
+
+
+@dataclass
+class _Scan:
+    id: int
+    name: str
+    place: str
+    descriptors: np.ndarray  # float32, only keypoints with a valid 3-D point
+    points: np.ndarray  # (M, 3) world
+    pose: np.ndarray | None
+    intrinsics: np.ndarray | None
+    tree: KdTreeIndex | None = None
+
+
+class Asift3dLocalizer(FeatureLocalizer):
+    """Metric localization against the scans of a 3D feature map."""
+
+    def prepare(self, map_data: MapData) -> None:
+        """Keep each scan's descriptors that have world points."""
+        self.use_map_settings(map_data)
+        self._scans: list[_Scan] = []
+        for image in map_data.images:
+            features = map_data.features[image.id]
+            if features.points3d is None:
+                continue
+            valid = np.isfinite(features.points3d).all(axis=1)
+            self._scans.append(
+                _Scan(
+                    image.id,
+                    image.name,
+                    map_data.place_name(image.place_id),
+                    descriptors_for_matching(
+                        features.descriptors[valid], self.config.matching.rootsift
+                    ),
+                    features.points3d[valid].astype(np.float64),
+                    image.pose,
+                    image.intrinsics,
+                )
+            )
+        if not self._scans:
+            raise IncompatibleMapError(
+                f"map {map_data.info.name!r} has no 3-D points: build it from RGB-D frames "
+                "(--layout 7scenes)"
+            )
+
+    def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
+        """ASIFT, matching to every scan, PnP on the best scans, winner-take-all."""
+        options, matching = self.config.asift, self.config.matching
+        started = time.perf_counter()
+        from visloc.features import extract_features
+
+        features = extract_features(rgb, self.settings.image, self.settings.sift, options)
+        timings = {"asift_ms": elapsed_ms(started)}
+        too_few = self.too_few_features(features, timings)
+        if too_few is not None:
+            return too_few
+        started = time.perf_counter()
+        query = descriptors_for_matching(features.descriptors, matching.rootsift)
+        pixels = features.keypoints[:, :2].astype(np.float64)
+        matches = []
+        for scan in self._scans:
+            if scan.tree is None and not use_brute_force(
+                len(query), len(scan.descriptors), matching
+            ):
+                scan.tree = KdTreeIndex(scan.descriptors, matching)
+            matches.append(ratio_matches(query, scan.descriptors, matching, scan.tree))
+        timings["matching_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        counts = np.array([len(q) for q, _ in matches])
+        ranked = np.argsort(-counts, kind="stable")[: options.scans_considered]
+        estimates: dict[int, PoseEstimate | None] = {}
+        for k in ranked:
+            scan, (qi, si) = self._scans[k], matches[k]
+            K = camera.matrix() if camera is not None else scan.intrinsics
+            estimates[int(k)] = (
+                None
+                if K is None
+                else estimate_pose_pnp(
+                    scan.points[si],
+                    pixels[qi],
+                    K,
+                    reprojection_px=options.reprojection_px,
+                    min_inliers=options.min_inliers,
+                )
+            )
+        inliers = {k: (0 if e is None else int(e.inliers.sum())) for k, e in estimates.items()}
+        winner = max(ranked, key=lambda k: (inliers[int(k)], counts[k]))
+        timings["pose_ms"] = elapsed_ms(started)
+        candidates = [
+            Candidate(
+                score=float(inliers[int(k)]),
+                image_id=self._scans[k].id,
+                image=self._scans[k].name,
+                place=self._scans[k].place,
+                forward=int(counts[k]),
+            )
+            for k in sorted(ranked, key=lambda k: (-inliers[int(k)], -counts[k]))
+        ]
+        estimate = estimates[int(winner)]
+        scan = self._scans[winner]
+        details: dict[str, object] = {
+            "matches": int(counts[winner]),
+            "inliers": inliers[int(winner)],
+        }
+        if estimate is None:
+            result = self.answer(
+                features,
+                candidates,
+                pose=None,
+                timings=timings,
+                score=0.0,
+                uncertain_reason=(
+                    f"pose unknown: no scan gave {options.min_inliers} PnP "
+                    f"inliers; best scan {scan.name} ({scan.place})"
+                ),
+                details=details,
+            )
+            result.status = "uncertain"
+            return result
+        qi, si = matches[winner]
+        K = camera.matrix() if camera is not None else scan.intrinsics
+        chosen = estimate.inliers
+        if scan.pose is not None and chosen.sum() >= 3:
+            triangulated = triangulate_centre(
+                scan.points[si][chosen], pixels[qi][chosen], K, initial=scan.pose[:3, 3]
+            )
+            details["triangulated_position"] = [float(v) for v in triangulated.centre]
+        result = self.answer(
+            features,
+            candidates,
+            pose=estimate.camera_to_world,
+            timings=timings,
+            uncertain_reason="",
+            details=details,
+        )
+        result.pose = estimate.camera_to_world.tolist()
+        return result
