@@ -185,3 +185,18 @@ def test_asift_3d_metric_pose(shared_data, tmp_path):
         assert rotation_angle_deg(estimate, truth) < 3.0
         triangulated = np.array(result.details["triangulated_position"])
         assert np.linalg.norm(triangulated - truth[:3, 3]) < 0.1
+
+
+def test_7scenes_without_poses_is_registered(shared_data, tmp_path):
+    """Every 20th frame, poses ignored: registration, loop closures, pose graph."""
+    scene = shared_data / "7scenes-redkitchen"
+    dataset = read_7scenes(scene, SevenScenesOptions(stride=20, ignore_poses=True))
+    assert dataset.register_poses and all(r.pose is None for r in dataset.images)
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
+        summary = build_map(dataset, store, ex, name="registered")
+        map_data = store.load_map()
+    report = summary.registration
+    assert report["failed_links"] == [] and report["loop_closures"] >= 10  # measured 32
+    assert report["error"]["ate_rmse_m"] < 0.1  # measured 0.053 m (0.076 m without the graph)
+    assert report["error"]["ate_rmse_m"] <= report["odometry_error"]["ate_rmse_m"]
+    assert summary.places == 10 and all(i.pose is not None for i in map_data.images)

@@ -105,6 +105,9 @@ def map_build(
     stride: Annotated[int, typer.Option(help="7scenes: take every N-th frame.")] = 1,
     offset: Annotated[int, typer.Option(help="7scenes: first frame taken.")] = 0,
     places: Annotated[int, typer.Option(help="7scenes: number of places to derive.")] = 10,
+    ignore_poses: Annotated[
+        bool, typer.Option(help="7scenes: estimate poses by registering the scans.")
+    ] = False,
     heading_weight: Annotated[
         float, typer.Option(help="7scenes: metres per unit of viewing direction.")
     ] = 1.0,
@@ -129,7 +132,7 @@ def map_build(
         data,
         layout,
         group=group,  # type: ignore[arg-type]
-        seven_scenes=SevenScenesOptions(stride, offset, places, heading_weight),
+        seven_scenes=SevenScenesOptions(stride, offset, places, heading_weight, ignore_poses),
     )
     settings = FeatureSettings(
         image=ImageOptions(max_side=max_side),
@@ -165,6 +168,19 @@ def map_build(
         f"{summary.images} images, {summary.features} features, {len(summary.skipped)} skipped, "
         f"{summary.seconds:.1f} s"
     )
+    if summary.registration is not None:
+        reg = summary.registration
+        line = (
+            f"  registered {reg['scans']} scans: {reg['odometry_links']} links, "
+            f"{len(reg['failed_links'])} failed, {reg['loop_closures']} loop closures"
+        )
+        if "error" in reg:
+            line += (
+                f"; trajectory error against the recorded poses: RMSE "
+                f"{reg['odometry_error']['ate_rmse_m']:.3f} m without the pose graph, "
+                f"{reg['error']['ate_rmse_m']:.3f} m with it"
+            )
+        console.print(line)
     for item in summary.skipped:
         console.print(f"  skipped {item['image']}: {item['reason']}")
     if summary.empty_places:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
 import re
 from dataclasses import dataclass, field
@@ -30,6 +31,9 @@ class ImageRecord:
     pose: np.ndarray | None = None  # 4x4 camera-to-world
     intrinsics: np.ndarray | None = None  # 3x3 K
     depth_path: Path | None = None
+    #: The recorded pose when the build was asked to ignore it (kept only to score the
+    #: registration against).
+    truth_pose: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,10 @@ class Dataset:
     images: list[ImageRecord]
     places: list[PlaceSpec]
     edges: list[tuple[str, str, float]]
+    #: Poses must be estimated by registering the scans (7-Scenes with --ignore-poses); places
+    #: are then derived from the estimated poses with ``place_options``.
+    register_poses: bool = False
+    place_options: SevenScenesOptions | None = None
 
 
 @dataclass(frozen=True)
@@ -61,6 +69,8 @@ class SevenScenesOptions:
     n_places: int = 10
     #: Metres a unit of viewing direction counts as when clustering poses into places.
     heading_weight: float = 1.0
+    #: Estimate the poses by registering the scans instead of reading them.
+    ignore_poses: bool = False
 
 
 def natural_key(name: str) -> list[int | str]:
@@ -173,11 +183,25 @@ def seven_scenes_records(root: Path, options: SevenScenesOptions) -> list[ImageR
 
 
 def read_7scenes(root: Path, options: SevenScenesOptions | None = None) -> Dataset:
-    """A 7-Scenes sequence, places derived by clustering camera positions and headings."""
+    """A 7-Scenes sequence, places derived by clustering camera positions and headings.
+
+    With ``ignore_poses`` the recorded poses are set aside (kept as ``truth_pose``) and the
+    dataset asks the build to register the scans and derive the places afterwards.
+    """
     options = options or SevenScenesOptions()
     root = _require_folder(root)
     records = seven_scenes_records(root, options)
-    poses = np.stack([r.pose for r in records])
+    if options.ignore_poses:
+        if any(r.depth_path is None for r in records):
+            raise DatasetError("--ignore-poses needs a depth image beside every colour frame")
+        records = [dataclasses.replace(r, pose=None, truth_pose=r.pose) for r in records]
+        return Dataset(root, "7scenes", records, [], [], register_poses=True, place_options=options)
+    return places_from_poses(Dataset(root, "7scenes", records, [], []), options)
+
+
+def places_from_poses(dataset: Dataset, options: SevenScenesOptions) -> Dataset:
+    """The dataset with places from k-means over its images' poses, and trajectory edges."""
+    poses = np.stack([r.pose for r in dataset.images])
     labels, centres = cluster_poses(poses, options.n_places, options.heading_weight)
     names = [f"place-{i:02d}" for i in range(len(centres))]
     places = [
@@ -192,13 +216,13 @@ def read_7scenes(root: Path, options: SevenScenesOptions | None = None) -> Datas
         for i, name in enumerate(names)
     ]
     images = [
-        ImageRecord(
-            r.name, r.path, names[label], r.sequence_index, r.pose, r.intrinsics, r.depth_path
-        )
-        for r, label in zip(records, labels, strict=True)
+        dataclasses.replace(r, place=names[label])
+        for r, label in zip(dataset.images, labels, strict=True)
     ]
     edges = [(names[a], names[b], float(n)) for a, b, n in trajectory_edges(labels)]
-    return Dataset(root, "7scenes", images, places, edges)
+    return dataclasses.replace(
+        dataset, images=images, places=places, edges=edges, register_poses=False
+    )
 
 
 def read_dataset(

@@ -103,6 +103,7 @@ class BuildSummary:
     seconds: float
     method: str | None = None
     artefacts: int = 0
+    registration: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -129,9 +130,11 @@ def extract_image(
     if len(features) < settings.sift.min_features:
         reason = f"{len(features)} features < {settings.sift.min_features}"
         return ExtractedImage(record, None, width, height, digest, skipped=reason)
-    if record.depth_path is not None and record.intrinsics is not None and record.pose is not None:
+    if record.depth_path is not None and record.intrinsics is not None:
+        # Without a pose (scans still to register) the points stay in the camera frame.
+        pose = record.pose if record.pose is not None else np.eye(4)
         features = with_world_points(
-            features, rgb, load_depth(record.depth_path), record.intrinsics, record.pose
+            features, rgb, load_depth(record.depth_path), record.intrinsics, pose
         )
     extra = per_image(rgb) if per_image is not None else None
     return ExtractedImage(record, features, width, height, digest, extra=extra)
@@ -202,6 +205,11 @@ def build_map(
             f"no image of {dataset.root} has {settings.sift.min_features} or more features; "
             "nothing to build"
         )
+    registration: dict[str, Any] | None = None
+    if dataset.register_poses:
+        from visloc.mapping.registration import register_dataset
+
+        dataset, kept, registration = register_dataset(dataset, kept)
     if builder is not None:
         dataset = builder.regroup(
             dataclasses.replace(dataset, images=[e.record for e in kept]),
@@ -260,6 +268,7 @@ def build_map(
             seconds=round(time.perf_counter() - started, 3),
             method=builder.method if builder is not None else None,
             artefacts=len(artefact_names),
+            registration=registration,
         )
         writer.set_summary(summary.to_dict())
     return summary

@@ -1,0 +1,134 @@
+"""Register RGB-D scans without poses: SIFT matches with depth give 3D-3D correspondences,
+RANSAC over rigid transforms links consecutive scans, scans that match well beyond their
+neighbours add loop closures, and a pose graph (gtsam) reconciles them."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from visloc.config import MatchOptions
+from visloc.errors import DatasetError
+from visloc.features.sift import descriptors_for_matching
+from visloc.geometry.posegraph import Constraint, optimise_pose_graph, trajectory_errors
+from visloc.geometry.rgbd import to_world
+from visloc.geometry.rigid import ransac_rigid
+from visloc.io.datasets import Dataset, SevenScenesOptions, places_from_poses
+from visloc.mapping.build import ExtractedImage
+from visloc.matching.nn import ratio_matches
+from visloc.types import Features
+
+
+@dataclass(frozen=True)
+class RegistrationOptions:
+    """Thresholds of scan registration."""
+
+    inlier_metres: float = 0.03
+    min_inliers: int = 20
+    #: Loop closures: scans at least this many apart in the sequence...
+    loop_gap: int = 3
+    #: ...whose RANSAC keeps at least this many inliers.
+    loop_min_inliers: int = 60
+    ratio_squared: float = 0.64
+    pose_graph: bool = True
+
+
+@dataclass
+class Registration:
+    """Camera-to-world poses (the first scan's frame is the world) and how they were made."""
+
+    poses: list[np.ndarray]
+    odometry_poses: list[np.ndarray]
+    constraints: list[Constraint]
+    failed_links: list[int]
+
+
+def relative_pose(
+    a: Features, b: Features, options: RegistrationOptions
+) -> tuple[np.ndarray, int] | None:
+    """T with a's camera-frame points ≈ T @ b's (so pose_b = pose_a @ T), and its inliers."""
+    valid_a = np.isfinite(a.points3d).all(axis=1)
+    valid_b = np.isfinite(b.points3d).all(axis=1)
+    da = descriptors_for_matching(a.descriptors[valid_a], True)
+    db = descriptors_for_matching(b.descriptors[valid_b], True)
+    ia, ib = ratio_matches(db, da, MatchOptions(ratio_squared=options.ratio_squared))
+    fit = ransac_rigid(
+        b.points3d[valid_b][ia], a.points3d[valid_a][ib], threshold=options.inlier_metres
+    )
+    if fit is None or fit.inliers.sum() < options.min_inliers:
+        return None
+    return fit.matrix(), int(fit.inliers.sum())
+
+
+def register_scans(
+    scans: list[Features], options: RegistrationOptions | None = None
+) -> Registration:
+    """Poses of scans (features with camera-frame points3d) in sequence order."""
+    options = options or RegistrationOptions()
+    constraints: list[Constraint] = []
+    failed: list[int] = []
+    poses = [np.eye(4)]
+    for k in range(1, len(scans)):
+        link = relative_pose(scans[k - 1], scans[k], options)
+        if link is None:  # keep going from the last pose; the pose graph may repair it
+            failed.append(k)
+            poses.append(poses[-1].copy())
+            continue
+        constraints.append(Constraint(k - 1, k, link[0]))
+        poses.append(poses[-1] @ link[0])
+    odometry = [p.copy() for p in poses]
+    for j in range(len(scans)):
+        for i in range(j - options.loop_gap + 1):
+            link = relative_pose(scans[i], scans[j], options)
+            if link is not None and link[1] >= options.loop_min_inliers:
+                constraints.append(Constraint(i, j, link[0], loop=True))
+    if options.pose_graph and any(c.loop for c in constraints):
+        poses = optimise_pose_graph(poses, constraints)
+    return Registration(poses, odometry, constraints, failed)
+
+
+def register_dataset(
+    dataset: Dataset, extracted: list[ExtractedImage], options: RegistrationOptions | None = None
+) -> tuple[Dataset, list[ExtractedImage], dict[str, Any]]:
+    """Estimate the scans' poses, move their points into the world, derive the places.
+
+    The report has the link and loop-closure counts and, where the recorded poses were kept
+    aside, the trajectory errors with and without the pose graph.
+    """
+    options = options or RegistrationOptions()
+    scans = [e.features for e in extracted]
+    if any(f is None or f.points3d is None for f in scans):
+        raise DatasetError("every scan needs depth to be registered")
+    registration = register_scans(scans, options)  # type: ignore[arg-type]
+    moved = []
+    for e, pose in zip(extracted, registration.poses, strict=True):
+        assert e.features is not None and e.features.points3d is not None
+        world = to_world(e.features.points3d.astype(np.float64), pose).astype(np.float32)
+        moved.append(
+            dataclasses.replace(
+                e,
+                record=dataclasses.replace(e.record, pose=pose),
+                features=dataclasses.replace(e.features, points3d=world),
+            )
+        )
+    regrouped = places_from_poses(
+        dataclasses.replace(dataset, images=[e.record for e in moved]),
+        dataset.place_options or SevenScenesOptions(),
+    )
+    moved = [dataclasses.replace(e, record=r) for e, r in zip(moved, regrouped.images, strict=True)]
+    report: dict[str, Any] = {
+        "scans": len(scans),
+        "odometry_links": sum(not c.loop for c in registration.constraints),
+        "failed_links": registration.failed_links,
+        "loop_closures": sum(c.loop for c in registration.constraints),
+        "pose_graph": options.pose_graph,
+    }
+    truth = [e.record.truth_pose for e in extracted]
+    if all(t is not None for t in truth):
+        stacked = np.stack(truth)
+        report["odometry_error"] = trajectory_errors(np.stack(registration.odometry_poses), stacked)
+        report["error"] = trajectory_errors(np.stack(registration.poses), stacked)
+    return regrouped, moved, report
