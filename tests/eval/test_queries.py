@@ -24,3 +24,15 @@ def test_recall_precision_and_shares():
     assert curve["threshold"] == [50, 40, 10, 0]
     assert curve["precision"] == pytest.approx([1.0, 0.5, 2 / 3, 0.5])
     assert curve["recall"] == pytest.approx([0.25, 0.25, 0.5, 0.5])
+
+
+def test_pose_metrics_count_missing_poses_as_outside():
+    outcomes = [_outcome("localized", 9, [True]) for _ in range(4)]
+    for o, (t, r) in zip(outcomes[:3], [(0.1, 1.0), (0.4, 4.0), (2.0, 8.0)], strict=True):
+        o.pose_position_error_m, o.pose_rotation_error_deg = t, r
+    metrics, _ = summarise(outcomes)
+    assert metrics["pose_share"] == 0.75
+    assert metrics["pose_within_0.25m_2deg"] == 0.25
+    assert metrics["pose_within_0.5m_5deg"] == 0.5
+    assert metrics["pose_within_5m_10deg"] == 0.75
+    assert metrics["pose_position_error_median_m"] == pytest.approx(0.4)

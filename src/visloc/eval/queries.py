@@ -117,6 +117,9 @@ class QueryOutcome:
     position_error_m: float | None = None
     rotation_error_deg: float | None = None
     place_correct: bool | None = None
+    #: Errors of the estimated metric pose (methods that estimate one), against the truth.
+    pose_position_error_m: float | None = None
+    pose_rotation_error_deg: float | None = None
     error: str | None = None
 
 
@@ -158,6 +161,12 @@ def run_queries(
             image=result.image,
             latency_ms=latency,
         )
+        if query.pose is not None and result.pose is not None:
+            estimate = np.array(result.pose)
+            outcome.pose_position_error_m = float(
+                np.linalg.norm(estimate[:3, 3] - query.pose[:3, 3])
+            )
+            outcome.pose_rotation_error_deg = float(rotation_angle_deg(estimate, query.pose))
         if query.truth_place is not None and result.place is not None:
             outcome.place_correct = result.place == query.truth_place
         matched_pose = poses.get(result.image) if result.image else None
@@ -172,6 +181,31 @@ def run_queries(
     report = QueryReport(localizer.config.name, outcomes)
     report.metrics, report.pr_curve = summarise(outcomes)
     return report
+
+
+#: (metres, degrees) bands of the metric pose error, as localization benchmarks report them.
+POSE_BANDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+
+
+def pose_metrics(outcomes: list[QueryOutcome]) -> dict[str, Any]:
+    """Metric pose errors over all queries: a query without a pose counts as outside every
+    band, so the shares are of all queries, not of the ones that got a pose."""
+    estimated = [o for o in outcomes if o.pose_position_error_m is not None]
+    if not estimated:
+        return {}
+    t = np.array([o.pose_position_error_m for o in estimated])
+    r = np.array([o.pose_rotation_error_deg for o in estimated])
+    metrics: dict[str, Any] = {
+        "pose_share": len(estimated) / len(outcomes),
+        "pose_position_error_mean_m": float(t.mean()),
+        "pose_position_error_std_m": float(t.std()),
+        "pose_position_error_median_m": float(np.median(t)),
+        "pose_rotation_error_median_deg": float(np.median(r)),
+    }
+    for metres, degrees in POSE_BANDS:
+        inside = int(((t <= metres) & (r <= degrees)).sum())
+        metrics[f"pose_within_{metres:g}m_{degrees:g}deg"] = inside / len(outcomes)
+    return metrics
 
 
 def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, list[float]]]:
@@ -200,6 +234,7 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
         "false_positive_rate": float(np.mean(localized & ~top1)),
         "median_latency_ms": float(np.median(latencies)) if latencies else None,
     }
+    metrics.update(pose_metrics(outcomes))
     places = [o.place_correct for o in outcomes if o.place_correct is not None]
     if places:
         metrics["place_recall_at_1"] = float(np.mean(places))
