@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 
@@ -26,9 +24,11 @@ def sample_depth(
     values = np.zeros(xs.shape, dtype=np.float64)
     values[inside] = depth[ys[inside], xs[inside]]
     values[values <= 0] = np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows give NaN, as meant
-        return np.nanmedian(values, axis=1) * scale
+    # Windows without a valid depth stay NaN (skipped rather than warned about by nanmedian).
+    found = np.isfinite(values).any(axis=1)
+    metres = np.full(len(values), np.nan)
+    metres[found] = np.nanmedian(values[found], axis=1) * scale
+    return metres
 
 
 def back_project(pixels: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:

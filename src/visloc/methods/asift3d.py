@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from visloc.errors import IncompatibleMapError
+from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
 from visloc.geometry.pose import PoseEstimate, estimate_pose_pnp, triangulate_centre
 from visloc.matching.nn import KdTreeIndex, ratio_matches, use_brute_force
@@ -72,8 +73,6 @@ class Asift3dLocalizer(FeatureLocalizer):
         """ASIFT, matching to every scan, PnP on the best scans, winner-take-all."""
         options, matching = self.config.asift, self.config.matching
         started = time.perf_counter()
-        from visloc.features import extract_features
-
         features = extract_features(rgb, self.settings.image, self.settings.sift, options)
         timings = {"asift_ms": elapsed_ms(started)}
         too_few = self.too_few_features(features, timings)
@@ -128,7 +127,8 @@ class Asift3dLocalizer(FeatureLocalizer):
             "inliers": inliers[int(winner)],
         }
         if estimate is None:
-            result = self.answer(
+            # Score 0 is below any threshold: the answer is "uncertain", naming the place.
+            return self.answer(
                 features,
                 candidates,
                 pose=None,
@@ -140,8 +140,6 @@ class Asift3dLocalizer(FeatureLocalizer):
                 ),
                 details=details,
             )
-            result.status = "uncertain"
-            return result
         qi, si = matches[winner]
         K = camera.matrix() if camera is not None else scan.intrinsics
         chosen = estimate.inliers
@@ -155,7 +153,10 @@ class Asift3dLocalizer(FeatureLocalizer):
             candidates,
             pose=estimate.camera_to_world,
             timings=timings,
-            uncertain_reason="",
+            uncertain_reason=(
+                f"{inliers[int(winner)]} PnP inliers, fewer than "
+                f"{self.config.decision.uncertain_below:g}"
+            ),
             details=details,
         )
         result.pose = estimate.camera_to_world.tolist()
