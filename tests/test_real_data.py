@@ -200,3 +200,12 @@ def test_7scenes_without_poses_is_registered(shared_data, tmp_path):
     assert report["error"]["ate_rmse_m"] < 0.1  # measured 0.053 m (0.076 m without the graph)
     assert report["error"]["ate_rmse_m"] <= report["odometry_error"]["ate_rmse_m"]
     assert summary.places == 10 and all(i.pose is not None for i in map_data.images)
+
+
+def test_colour_focal_length_from_the_frames(shared_data):
+    from visloc.eval.calibration import focal_study
+
+    metrics = focal_study(shared_data / "7scenes-redkitchen", stride=40, gap=10)
+    assert metrics["pairs"] >= 15
+    assert 505 <= metrics["estimated_focal"] <= 540  # measured 520.6 px
+    assert metrics["estimated_median_px"] < 0.7 * metrics["shipped_median_px"]  # 1.69 vs 3.21

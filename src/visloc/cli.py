@@ -108,6 +108,9 @@ def map_build(
     ignore_poses: Annotated[
         bool, typer.Option(help="7scenes: estimate poses by registering the scans.")
     ] = False,
+    focal: Annotated[
+        float | None, typer.Option(help="7scenes: focal length in pixels (visloc eval focal).")
+    ] = None,
     heading_weight: Annotated[
         float, typer.Option(help="7scenes: metres per unit of viewing direction.")
     ] = 1.0,
@@ -132,7 +135,9 @@ def map_build(
         data,
         layout,
         group=group,  # type: ignore[arg-type]
-        seven_scenes=SevenScenesOptions(stride, offset, places, heading_weight, ignore_poses),
+        seven_scenes=SevenScenesOptions(
+            stride, offset, places, heading_weight, ignore_poses, focal
+        ),
     )
     settings = FeatureSettings(
         image=ImageOptions(max_side=max_side),
@@ -552,6 +557,28 @@ def eval_compact(
             )
         console.print(table)
     _finish(metrics, [section], report, "visloc compact topological map", as_json)
+
+
+@eval_app.command("focal")
+def eval_focal(
+    data: Annotated[Path, typer.Argument(help="7-Scenes folder.")],
+    stride: Annotated[int, typer.Option(help="Every N-th frame starts a pair.")] = 40,
+    gap: Annotated[int, typer.Option(help="Frames between the two of a pair.")] = 10,
+    as_json: JsonOption = False,
+) -> None:
+    """Estimate the colour camera's focal length from posed RGB-D frames."""
+    from visloc.eval.calibration import focal_study
+
+    metrics = focal_study(data, stride, gap)
+    if as_json:
+        _print_json(metrics)
+        return
+    console.print(
+        f"{metrics['pairs']} frame pairs, {metrics['matches']} matches: focal "
+        f"{metrics['estimated_focal']:.1f} px (median reprojection "
+        f"{metrics['estimated_median_px']:.2f} px) against the shipped "
+        f"{metrics['shipped_focal']:.0f} px ({metrics['shipped_median_px']:.2f} px)"
+    )
 
 
 def _cell(value: Any) -> str:

@@ -88,6 +88,15 @@ def test_7scenes_places_from_poses(tmp_path):
     ]
 
 
+def test_7scenes_focal_override(tmp_path):
+    _write_7scenes(tmp_path, [(0, 0, 0), (1, 0, 0)])
+    dataset = read_7scenes(tmp_path, SevenScenesOptions(n_places=1, focal=520.5))
+    K = dataset.images[0].intrinsics
+    assert K[0, 0] == K[1, 1] == 520.5 and K[0, 2] == 320
+    with pytest.raises(DatasetError, match="positive"):
+        read_7scenes(tmp_path, SevenScenesOptions(focal=-1.0))
+
+
 def test_7scenes_bad_pose_file(tmp_path):
     _write_7scenes(tmp_path, [(0, 0, 0), (1, 0, 0)])
     (tmp_path / "frames" / "frame-000001.pose.txt").write_text("1 2 3\n")

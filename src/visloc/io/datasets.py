@@ -71,6 +71,8 @@ class SevenScenesOptions:
     heading_weight: float = 1.0
     #: Estimate the poses by registering the scans instead of reading them.
     ignore_poses: bool = False
+    #: Override fx = fy of camera-intrinsics.txt (pixels); see `visloc eval focal`.
+    focal: float | None = None
 
 
 def natural_key(name: str) -> list[int | str]:
@@ -163,6 +165,11 @@ def seven_scenes_records(root: Path, options: SevenScenesOptions) -> list[ImageR
     """
     root = _require_folder(root)
     intrinsics = read_matrix(root / "camera-intrinsics.txt", (3, 3))
+    if options.focal is not None:
+        if options.focal <= 0:
+            raise DatasetError(f"--focal must be positive, got {options.focal}")
+        intrinsics = intrinsics.copy()
+        intrinsics[0, 0] = intrinsics[1, 1] = options.focal
     records = []
     for index, colour in enumerate(seven_scenes_frames(root, options)):
         stem = colour.name.split(".")[0]

@@ -1,0 +1,74 @@
+"""The colour camera's focal length, estimated from posed 7-Scenes frames (visloc eval focal)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from visloc.config import ImageOptions, MatchOptions, SiftOptions
+from visloc.features import extract_features
+from visloc.features.sift import rootsift
+from visloc.geometry.calibration import (
+    PairObservations,
+    estimate_focal,
+    intrinsics_with_focal,
+    reprojection_errors,
+)
+from visloc.geometry.rgbd import sample_depth
+from visloc.io.datasets import SevenScenesOptions, seven_scenes_records
+from visloc.io.images import load_depth, load_image
+from visloc.matching.nn import ratio_matches
+
+
+def frame_pairs(root: Path, stride: int, gap: int) -> tuple[list[PairObservations], np.ndarray]:
+    """Observations of frame pairs ``gap`` frames apart (every ``stride``-th frame), and K."""
+    records = seven_scenes_records(root, SevenScenesOptions(stride=stride))
+    by_index = {int(r.path.name.split("-")[1].split(".")[0]): r for r in records}
+    pairs = []
+    for index, a in by_index.items():
+        b = seven_scenes_records(root, SevenScenesOptions(offset=index + gap, stride=10_000))
+        if not b or b[0].pose is None or a.depth_path is None:
+            continue
+        b = b[0]
+        fa = extract_features(load_image(a.path), ImageOptions(), SiftOptions())
+        fb = extract_features(load_image(b.path), ImageOptions(), SiftOptions())
+        options = MatchOptions(ratio_squared=0.64)
+        ia, ib = ratio_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
+        jb, ja = ratio_matches(rootsift(fb.descriptors), rootsift(fa.descriptors), options)
+        mutual = set(zip(ia.tolist(), ib.tolist(), strict=True)) & set(
+            zip(ja.tolist(), jb.tolist(), strict=True)
+        )
+        if len(mutual) < 20:
+            continue
+        qa, qb = (np.array(v) for v in zip(*sorted(mutual), strict=True))
+        depth = sample_depth(load_depth(a.depth_path), fa.keypoints[qa, :2].astype(np.float64))
+        valid = np.isfinite(depth)
+        pairs.append(
+            PairObservations(
+                fa.keypoints[qa[valid], :2].astype(np.float64),
+                depth[valid],
+                fb.keypoints[qb[valid], :2].astype(np.float64),
+                a.pose,
+                b.pose,
+            )
+        )
+    return pairs, records[0].intrinsics
+
+
+def focal_study(root: Path, stride: int = 40, gap: int = 10) -> dict[str, Any]:
+    """The focal length that best explains the frames, against the shipped K's."""
+    pairs, K = frame_pairs(root, stride, gap)
+    focal, median = estimate_focal(pairs, K)
+    shipped = float(np.median(reprojection_errors(pairs, K)))
+    at_525 = float(np.median(reprojection_errors(pairs, intrinsics_with_focal(K, 525.0))))
+    return {
+        "pairs": len(pairs),
+        "matches": int(sum(len(p.depth_a) for p in pairs)),
+        "shipped_focal": float(K[0, 0]),
+        "shipped_median_px": shipped,
+        "median_px_at_525": at_525,
+        "estimated_focal": focal,
+        "estimated_median_px": median,
+    }

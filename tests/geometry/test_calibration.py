@@ -1,0 +1,42 @@
+import numpy as np
+
+from visloc.geometry.calibration import (
+    PairObservations,
+    estimate_focal,
+    intrinsics_with_focal,
+    reprojection_errors,
+)
+from visloc.geometry.rgbd import back_project, to_world
+
+K585 = np.array([[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]])
+
+
+def _pair(true_focal: float, seed: int) -> PairObservations:
+    rng = np.random.default_rng(seed)
+    K = intrinsics_with_focal(K585, true_focal)
+    pose_a = np.eye(4)
+    pose_b = np.eye(4)
+    angle = np.radians(8)
+    pose_b[:3, :3] = [
+        [np.cos(angle), 0, np.sin(angle)],
+        [0, 1, 0],
+        [-np.sin(angle), 0, np.cos(angle)],
+    ]
+    pose_b[:3, 3] = [0.3, 0.05, 0.1]
+    pixels_a = np.column_stack([rng.uniform(60, 580, 300), rng.uniform(60, 420, 300)])
+    depth = rng.uniform(1.0, 3.0, 300)
+    world = to_world(back_project(pixels_a, depth, K), pose_a)
+    camera_b = to_world(world, np.linalg.inv(pose_b))
+    projected = camera_b @ K.T
+    pixels_b = projected[:, :2] / projected[:, 2:]
+    pixels_b[:30] += rng.uniform(-80, 80, (30, 2))  # wrong matches
+    return PairObservations(pixels_a, depth, pixels_b, pose_a, pose_b)
+
+
+def test_focal_length_is_recovered_from_posed_pairs():
+    pairs = [_pair(525.0, s) for s in range(3)]
+    focal, median_error = estimate_focal(pairs, K585)
+    assert abs(focal - 525.0) < 0.5
+    assert median_error < 0.1
+    wrong = np.median(reprojection_errors(pairs, K585))
+    assert wrong > 2.0  # the depth camera's 585 does not fit these views
