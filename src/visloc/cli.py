@@ -443,25 +443,19 @@ def eval_queries(
     as_json: JsonOption = False,
 ) -> None:
     """Locate a query set with ground truth: recall@1/@5, precision/recall, latency."""
-    from visloc.eval.queries import run_queries
-    from visloc.eval.studies import queries_section
-    from visloc.methods import create_localizer
+    from visloc.eval.studies import queries_section, run_methods
     from visloc.methods.base import map_bytes_needed
 
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name)
         stored = store.stored_bytes(map_data.info.name)
     query_list = load_queries(queries, truth, layout, stride, offset, map_data)
-    reports = []
-    for name in method or [DEFAULT_METHOD, "thesis-sift"]:
-        localizer = create_localizer(get_method(name, overrides))
-        try:
-            localizer.prepare(map_data)
-            with progress_bar(f"{name}: {len(query_list)} queries", not as_json) as bar:
-                reports.append(run_queries(localizer, map_data, query_list, bar))
-            reports[-1].metrics["map_bytes"] = map_bytes_needed(localizer.config, stored)
-        finally:
-            localizer.close()
+    configs = [get_method(name, overrides) for name in method or [DEFAULT_METHOD, "thesis-sift"]]
+    reports = run_methods(
+        map_data, query_list, configs, lambda label: progress_bar(label, not as_json)
+    )
+    for report, config in zip(reports, configs, strict=True):
+        report.metrics["map_bytes"] = map_bytes_needed(config, stored)
     metrics = {
         "map": map_data.info.name,
         "queries": str(queries),

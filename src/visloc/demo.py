@@ -16,12 +16,11 @@ from rich.table import Table
 from visloc.config import DEFAULT_METHOD, get_method
 from visloc.engine import LocalExecutor
 from visloc.errors import NotFoundError
-from visloc.eval.queries import queries_from_7scenes, run_queries
+from visloc.eval.queries import queries_from_7scenes
 from visloc.eval.report import Section, write_report
-from visloc.eval.studies import queries_section
+from visloc.eval.studies import queries_section, run_methods
 from visloc.io.datasets import SevenScenesOptions, read_7scenes
 from visloc.mapping.build import build_map
-from visloc.methods import create_localizer
 from visloc.store import MapStore
 
 SCENE = "7scenes-redkitchen"
@@ -57,15 +56,12 @@ def run_demo(
     queries = queries_from_7scenes(
         scene, SevenScenesOptions(stride=QUERY_STRIDE, offset=QUERY_OFFSET), map_data
     )
-    reports = []
-    for name in (DEFAULT_METHOD, "thesis-sift"):
-        localizer = create_localizer(get_method(name))
-        try:
-            localizer.prepare(map_data)
-            with progress_bar(f"{name}: {len(queries)} held-out frames", True) as bar:
-                reports.append(run_queries(localizer, map_data, queries, bar))
-        finally:
-            localizer.close()
+    reports = run_methods(
+        map_data,
+        queries,
+        [get_method(DEFAULT_METHOD), get_method("thesis-sift")],
+        lambda label: progress_bar(label, True),
+    )
     default = reports[0]
     truth = {q.name: q.truth_place for q in queries}
     table = Table(

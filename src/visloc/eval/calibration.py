@@ -19,30 +19,22 @@ from visloc.geometry.calibration import (
 from visloc.geometry.rgbd import sample_depth
 from visloc.io.datasets import SevenScenesOptions, seven_scenes_records
 from visloc.io.images import load_depth, load_image
-from visloc.matching.nn import ratio_matches
+from visloc.matching.nn import mutual_matches
 
 
 def frame_pairs(root: Path, stride: int, gap: int) -> tuple[list[PairObservations], np.ndarray]:
     """Observations of frame pairs ``gap`` frames apart (every ``stride``-th frame), and K."""
-    records = seven_scenes_records(root, SevenScenesOptions(stride=stride))
-    by_index = {int(r.path.name.split("-")[1].split(".")[0]): r for r in records}
+    records = seven_scenes_records(root, SevenScenesOptions())
+    options = MatchOptions(ratio_squared=0.64)
     pairs = []
-    for index, a in by_index.items():
-        b = seven_scenes_records(root, SevenScenesOptions(offset=index + gap, stride=10_000))
-        if not b or b[0].pose is None or a.depth_path is None:
+    for a, b in zip(records[::stride], records[gap::stride], strict=False):
+        if a.depth_path is None or a.pose is None or b.pose is None:
             continue
-        b = b[0]
         fa = extract_features(load_image(a.path), ImageOptions(), SiftOptions())
         fb = extract_features(load_image(b.path), ImageOptions(), SiftOptions())
-        options = MatchOptions(ratio_squared=0.64)
-        ia, ib = ratio_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
-        jb, ja = ratio_matches(rootsift(fb.descriptors), rootsift(fa.descriptors), options)
-        mutual = set(zip(ia.tolist(), ib.tolist(), strict=True)) & set(
-            zip(ja.tolist(), jb.tolist(), strict=True)
-        )
-        if len(mutual) < 20:
+        qa, qb = mutual_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
+        if len(qa) < 20:
             continue
-        qa, qb = (np.array(v) for v in zip(*sorted(mutual), strict=True))
         depth = sample_depth(load_depth(a.depth_path), fa.keypoints[qa, :2].astype(np.float64))
         valid = np.isfinite(depth)
         pairs.append(

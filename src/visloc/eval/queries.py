@@ -14,7 +14,7 @@ from visloc.errors import DatasetError, VislocError
 from visloc.geometry.places import assign_to_places, rotation_angle_deg
 from visloc.io.datasets import (
     SevenScenesOptions,
-    _image_files,
+    image_files,
     read_truth_csv,
     seven_scenes_records,
 )
@@ -42,7 +42,7 @@ class Query:
 def queries_from_truth_csv(folder: Path, truth_file: Path) -> list[Query]:
     """Queries listed in a ``query,matching_refs`` CSV, found in ``folder``."""
     truth = read_truth_csv(truth_file)
-    files = {p.name: p for p in _image_files(folder)} if folder.is_dir() else {}
+    files = {p.name: p for p in image_files(folder)} if folder.is_dir() else {}
     if not files:
         raise DatasetError(f"{folder} holds no query images")
     missing = sorted(set(truth) - set(files))

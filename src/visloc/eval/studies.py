@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -12,9 +13,10 @@ from visloc.config import MethodConfig
 from visloc.engine import Executor
 from visloc.eval import plots
 from visloc.eval.loo import LOO_SCORES, evaluate_loo, pairwise_counts, per_place_table
-from visloc.eval.queries import QueryReport
+from visloc.eval.queries import Query, QueryReport, run_queries
 from visloc.eval.report import Section
 from visloc.features.sift import descriptors_for_matching
+from visloc.methods import create_localizer
 from visloc.store import MapData
 
 Progress = Callable[[int, int], None]
@@ -160,6 +162,26 @@ def mapsize_study(
         figures=[error_png, time_png],
     )
     return metrics, section
+
+
+def run_methods(
+    map_data: MapData,
+    queries: list[Query],
+    configs: list[MethodConfig],
+    progress: Callable[[str], AbstractContextManager[Progress]],
+) -> list[QueryReport]:
+    """Each method prepared on the map and run on every query; ``progress(label)`` gives a
+    (done, total) callback for each run."""
+    reports = []
+    for config in configs:
+        localizer = create_localizer(config)
+        try:
+            localizer.prepare(map_data)
+            with progress(f"{config.name}: {len(queries)} queries") as bar:
+                reports.append(run_queries(localizer, map_data, queries, bar))
+        finally:
+            localizer.close()
+    return reports
 
 
 def queries_section(

@@ -80,7 +80,7 @@ def natural_key(name: str) -> list[int | str]:
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
 
 
-def _image_files(folder: Path) -> list[Path]:
+def image_files(folder: Path) -> list[Path]:
     """Image files directly in ``folder``, in natural name order (capture order)."""
     files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
     return sorted(files, key=lambda p: natural_key(p.name))
@@ -98,12 +98,12 @@ def read_folders(root: Path) -> Dataset:
     root = _require_folder(root)
     folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not folders:
-        hint = " (it holds images: try --layout sequence)" if _image_files(root) else ""
+        hint = " (it holds images: try --layout sequence)" if image_files(root) else ""
         raise DatasetError(f"{root} has no place sub-folders{hint}")
     images: list[ImageRecord] = []
     places: list[PlaceSpec] = []
     for folder in folders:
-        files = _image_files(folder)
+        files = image_files(folder)
         if not files:
             raise DatasetError(f"place folder {folder} holds no images")
         places.append(PlaceSpec(folder.name))
@@ -124,7 +124,7 @@ def read_sequence(root: Path, group: int = 1) -> Dataset:
     if group < 1:
         raise DatasetError(f"--group must be at least 1, got {group}")
     root = _require_folder(root)
-    files = _image_files(root)
+    files = image_files(root)
     if not files:
         raise DatasetError(f"{root} holds no images")
     places = [PlaceSpec(files[start].stem) for start in range(0, len(files), group)]

@@ -95,17 +95,65 @@ def use_brute_force(n_a: int, n_b: int, options: MatchOptions) -> bool:
     return options.matcher == "brute"
 
 
+def mutual_mask(forward: Neighbours, reverse: Neighbours, ratio_squared: float) -> np.ndarray:
+    """Rows of A whose best match in B passes the ratio test both ways and points back."""
+    best_in_b = forward.index
+    # Row i of A and its best B agree when B's best neighbour in A is i again.
+    agrees = reverse.index[best_in_b] == np.arange(len(best_in_b))
+    return (
+        ratio_test(forward, ratio_squared) & agrees & ratio_test(reverse, ratio_squared)[best_in_b]
+    )
+
+
 def count_from_neighbours(
     forward: Neighbours, reverse: Neighbours, ratio_squared: float
 ) -> MatchCounts:
     """Forward, reverse and mutual match counts from both directions' two nearest neighbours."""
-    forward_ok = ratio_test(forward, ratio_squared)
-    reverse_ok = ratio_test(reverse, ratio_squared)
-    best_in_b = forward.index
-    # Row i of A and its best B agree when B's best neighbour in A is i again.
-    agrees = reverse.index[best_in_b] == np.arange(len(best_in_b))
-    mutual = forward_ok & agrees & reverse_ok[best_in_b]
-    return MatchCounts(int(forward_ok.sum()), int(reverse_ok.sum()), int(mutual.sum()))
+    return MatchCounts(
+        int(ratio_test(forward, ratio_squared).sum()),
+        int(ratio_test(reverse, ratio_squared).sum()),
+        int(mutual_mask(forward, reverse, ratio_squared).sum()),
+    )
+
+
+def neighbours_both_ways(
+    a: np.ndarray,
+    b: np.ndarray,
+    options: MatchOptions,
+    a_index: KdTreeIndex | None = None,
+    b_index: KdTreeIndex | None = None,
+) -> tuple[Neighbours, Neighbours]:
+    """Two nearest neighbours from A in B (forward) and from B in A (reverse), both >= 2 rows.
+
+    Brute force computes one distance matrix and reads both directions from it; FLANN queries
+    a k-d tree built on each side (pass prebuilt trees to reuse them across pairs).
+    """
+    if use_brute_force(len(a), len(b), options):
+        distances = squared_distances(a, b)
+        return two_nearest(distances, axis=1), two_nearest(distances, axis=0)
+    forward = (b_index or KdTreeIndex(b, options)).two_nearest(a)
+    reverse = (a_index or KdTreeIndex(a, options)).two_nearest(b)
+    return forward, reverse
+
+
+def mutual_matches(
+    a: np.ndarray, b: np.ndarray, options: MatchOptions
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (rows of a, rows of b) of the mutual ratio-test matches."""
+    if len(a) < 2 or len(b) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    forward, reverse = neighbours_both_ways(a, b, options)
+    rows = np.flatnonzero(mutual_mask(forward, reverse, options.ratio_squared))
+    return rows, forward.index[rows]
+
+
+def tree_if_needed(
+    tree: KdTreeIndex | None, descriptors: np.ndarray, n_query: int, options: MatchOptions
+) -> KdTreeIndex | None:
+    """A descriptor set's cached k-d tree, built on first need (not when brute force is used)."""
+    if tree is None and not use_brute_force(n_query, len(descriptors), options):
+        return KdTreeIndex(descriptors, options)
+    return tree
 
 
 def match_counts(
@@ -117,19 +165,11 @@ def match_counts(
 ) -> MatchCounts:
     """Ratio-test matches from A to B (forward), from B to A (reverse) and mutual ones.
 
-    ``a`` and ``b`` are float32 descriptor arrays. Brute force computes one distance matrix and
-    reads both directions from it; FLANN queries a k-d tree built on each side (pass prebuilt
-    trees to reuse them across pairs).
+    ``a`` and ``b`` are float32 descriptor arrays; see :func:`neighbours_both_ways`.
     """
     if len(a) < 2 or len(b) < 2:
         return MatchCounts(0, 0, 0)
-    if use_brute_force(len(a), len(b), options):
-        distances = squared_distances(a, b)
-        forward = two_nearest(distances, axis=1)
-        reverse = two_nearest(distances, axis=0)
-    else:
-        forward = (b_index or KdTreeIndex(b, options)).two_nearest(a)
-        reverse = (a_index or KdTreeIndex(a, options)).two_nearest(b)
+    forward, reverse = neighbours_both_ways(a, b, options, a_index, b_index)
     return count_from_neighbours(forward, reverse, options.ratio_squared)
 
 

@@ -20,7 +20,7 @@ from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
 from visloc.geometry.pose import PoseEstimate, estimate_pose_pnp, triangulate_centre
-from visloc.matching.nn import KdTreeIndex, ratio_matches, use_brute_force
+from visloc.matching.nn import KdTreeIndex, ratio_matches, tree_if_needed
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Localization
@@ -83,10 +83,7 @@ class Asift3dLocalizer(FeatureLocalizer):
         pixels = features.keypoints[:, :2].astype(np.float64)
         matches = []
         for scan in self._scans:
-            if scan.tree is None and not use_brute_force(
-                len(query), len(scan.descriptors), matching
-            ):
-                scan.tree = KdTreeIndex(scan.descriptors, matching)
+            scan.tree = tree_if_needed(scan.tree, scan.descriptors, len(query), matching)
             matches.append(ratio_matches(query, scan.descriptors, matching, scan.tree))
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()

@@ -19,7 +19,13 @@ from visloc.engine.executor import single_threaded_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features.sift import descriptors_for_matching
 from visloc.mapping.build import EXTRACTOR, FeatureSettings
-from visloc.matching.nn import KdTreeIndex, MatchCounts, match_counts, use_brute_force
+from visloc.matching.nn import (
+    KdTreeIndex,
+    MatchCounts,
+    match_counts,
+    tree_if_needed,
+    use_brute_force,
+)
 from visloc.matching.scores import image_scores
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.store import MapData
@@ -155,9 +161,6 @@ class NodeMatchingLocalizer(FeatureLocalizer):
         options = self.config.matching
         counts = []
         for image in images:
-            if image.tree is None and not use_brute_force(
-                len(query), len(image.descriptors), options
-            ):
-                image.tree = KdTreeIndex(image.descriptors, options)
+            image.tree = tree_if_needed(image.tree, image.descriptors, len(query), options)
             counts.append(match_counts(query, image.descriptors, options, query_tree, image.tree))
         return _PlaceResult(np.array([i.id for i in images], dtype=np.int64), counts)
