@@ -142,6 +142,8 @@ class AsiftOptions:
     min_tilt: int = 0
     tilt_step: float = 1.4142135623730951
     rotate_step_base: float = 72.0
+    #: Simulated views per executor task (0: one cv2.AffineFeature call runs them all).
+    views_per_task: int = 1
     #: PnP is run on this many scans with most ratio-test matches; most inliers wins.
     scans_considered: int = 5
     reprojection_px: float = 4.0

@@ -5,23 +5,28 @@ from __future__ import annotations
 import numpy as np
 
 from visloc.config import AsiftOptions, ImageOptions, SiftOptions
+from visloc.engine.executor import Executor
 from visloc.features.sift import extract_sift
 from visloc.io.images import limit_size, to_gray
 from visloc.types import Features
 
 
 def extract_features(
-    rgb: np.ndarray, image: ImageOptions, sift: SiftOptions, affine: AsiftOptions | None = None
+    rgb: np.ndarray,
+    image: ImageOptions,
+    sift: SiftOptions,
+    affine: AsiftOptions | None = None,
+    executor: Executor | None = None,
 ) -> Features:
     """SIFT (or, with ``affine``, ASIFT) features of an RGB image at the working resolution,
-    keypoints in original pixels."""
+    keypoints in original pixels. ASIFT's simulated views run as tasks on ``executor``."""
     working, scale = limit_size(to_gray(rgb), image.max_side)
     if affine is None:
         features = extract_sift(working, sift)
     else:
         from visloc.features.asift import extract_asift
 
-        features = extract_asift(working, sift, affine)
+        features = extract_asift(working, sift, affine, executor)
     if scale == 1.0:
         return features
     keypoints = features.keypoints.copy()

@@ -28,14 +28,24 @@ def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
     return keypoints_to_features(keypoints, descriptors)
 
 
+def keypoint_table(keypoints) -> np.ndarray:
+    """OpenCV keypoints as a (N, 5) float32 table: x, y, size, angle, response."""
+    # OpenCV hands keypoints back as Python objects; this one pass turns them into arrays.
+    return np.array(
+        [(k.pt[0], k.pt[1], k.size, k.angle, k.response) for k in keypoints], dtype=np.float32
+    ).reshape(-1, 5)
+
+
 def keypoints_to_features(keypoints, descriptors) -> Features:
     """OpenCV keypoints and descriptors as Features, sorted by decreasing response."""
-    if not keypoints:
+    return features_from_table(keypoint_table(keypoints), descriptors)
+
+
+def features_from_table(table: np.ndarray, descriptors: np.ndarray | None) -> Features:
+    """A keypoint table (x, y, size, angle, response) and its descriptors as Features,
+    strongest response first."""
+    if len(table) == 0 or descriptors is None:
         return Features(np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8))
-    # OpenCV hands keypoints back as Python objects; this one pass turns them into arrays.
-    table = np.array(
-        [(k.pt[0], k.pt[1], k.size, k.angle, k.response) for k in keypoints], dtype=np.float32
-    )
     order = np.argsort(-table[:, 4], kind="stable")
     return Features(
         keypoints=np.ascontiguousarray(table[order, :4]),

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from visloc.engine.executor import LocalExecutor
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
@@ -42,7 +43,8 @@ class Asift3dLocalizer(FeatureLocalizer):
     """Metric localization against the scans of a 3D feature map."""
 
     def prepare(self, map_data: MapData) -> None:
-        """Keep each scan's descriptors that have world points."""
+        """Keep each scan's descriptors that have world points; start the task pool that
+        runs the ASIFT views, the per-scan matching and the per-scan PnP."""
         self.use_map_settings(map_data)
         self._scans: list[_Scan] = []
         for image in map_data.images:
@@ -68,12 +70,22 @@ class Asift3dLocalizer(FeatureLocalizer):
                 f"map {map_data.info.name!r} has no 3-D points: build it from RGB-D frames "
                 "(--layout 7scenes)"
             )
+        self._executor = LocalExecutor(self.config.decision.workers)
+
+    def close(self) -> None:
+        """Stop the task pool."""
+        executor = getattr(self, "_executor", None)
+        if executor is not None:
+            executor.close()
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """ASIFT, matching to every scan, PnP on the best scans, winner-take-all."""
         options, matching = self.config.asift, self.config.matching
         started = time.perf_counter()
-        features = extract_features(rgb, self.settings.image, self.settings.sift, options)
+        # Computed once and shared by every scan's matching task (the paper's cache file).
+        features = extract_features(
+            rgb, self.settings.image, self.settings.sift, options, self._executor
+        )
         timings = {"asift_ms": elapsed_ms(started)}
         too_few = self.too_few_features(features, timings)
         if too_few is not None:
@@ -81,29 +93,37 @@ class Asift3dLocalizer(FeatureLocalizer):
         started = time.perf_counter()
         query = descriptors_for_matching(features.descriptors, matching.rootsift)
         pixels = features.keypoints[:, :2].astype(np.float64)
-        matches = []
-        for scan in self._scans:
+
+        def match_scan(scan: _Scan) -> tuple[np.ndarray, np.ndarray]:
             scan.tree = tree_if_needed(scan.tree, scan.descriptors, len(query), matching)
-            matches.append(ratio_matches(query, scan.descriptors, matching, scan.tree))
+            return ratio_matches(query, scan.descriptors, matching, scan.tree)
+
+        matches = list(self._executor.map(match_scan, self._scans))
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         counts = np.array([len(q) for q, _ in matches])
         ranked = np.argsort(-counts, kind="stable")[: options.scans_considered]
-        estimates: dict[int, PoseEstimate | None] = {}
-        for k in ranked:
+
+        def pose_from_scan(k: int) -> PoseEstimate | None:
             scan, (qi, si) = self._scans[k], matches[k]
             K = camera.matrix() if camera is not None else scan.intrinsics
-            estimates[int(k)] = (
-                None
-                if K is None
-                else estimate_pose_pnp(
-                    scan.points[si],
-                    pixels[qi],
-                    K,
-                    reprojection_px=options.reprojection_px,
-                    min_inliers=options.min_inliers,
-                )
+            if K is None:
+                return None
+            return estimate_pose_pnp(
+                scan.points[si],
+                pixels[qi],
+                K,
+                reprojection_px=options.reprojection_px,
+                min_inliers=options.min_inliers,
             )
+
+        estimates = dict(
+            zip(
+                (int(k) for k in ranked),
+                self._executor.map(pose_from_scan, [int(k) for k in ranked]),
+                strict=True,
+            )
+        )
         inliers = {k: (0 if e is None else int(e.inliers.sum())) for k, e in estimates.items()}
         winner = max(ranked, key=lambda k: (inliers[int(k)], counts[k]))
         timings["pose_ms"] = elapsed_ms(started)
@@ -145,6 +165,7 @@ class Asift3dLocalizer(FeatureLocalizer):
                 scan.points[si][chosen], pixels[qi][chosen], K, initial=scan.pose[:3, 3]
             )
             details["triangulated_position"] = [float(v) for v in triangulated.centre]
+            details["triangulated_pose"] = triangulated.camera_to_world.tolist()
         result = self.answer(
             features,
             candidates,
