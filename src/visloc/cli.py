@@ -104,6 +104,9 @@ def map_build(
     group: Annotated[int, typer.Option(help="sequence: consecutive images per place.")] = 1,
     stride: Annotated[int, typer.Option(help="7scenes: take every N-th frame.")] = 1,
     offset: Annotated[int, typer.Option(help="7scenes: first frame taken.")] = 0,
+    until: Annotated[
+        int | None, typer.Option(help="7scenes: stop before this frame (default: the end).")
+    ] = None,
     places: Annotated[int, typer.Option(help="7scenes: number of places to derive.")] = 10,
     ignore_poses: Annotated[
         bool, typer.Option(help="7scenes: estimate poses by registering the scans.")
@@ -136,7 +139,7 @@ def map_build(
         layout,
         group=group,  # type: ignore[arg-type]
         seven_scenes=SevenScenesOptions(
-            stride, offset, places, heading_weight, ignore_poses, focal
+            stride, offset, places, heading_weight, ignore_poses, focal, until
         ),
     )
     settings = FeatureSettings(
@@ -551,6 +554,64 @@ def eval_compact(
             )
         console.print(table)
     _finish(metrics, [section], report, "visloc compact topological map", as_json)
+
+
+@eval_app.command("map3d")
+def eval_map3d(
+    queries: Annotated[Path, typer.Argument(help="The 7-Scenes folder the map was built from.")],
+    db: DbOption = "visloc.db",
+    stride: Annotated[int, typer.Option(help="Candidate queries: every N-th frame.")] = 4,
+    offset: Annotated[int, typer.Option(help="Candidate queries: first frame.")] = 2,
+    max_queries: Annotated[
+        int, typer.Option(help="Queries kept, spread over the angle to the map.")
+    ] = 40,
+    map_name: MapOption = None,
+    overrides: SetOption = None,
+    report: ReportOption = Path("out/map3d"),
+    as_json: JsonOption = False,
+) -> None:
+    """3D feature map: hit rate of ASIFT, SIFT and a vocabulary, pose errors, pictures."""
+    from visloc.errors import OptionError
+    from visloc.eval.map3d import comparison_methods, map3d_study
+
+    if max_queries < 1:
+        raise OptionError(f"--max-queries must be at least 1, got {max_queries}")
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+    candidates = load_queries(queries, None, "7scenes", stride, offset, map_data)
+    metrics, section = map3d_study(
+        map_data,
+        queries,
+        candidates,
+        report,
+        max_queries=max_queries,
+        methods=comparison_methods(overrides),
+        progress=lambda label: progress_bar(label, not as_json),
+    )
+    if not as_json:
+        keys = ["hit_rate_overlap_0.25", "view_recall_at_1", "median_latency_ms"]
+        table = Table("method", *keys)
+        for row in metrics["hit_rate"]:
+            table.add_row(row["method"], *(_cell(row.get(k)) for k in keys))
+        console.print(table)
+        table = Table("method", "estimator", "mean m", "std m", "median m", "median °", "≤0.25m,2°")
+        for row in metrics["pose_errors"]:
+            table.add_row(
+                row["method"],
+                row["estimator"],
+                *(
+                    _cell(row.get(k))
+                    for k in (
+                        "pose_position_error_mean_m",
+                        "pose_position_error_std_m",
+                        "pose_position_error_median_m",
+                        "pose_rotation_error_median_deg",
+                        "pose_within_0.25m_2deg",
+                    )
+                ),
+            )
+        console.print(table)
+    _finish(metrics, [section], report, "visloc 3D feature map", as_json)
 
 
 @eval_app.command("focal")

@@ -82,11 +82,77 @@ def line_plot(
     return _save(fig, path)
 
 
+def top_view_basis(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The origin and (2, 3) axes of a top view: the plane of the trajectory's two main
+    directions (PCA), so that other points and directions can share the projection."""
+    origin = positions.mean(axis=0)
+    _, _, axes = np.linalg.svd(positions - origin, full_matrices=False)
+    return origin, axes[:2]
+
+
 def top_view(positions: np.ndarray) -> np.ndarray:
-    """2-D top view of 3-D positions: the plane of the trajectory's two main directions (PCA)."""
-    centred = positions - positions.mean(axis=0)
-    _, _, axes = np.linalg.svd(centred, full_matrices=False)
-    return centred @ axes[:2].T
+    """2-D top view of 3-D positions (see :func:`top_view_basis`)."""
+    origin, axes = top_view_basis(positions)
+    return (positions - origin) @ axes.T
+
+
+def feature_map_plot(
+    points: np.ndarray,
+    colours: np.ndarray,
+    scan_positions: np.ndarray,
+    scan_directions: np.ndarray,
+    path: Path,
+    title: str,
+) -> Path:
+    """Top view of coloured 3-D feature points with each scan's pose as an arrow (its optical
+    axis projected into the view)."""
+    origin, axes = top_view_basis(scan_positions)
+    xy = (points - origin) @ axes.T
+    scans = (scan_positions - origin) @ axes.T
+    arrows = scan_directions @ axes.T
+    fig, ax = plt.subplots(figsize=(7, 6))
+    ax.scatter(xy[:, 0], xy[:, 1], c=colours / 255.0, s=0.6, linewidths=0, rasterized=True)
+    ax.quiver(
+        scans[:, 0],
+        scans[:, 1],
+        arrows[:, 0],
+        arrows[:, 1],
+        color="red",
+        angles="xy",
+        scale_units="xy",
+        scale=3.0,
+        width=0.004,
+    )
+    ax.set(xlabel="m (main direction)", ylabel="m (second direction)", title=title)
+    ax.set_aspect("equal", adjustable="datalim")
+    return _save(fig, path)
+
+
+def positions_plot(
+    map_positions: np.ndarray,
+    truth: np.ndarray,
+    estimates: dict[str, np.ndarray],
+    path: Path,
+    title: str,
+) -> Path:
+    """Top view of the map's scan positions, the queries' true positions and each
+    estimate (NaN rows are queries without one), joined to their truth."""
+    origin, axes = top_view_basis(map_positions)
+    fig, ax = plt.subplots(figsize=(7, 6))
+    scans = (map_positions - origin) @ axes.T
+    ax.scatter(*scans.T, marker="^", s=22, color="#bbbbbb", label="map scans")
+    true_xy = (truth - origin) @ axes.T
+    ax.scatter(*true_xy.T, s=14, color="black", label="true position", zorder=3)
+    for (name, estimate), marker in zip(estimates.items(), "x+1234", strict=False):
+        xy = (estimate - origin) @ axes.T
+        found = np.isfinite(xy).all(axis=1)
+        ax.scatter(*xy[found].T, marker=marker, s=30, label=name, zorder=4)
+        for a, b in zip(true_xy[found], xy[found], strict=True):
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="grey", linewidth=0.6, zorder=2)
+    ax.set(xlabel="m (main direction)", ylabel="m (second direction)", title=title)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
 
 
 def place_graph_plot(

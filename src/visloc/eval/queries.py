@@ -121,6 +121,11 @@ class QueryOutcome:
     pose_position_error_m: float | None = None
     pose_rotation_error_deg: float | None = None
     error: str | None = None
+    #: The estimated camera-to-world pose, and any other estimate the method reports beside
+    #: it (``<name>_pose`` in its details, e.g. "triangulated").
+    pose: np.ndarray | None = None
+    other_poses: dict[str, np.ndarray] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -160,13 +165,18 @@ def run_queries(
             place=result.place,
             image=result.image,
             latency_ms=latency,
+            pose=None if result.pose is None else np.array(result.pose),
+            other_poses={
+                key.removesuffix("_pose"): np.array(value)
+                for key, value in result.details.items()
+                if key.endswith("_pose")
+            },
+            timings=dict(result.timings),
         )
-        if query.pose is not None and result.pose is not None:
-            estimate = np.array(result.pose)
-            outcome.pose_position_error_m = float(
-                np.linalg.norm(estimate[:3, 3] - query.pose[:3, 3])
+        if query.pose is not None and outcome.pose is not None:
+            outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(
+                outcome.pose, query.pose
             )
-            outcome.pose_rotation_error_deg = float(rotation_angle_deg(estimate, query.pose))
         if query.truth_place is not None and result.place is not None:
             outcome.place_correct = result.place == query.truth_place
         matched_pose = poses.get(result.image) if result.image else None
@@ -187,16 +197,32 @@ def run_queries(
 POSE_BANDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 
 
+def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Position error (m) and rotation error (degrees) of a camera-to-world pose."""
+    return (
+        float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3])),
+        float(rotation_angle_deg(estimate, truth)),
+    )
+
+
 def pose_metrics(outcomes: list[QueryOutcome]) -> dict[str, Any]:
-    """Metric pose errors over all queries: a query without a pose counts as outside every
-    band, so the shares are of all queries, not of the ones that got a pose."""
+    """Metric pose errors over all queries (see :func:`pose_error_summary`)."""
     estimated = [o for o in outcomes if o.pose_position_error_m is not None]
-    if not estimated:
+    return pose_error_summary(
+        [(o.pose_position_error_m, o.pose_rotation_error_deg) for o in estimated], len(outcomes)
+    )
+
+
+def pose_error_summary(errors: list[tuple[float, float]], n_queries: int) -> dict[str, Any]:
+    """Mean, std and medians of (metres, degrees) errors, and the share of the ``n_queries``
+    within each band: a query without a pose counts as outside every band, so the shares are
+    of all queries, not of the ones that got a pose."""
+    if not errors:
         return {}
-    t = np.array([o.pose_position_error_m for o in estimated])
-    r = np.array([o.pose_rotation_error_deg for o in estimated])
+    t = np.array([e[0] for e in errors])
+    r = np.array([e[1] for e in errors])
     metrics: dict[str, Any] = {
-        "pose_share": len(estimated) / len(outcomes),
+        "pose_share": len(errors) / n_queries,
         "pose_position_error_mean_m": float(t.mean()),
         "pose_position_error_std_m": float(t.std()),
         "pose_position_error_median_m": float(np.median(t)),
@@ -204,7 +230,7 @@ def pose_metrics(outcomes: list[QueryOutcome]) -> dict[str, Any]:
     }
     for metres, degrees in POSE_BANDS:
         inside = int(((t <= metres) & (r <= degrees)).sum())
-        metrics[f"pose_within_{metres:g}m_{degrees:g}deg"] = inside / len(outcomes)
+        metrics[f"pose_within_{metres:g}m_{degrees:g}deg"] = inside / n_queries
     return metrics
 
 

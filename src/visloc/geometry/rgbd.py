@@ -47,3 +47,58 @@ def bearings(pixels: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Unit viewing rays (N, 3) in the camera frame through pixels (N, 2)."""
     rays = np.column_stack([pixels, np.ones(len(pixels))]) @ np.linalg.inv(K).T
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def depth_points(
+    depth: np.ndarray, K: np.ndarray, *, step: int = 8, scale: float = 0.001
+) -> np.ndarray:
+    """Camera-frame 3-D points (P, 3) of the valid depth pixels on a grid of every
+    ``step``-th pixel (0 = invalid in Kinect depth)."""
+    ys, xs = np.mgrid[0 : depth.shape[0] : step, 0 : depth.shape[1] : step]
+    metres = depth[ys, xs].astype(np.float64).ravel() * scale
+    valid = metres > 0
+    pixels = np.column_stack([xs.ravel()[valid], ys.ravel()[valid]]).astype(np.float64)
+    return back_project(pixels, metres[valid], K)
+
+
+def visible_shares(
+    points: np.ndarray,
+    camera_to_world: np.ndarray,
+    depths: np.ndarray,
+    K: np.ndarray,
+    *,
+    tolerance_m: float = 0.1,
+    scale: float = 0.001,
+) -> np.ndarray:
+    """Share of world points (P, 3) that each of S depth cameras sees: in front of it, inside
+    its image, and within ``tolerance_m`` of the depth it measured there — a point hidden
+    behind a nearer surface, or where the camera has no depth, does not count.
+
+    ``camera_to_world`` is (S, 4, 4) and ``depths`` (S, H, W) raw depth images.
+    """
+    if len(points) == 0:
+        return np.zeros(len(camera_to_world))
+    rotations, centres = camera_to_world[:, :3, :3], camera_to_world[:, :3, 3]
+    # Camera coordinates R^T (p - c) of every point in every camera: (S, P, 3).
+    local = np.einsum("sji,spj->spi", rotations, points[None, :, :] - centres[:, None, :])
+    z = local[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(K[0, 0] * local[..., 0] / z + K[0, 2])
+        v = np.rint(K[1, 1] * local[..., 1] / z + K[1, 2])
+    height, width = depths.shape[1:]
+    inside = (z > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    scan, which = np.nonzero(inside)
+    measured = depths[scan, v[inside].astype(np.int64), u[inside].astype(np.int64)] * scale
+    agrees = (measured > 0) & (np.abs(measured - z[inside]) <= tolerance_m)
+    seen = np.zeros(z.shape, dtype=bool)
+    seen[scan[agrees], which[agrees]] = True
+    return seen.mean(axis=1)
+
+
+def viewing_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in degrees between the optical axes (camera z) of camera-to-world poses: a is
+    (4, 4) or (N, 4, 4), b is (M, 4, 4); the result broadcasts to (N, M) or (M,)."""
+    axes_a = np.asarray(a)[..., :3, 2]
+    axes_b = np.asarray(b)[..., :3, 2]
+    cos = np.clip(axes_a @ axes_b.T, -1.0, 1.0) if axes_a.ndim == 2 else axes_b @ axes_a
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

@@ -73,6 +73,8 @@ class SevenScenesOptions:
     ignore_poses: bool = False
     #: Override fx = fy of camera-intrinsics.txt (pixels); see `visloc eval focal`.
     focal: float | None = None
+    #: Stop before this frame (None: the end), e.g. a map from one part of the trajectory.
+    until: int | None = None
 
 
 def natural_key(name: str) -> list[int | str]:
@@ -147,7 +149,8 @@ def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
 
 
 def seven_scenes_frames(root: Path, options: SevenScenesOptions) -> list[Path]:
-    """Colour frames of a 7-Scenes folder, every ``stride``-th from ``offset``."""
+    """Colour frames of a 7-Scenes folder, every ``stride``-th from ``offset`` until before
+    ``until``."""
     root = _require_folder(root)
     frames_dir = root / "frames" if (root / "frames").is_dir() else root
     frames = sorted(frames_dir.glob("frame-*.color.*"))
@@ -155,7 +158,14 @@ def seven_scenes_frames(root: Path, options: SevenScenesOptions) -> list[Path]:
         raise DatasetError(f"{root} has no 7-Scenes frames (frame-NNNNNN.color.jpg)")
     if options.stride < 1 or options.offset < 0:
         raise DatasetError("--stride must be at least 1 and --offset at least 0")
-    return frames[options.offset :: options.stride]
+    if options.until is not None and options.until <= options.offset:
+        raise DatasetError(f"--until ({options.until}) must be after --offset ({options.offset})")
+    return frames[options.offset : options.until : options.stride]
+
+
+def seven_scenes_depth_path(colour: Path) -> Path:
+    """The depth image beside a 7-Scenes colour frame (frame-N.color.jpg -> frame-N.depth.png)."""
+    return colour.with_name(f"{colour.name.split('.')[0]}.depth.png")
 
 
 def seven_scenes_records(root: Path, options: SevenScenesOptions) -> list[ImageRecord]:
@@ -174,7 +184,7 @@ def seven_scenes_records(root: Path, options: SevenScenesOptions) -> list[ImageR
     for index, colour in enumerate(seven_scenes_frames(root, options)):
         stem = colour.name.split(".")[0]
         pose = read_matrix(colour.with_name(f"{stem}.pose.txt"), (4, 4))
-        depth = colour.with_name(f"{stem}.depth.png")
+        depth = seven_scenes_depth_path(colour)
         records.append(
             ImageRecord(
                 name=str(colour.relative_to(root)),
