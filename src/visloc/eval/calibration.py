@@ -16,7 +16,6 @@ from visloc.geometry.calibration import (
     intrinsics_with_focal,
     reprojection_errors,
 )
-from visloc.geometry.rgbd import sample_depth
 from visloc.io.datasets import SevenScenesOptions, seven_scenes_records
 from visloc.io.images import load_depth, load_image
 from visloc.matching.nn import mutual_matches
@@ -35,15 +34,15 @@ def frame_pairs(root: Path, stride: int, gap: int) -> tuple[list[PairObservation
         qa, qb = mutual_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
         if len(qa) < 20:
             continue
-        depth = sample_depth(load_depth(a.depth_path), fa.keypoints[qa, :2].astype(np.float64))
-        valid = np.isfinite(depth)
         pairs.append(
             PairObservations(
-                fa.keypoints[qa[valid], :2].astype(np.float64),
-                depth[valid],
-                fb.keypoints[qb[valid], :2].astype(np.float64),
+                fa.keypoints[qa, :2].astype(np.float64),
+                None,
+                fb.keypoints[qb, :2].astype(np.float64),
                 a.pose,
                 b.pose,
+                depth_image_a=load_depth(a.depth_path),
+                depth_intrinsics=a.depth_intrinsics,
             )
         )
     return pairs, records[0].intrinsics
@@ -57,7 +56,7 @@ def focal_study(root: Path, stride: int = 40, gap: int = 10) -> dict[str, Any]:
     at_525 = float(np.median(reprojection_errors(pairs, intrinsics_with_focal(K, 525.0))))
     return {
         "pairs": len(pairs),
-        "matches": int(sum(len(p.depth_a) for p in pairs)),
+        "matches": int(sum(len(p.pixels_a) for p in pairs)),
         "shipped_focal": float(K[0, 0]),
         "shipped_median_px": shipped,
         "median_px_at_525": at_525,

@@ -1,8 +1,9 @@
 """Estimate a camera's focal length from posed RGB-D frames of the map itself.
 
 For frame pairs (a, b) with known poses, keypoints matched between them are back-projected
-from a's depth and projected into b; with the right focal length f (used for both, as one
-pinhole camera), the projections land on b's keypoints. The estimate is the f minimising the
+from a's depth and projected into b; with the right colour focal length f, the projections
+land on b's keypoints. a's depth is read where each keypoint's colour ray (through f) meets
+the depth image (the depth camera keeps its own K). The estimate is the f minimising the
 median reprojection error over all pairs (a bounded 1-D search): robust to wrong matches.
 """
 
@@ -13,18 +14,32 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from visloc.geometry.rgbd import back_project, to_world
+from visloc.geometry.rgbd import back_project, colour_to_depth_pixels, sample_depth, to_world
 
 
 @dataclass(frozen=True)
 class PairObservations:
-    """Matched keypoints of frames a and b, a's depth at its keypoints, both poses."""
+    """Matched keypoints of frames a and b, both poses, and a's depth: either at its
+    keypoints (``depth_a``, metres) or as its depth image with the depth camera's K, looked
+    up where each keypoint's colour ray meets it for the focal length being tried."""
 
     pixels_a: np.ndarray  # (N, 2)
-    depth_a: np.ndarray  # (N,) metres
+    depth_a: np.ndarray | None  # (N,) metres
     pixels_b: np.ndarray  # (N, 2)
     pose_a: np.ndarray  # camera-to-world
     pose_b: np.ndarray
+    depth_image_a: np.ndarray | None = None
+    depth_intrinsics: np.ndarray | None = None
+
+    def depth_at(self, K: np.ndarray) -> np.ndarray:
+        """a's depth (metres, NaN where invalid) at its keypoints for colour camera K."""
+        if self.depth_image_a is None or self.depth_intrinsics is None:
+            if self.depth_a is None:
+                raise ValueError("a pair needs depth_a or a depth image and its K")
+            return self.depth_a
+        return sample_depth(
+            self.depth_image_a, colour_to_depth_pixels(self.pixels_a, K, self.depth_intrinsics)
+        )
 
 
 def intrinsics_with_focal(K: np.ndarray, focal: float) -> np.ndarray:
@@ -38,9 +53,9 @@ def reprojection_errors(pairs: list[PairObservations], K: np.ndarray) -> np.ndar
     """Pixel distances between b's keypoints and a's keypoints carried over through depth."""
     errors = []
     for p in pairs:
-        world = to_world(back_project(p.pixels_a, p.depth_a, K), p.pose_a)
+        world = to_world(back_project(p.pixels_a, p.depth_at(K), K), p.pose_a)
         camera = to_world(world, np.linalg.inv(p.pose_b))
-        in_front = camera[:, 2] > 0.1
+        in_front = camera[:, 2] > 0.1  # False for NaN depth too
         projected = camera[in_front] @ K.T
         projected = projected[:, :2] / projected[:, 2:]
         errors.append(np.linalg.norm(projected - p.pixels_b[in_front], axis=1))

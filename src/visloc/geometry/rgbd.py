@@ -102,3 +102,20 @@ def viewing_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     axes_b = np.asarray(b)[..., :3, 2]
     cos = np.clip(axes_a @ axes_b.T, -1.0, 1.0) if axes_a.ndim == 2 else axes_b @ axes_a
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def colour_to_depth_pixels(
+    pixels: np.ndarray, colour_K: np.ndarray, depth_K: np.ndarray
+) -> np.ndarray:
+    """Where the rays through colour pixels (N, 2) meet the depth image, for a depth camera
+    at the colour camera's centre and orientation: the homography ``depth_K · colour_K⁻¹``.
+
+    Reading depth at a colour keypoint's own coordinates is only right when both cameras share
+    K: with 7-Scenes' depth f = 585 and a colour f near 520, a pixel 300 px from the centre
+    would read the depth 37 px away. The few centimetres between the two Kinect lenses are
+    not modelled (no parallax term).
+    """
+    homogeneous = (
+        np.column_stack([pixels, np.ones(len(pixels))]) @ (depth_K @ np.linalg.inv(colour_K)).T
+    )
+    return homogeneous[:, :2] / homogeneous[:, 2:]

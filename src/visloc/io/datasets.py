@@ -31,6 +31,8 @@ class ImageRecord:
     pose: np.ndarray | None = None  # 4x4 camera-to-world
     intrinsics: np.ndarray | None = None  # 3x3 K
     depth_path: Path | None = None
+    #: The depth camera's K when it differs from the colour camera's (``intrinsics``).
+    depth_intrinsics: np.ndarray | None = None
     #: The recorded pose when the build was asked to ignore it (kept only to score the
     #: registration against).
     truth_pose: np.ndarray | None = None
@@ -174,7 +176,10 @@ def seven_scenes_records(root: Path, options: SevenScenesOptions) -> list[ImageR
     Places are not assigned yet (``place`` is empty); see :func:`read_7scenes`.
     """
     root = _require_folder(root)
-    intrinsics = read_matrix(root / "camera-intrinsics.txt", (3, 3))
+    # 7-Scenes ships the depth camera's K; the colour camera is taken to share it unless
+    # --focal gives its own focal length.
+    depth_intrinsics = read_matrix(root / "camera-intrinsics.txt", (3, 3))
+    intrinsics = depth_intrinsics
     if options.focal is not None:
         if options.focal <= 0:
             raise DatasetError(f"--focal must be positive, got {options.focal}")
@@ -194,6 +199,7 @@ def seven_scenes_records(root: Path, options: SevenScenesOptions) -> list[ImageR
                 pose=pose,
                 intrinsics=intrinsics,
                 depth_path=depth if depth.is_file() else None,
+                depth_intrinsics=depth_intrinsics,
             )
         )
     return records

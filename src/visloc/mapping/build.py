@@ -15,7 +15,7 @@ from visloc.config import ImageOptions, SiftOptions
 from visloc.engine import Executor
 from visloc.errors import DatasetError, ImageError, IncompatibleMapError
 from visloc.features import extract_features
-from visloc.geometry.rgbd import back_project, sample_depth, to_world
+from visloc.geometry.rgbd import back_project, colour_to_depth_pixels, sample_depth, to_world
 from visloc.io.datasets import Dataset, ImageRecord
 from visloc.io.images import decode_image, load_depth, read_image_bytes
 from visloc.store import MapStore
@@ -134,7 +134,12 @@ def extract_image(
         # Without a pose (scans still to register) the points stay in the camera frame.
         pose = record.pose if record.pose is not None else np.eye(4)
         features = with_world_points(
-            features, rgb, load_depth(record.depth_path), record.intrinsics, pose
+            features,
+            rgb,
+            load_depth(record.depth_path),
+            record.intrinsics,
+            pose,
+            depth_K=record.depth_intrinsics,
         )
     extra = per_image(rgb) if per_image is not None else None
     return ExtractedImage(record, features, width, height, digest, extra=extra)
@@ -146,16 +151,20 @@ def with_world_points(
     depth: np.ndarray,
     K: np.ndarray,
     camera_to_world: np.ndarray,
+    depth_K: np.ndarray | None = None,
 ) -> Features:
     """The features with each keypoint's world point (NaN where depth is invalid) and colour.
 
-    Depth is looked up at the colour keypoint (median of a 3x3 window, scaled when the depth
-    image has another size) and back-projected with the scan's K, taking colour and depth as
-    registered — 7-Scenes ships one K, and how far that holds is part of the 3D-map study.
+    Depth is looked up (median of a 3x3 window) where the keypoint's colour ray meets the depth
+    image — through ``depth_K`` when the depth camera has its own, else at the same relative
+    position — and back-projected with the colour camera's K.
     """
     pixels = features.keypoints[:, :2].astype(np.float64)
-    scale = np.array([depth.shape[1] / rgb.shape[1], depth.shape[0] / rgb.shape[0]])
-    metres = sample_depth(depth, pixels * scale)
+    if depth_K is not None:
+        at = colour_to_depth_pixels(pixels, K, depth_K)
+    else:
+        at = pixels * np.array([depth.shape[1] / rgb.shape[1], depth.shape[0] / rgb.shape[0]])
+    metres = sample_depth(depth, at)
     points = to_world(back_project(pixels, metres, K), camera_to_world).astype(np.float32)
     at = np.clip(np.rint(pixels).astype(np.int64), 0, [rgb.shape[1] - 1, rgb.shape[0] - 1])
     colours = rgb[at[:, 1], at[:, 0]].astype(np.uint8)
