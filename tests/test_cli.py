@@ -313,3 +313,10 @@ def test_asift_3d_needs_a_3d_map(built):
     assert_clean_failure(
         visloc("locate", query, "--db", str(db), "--method", "asift-3d"), 6, "no 3-D points"
     )
+
+
+def test_map3d_study_needs_a_posed_rgbd_map(built):
+    root, db = built
+    assert_clean_failure(
+        visloc("eval", "map3d", str(root / "data"), "--db", str(db)), 7, "no poses"
+    )

@@ -209,3 +209,38 @@ def test_colour_focal_length_from_the_frames(shared_data):
     assert metrics["pairs"] >= 15
     assert 505 <= metrics["estimated_focal"] <= 540  # measured 520.6 px
     assert metrics["estimated_median_px"] < 0.7 * metrics["shipped_median_px"]  # 1.69 vs 3.21
+
+
+def test_map3d_study_scores_hits_and_poses(shared_data, tmp_path):
+    """First half of the trajectory as the map, queries from anywhere, spread by angle."""
+    from contextlib import contextmanager
+
+    from visloc.eval.map3d import comparison_methods, map3d_study
+
+    @contextmanager
+    def quiet(_label):
+        yield lambda done, total: None
+
+    scene = shared_data / "7scenes-redkitchen"
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
+        options = SevenScenesOptions(stride=20, until=400, focal=518.2)
+        build_map(read_7scenes(scene, options), store, ex, name="half")
+        map_data = store.load_map()
+    candidates = queries_from_7scenes(scene, SevenScenesOptions(stride=50, offset=5), map_data)
+    metrics, section = map3d_study(
+        map_data,
+        scene,
+        candidates,
+        tmp_path / "report",
+        max_queries=4,
+        methods=comparison_methods(["asift.max_tilt=2"]),
+        progress=quiet,
+    )
+    assert metrics["queries"] == 4 and len(section.figures) == 4
+    hits = {r["method"]: r["hit_rate_overlap_0.25"] for r in metrics["hit_rate"]}
+    assert set(hits) == {"asift-3d", "sift-3d", "hierarchical-global"}
+    assert hits["asift-3d"] >= 0.75 and hits["sift-3d"] >= 0.75  # measured 1.0 both
+    pnp = next(r for r in metrics["pose_errors"] if r["estimator"] == "PnP")
+    assert pnp["pose_position_error_median_m"] < 0.15  # measured 0.03 m
+    size = metrics["map_size"]
+    assert size["dense_points"] > 100 * size["feature_points"] > 0
