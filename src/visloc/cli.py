@@ -301,12 +301,24 @@ def locate(
     codebook: Annotated[
         bool, typer.Option(help="compact-topological: match codewords, not keypoints.")
     ] = False,
+    focal: Annotated[
+        float | None,
+        typer.Option(help="Query camera's focal length in pixels (default: EXIF, if any)."),
+    ] = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Locate one image in a map. Exits 8 when the image has too few features."""
-    from visloc.io.images import load_image
-    from visloc.methods import create_localizer
+    """Locate one image in a map. Exits 8 when the image has too few features.
 
+    Metric methods use the query's camera: --focal, else the EXIF focal length, else
+    asift.unknown_camera decides (the map's camera, or estimate the focal length).
+    """
+    from visloc.errors import OptionError
+    from visloc.io.images import decode_image, exif_camera, read_image_bytes
+    from visloc.methods import create_localizer
+    from visloc.types import Camera
+
+    if focal is not None and focal <= 0:
+        raise OptionError(f"--focal must be positive, got {focal}")
     config = get_method(
         method, [*(overrides or []), *(["compact.codebook=true"] if codebook else [])]
     )
@@ -315,8 +327,15 @@ def locate(
     localizer = create_localizer(config)
     try:
         localizer.prepare(map_data)
-        rgb = load_image(image, max_pixels=localizer.settings.image.max_pixels)
-        result = localizer.locate(rgb)
+        data = read_image_bytes(image)
+        rgb = decode_image(data, name=str(image), max_pixels=localizer.settings.image.max_pixels)
+        height, width = rgb.shape[:2]
+        camera = (
+            Camera(focal, focal, width / 2, height / 2, width, height)
+            if focal is not None
+            else exif_camera(data, width, height)
+        )
+        result = localizer.locate(rgb, camera)
     finally:
         localizer.close()
     if as_json:

@@ -148,6 +148,10 @@ class AsiftOptions:
     scans_considered: int = 5
     reprojection_px: float = 4.0
     min_inliers: int = 12
+    #: A query whose camera is not known (none given, no EXIF focal length): "map" takes the
+    #: matched scan's intrinsics (the same sensor); "estimate" finds the focal length with the
+    #: pose (pycolmap: P4Pf RANSAC, then refinement of pose and focal length).
+    unknown_camera: Literal["map", "estimate"] = "map"
 
 
 @dataclass(frozen=True)

@@ -126,6 +126,8 @@ class QueryOutcome:
     pose: np.ndarray | None = None
     other_poses: dict[str, np.ndarray] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+    #: The query camera's focal length the method used or estimated (metric methods).
+    focal_px: float | None = None
 
 
 @dataclass
@@ -172,6 +174,7 @@ def run_queries(
                 if key.endswith("_pose")
             },
             timings=dict(result.timings),
+            focal_px=_number(result.details.get("focal_px")),
         )
         if query.pose is not None and outcome.pose is not None:
             outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(
@@ -195,6 +198,10 @@ def run_queries(
 
 #: (metres, degrees) bands of the metric pose error, as localization benchmarks report them.
 POSE_BANDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+
+
+def _number(value: object) -> float | None:
+    return float(value) if isinstance(value, int | float) else None
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -261,6 +268,10 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
         "median_latency_ms": float(np.median(latencies)) if latencies else None,
     }
     metrics.update(pose_metrics(outcomes))
+    focals = [o.focal_px for o in outcomes if o.focal_px is not None]
+    if focals:
+        metrics["focal_px_median"] = float(np.median(focals))
+        metrics["focal_px_range"] = [float(min(focals)), float(max(focals))]
     places = [o.place_correct for o in outcomes if o.place_correct is not None]
     if places:
         metrics["place_recall_at_1"] = float(np.mean(places))

@@ -101,6 +101,54 @@ def estimate_pose_pnp(
     return PoseEstimate(_camera_to_world(rvec, tvec), mask)
 
 
+def estimate_pose_unknown_focal(
+    points3d: np.ndarray,
+    pixels: np.ndarray,
+    image_size: tuple[int, int],
+    *,
+    initial_focal: float,
+    reprojection_px: float = 4.0,
+    min_inliers: int = 12,
+    seed: int = 0,
+) -> tuple[PoseEstimate, float] | None:
+    """Pose and focal length of an uncalibrated camera (principal point at the image centre,
+    square pixels): pycolmap's LO-RANSAC over minimal P4Pf solutions, then refinement of the
+    pose with the focal length. ``image_size`` is (width, height). None when fewer than
+    ``min_inliers`` matches agree.
+    """
+    import pycolmap
+
+    if len(points3d) < max(min_inliers, 4):
+        return None
+    width, height = image_size
+    camera = pycolmap.Camera(
+        model="SIMPLE_PINHOLE",
+        width=int(width),
+        height=int(height),
+        params=[float(initial_focal), width / 2.0, height / 2.0],
+    )
+    estimation = pycolmap.AbsolutePoseEstimationOptions()
+    estimation.estimate_focal_length = True
+    estimation.ransac.max_error = float(reprojection_px)
+    estimation.ransac.random_seed = seed
+    refinement = pycolmap.AbsolutePoseRefinementOptions()
+    refinement.refine_focal_length = True
+    found = pycolmap.estimate_and_refine_absolute_pose(
+        np.ascontiguousarray(pixels, dtype=np.float64),
+        np.ascontiguousarray(points3d, dtype=np.float64),
+        camera,
+        estimation,
+        refinement,
+    )
+    if found is None or found["num_inliers"] < min_inliers:
+        return None
+    # pycolmap refines the camera in place; its pose is world-to-camera.
+    world_to_camera = np.eye(4)
+    world_to_camera[:3, :4] = found["cam_from_world"].matrix()
+    inliers = np.asarray(found["inlier_mask"], dtype=bool)
+    return PoseEstimate(np.linalg.inv(world_to_camera), inliers), float(camera.params[0])
+
+
 def triangulate_centre(
     points3d: np.ndarray,
     pixels: np.ndarray,

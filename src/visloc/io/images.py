@@ -12,6 +12,7 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 
 from visloc.config import DEFAULT_MAX_PIXELS
 from visloc.errors import ImageError, NotFoundError
+from visloc.types import Camera
 
 #: File endings the dataset readers pick up as images.
 IMAGE_SUFFIXES = frozenset(
@@ -97,3 +98,51 @@ def load_depth(path: str | Path) -> np.ndarray:
     if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
         raise ImageError(f"{path}: not a 16-bit single-channel depth image")
     return depth
+
+
+#: EXIF tags (the Exif sub-IFD) that give a camera's focal length.
+_EXIF_IFD = 0x8769
+_FOCAL_LENGTH = 0x920A
+_FOCAL_35MM = 0xA405
+_FOCAL_PLANE_X_RESOLUTION = 0xA20E
+_FOCAL_PLANE_UNIT = 0xA210
+_PIXEL_X_DIMENSION = 0xA002
+_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
+#: The diagonal of a 36 x 24 mm frame, which "35 mm equivalent" focal lengths refer to.
+_FULL_FRAME_DIAGONAL_MM = float(np.hypot(36.0, 24.0))
+
+
+def exif_camera(data: bytes, width: int, height: int) -> Camera | None:
+    """The pinhole camera an image's EXIF implies (principal point at the centre), or None
+    without a usable focal length. ``width`` x ``height`` is the decoded (upright) image.
+
+    The focal length in pixels comes from the 35 mm equivalent (f35 / 43.27 mm x the image
+    diagonal in pixels; phones write it, and it survives resizing), else from the focal length
+    and the focal-plane resolution (pixels per unit at the recorded pixel width, scaled to
+    the decoded one).
+    """
+    try:
+        tags = Image.open(io.BytesIO(data)).getexif().get_ifd(_EXIF_IFD)
+    except (OSError, ValueError, SyntaxError, UnidentifiedImageError):
+        return None
+    focal_px = None
+    equivalent = _positive(tags.get(_FOCAL_35MM))
+    if equivalent:
+        focal_px = equivalent / _FULL_FRAME_DIAGONAL_MM * float(np.hypot(width, height))
+    focal_mm = _positive(tags.get(_FOCAL_LENGTH))
+    resolution = _positive(tags.get(_FOCAL_PLANE_X_RESOLUTION))
+    unit = _UNIT_MM.get(int(_positive(tags.get(_FOCAL_PLANE_UNIT)) or 2))
+    recorded_width = _positive(tags.get(_PIXEL_X_DIMENSION))
+    if focal_px is None and focal_mm and resolution and unit and recorded_width:
+        focal_px = focal_mm * resolution / unit * max(width, height) / recorded_width
+    if focal_px is None:
+        return None
+    return Camera(focal_px, focal_px, width / 2.0, height / 2.0, width, height)
+
+
+def _positive(value: object) -> float | None:
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, ZeroDivisionError):
+        return None
+    return number if np.isfinite(number) and number > 0 else None

@@ -17,10 +17,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from visloc.engine.executor import LocalExecutor
-from visloc.errors import IncompatibleMapError
+from visloc.errors import IncompatibleMapError, OptionError
 from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
-from visloc.geometry.pose import PoseEstimate, estimate_pose_pnp, triangulate_centre
+from visloc.geometry.pose import (
+    PoseEstimate,
+    estimate_pose_pnp,
+    estimate_pose_unknown_focal,
+    triangulate_centre,
+)
 from visloc.matching.nn import KdTreeIndex, ratio_matches, tree_if_needed
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.store import MapData
@@ -70,6 +75,11 @@ class Asift3dLocalizer(FeatureLocalizer):
                 f"map {map_data.info.name!r} has no 3-D points: build it from RGB-D frames "
                 "(--layout 7scenes)"
             )
+        if self.config.asift.unknown_camera not in ("map", "estimate"):
+            raise OptionError(
+                "asift.unknown_camera must be 'map' or 'estimate', got "
+                f"{self.config.asift.unknown_camera!r}"
+            )
         self._executor = LocalExecutor(self.config.decision.workers)
 
     def close(self) -> None:
@@ -104,18 +114,37 @@ class Asift3dLocalizer(FeatureLocalizer):
         counts = np.array([len(q) for q, _ in matches])
         ranked = np.argsort(-counts, kind="stable")[: options.scans_considered]
 
-        def pose_from_scan(k: int) -> PoseEstimate | None:
+        height, width = rgb.shape[:2]
+
+        def pose_from_scan(k: int) -> tuple[PoseEstimate, np.ndarray, str] | None:
+            """The pose from one scan's matches, the K it used, and where K came from."""
             scan, (qi, si) = self._scans[k], matches[k]
-            K = camera.matrix() if camera is not None else scan.intrinsics
-            if K is None:
-                return None
-            return estimate_pose_pnp(
+            if camera is not None:
+                K, source = camera.matrix(), "given"
+            elif options.unknown_camera == "map" and scan.intrinsics is not None:
+                K, source = scan.intrinsics, "map"
+            else:
+                solved = estimate_pose_unknown_focal(
+                    scan.points[si],
+                    pixels[qi],
+                    (width, height),
+                    initial_focal=1.2 * max(width, height),
+                    reprojection_px=options.reprojection_px,
+                    min_inliers=options.min_inliers,
+                )
+                if solved is None:
+                    return None
+                estimate, focal = solved
+                K = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1.0]])
+                return estimate, K, "estimated"
+            estimate = estimate_pose_pnp(
                 scan.points[si],
                 pixels[qi],
                 K,
                 reprojection_px=options.reprojection_px,
                 min_inliers=options.min_inliers,
             )
+            return None if estimate is None else (estimate, K, source)
 
         estimates = dict(
             zip(
@@ -124,7 +153,7 @@ class Asift3dLocalizer(FeatureLocalizer):
                 strict=True,
             )
         )
-        inliers = {k: (0 if e is None else int(e.inliers.sum())) for k, e in estimates.items()}
+        inliers = {k: (0 if e is None else int(e[0].inliers.sum())) for k, e in estimates.items()}
         winner = max(ranked, key=lambda k: (inliers[int(k)], counts[k]))
         timings["pose_ms"] = elapsed_ms(started)
         candidates = [
@@ -137,13 +166,13 @@ class Asift3dLocalizer(FeatureLocalizer):
             )
             for k in sorted(ranked, key=lambda k: (-inliers[int(k)], -counts[k]))
         ]
-        estimate = estimates[int(winner)]
+        found = estimates[int(winner)]
         scan = self._scans[winner]
         details: dict[str, object] = {
             "matches": int(counts[winner]),
             "inliers": inliers[int(winner)],
         }
-        if estimate is None:
+        if found is None:
             # Score 0 is below any threshold: the answer is "uncertain", naming the place.
             return self.answer(
                 features,
@@ -157,8 +186,10 @@ class Asift3dLocalizer(FeatureLocalizer):
                 ),
                 details=details,
             )
+        estimate, K, source = found
+        details["camera"] = source
+        details["focal_px"] = float(K[0, 0])
         qi, si = matches[winner]
-        K = camera.matrix() if camera is not None else scan.intrinsics
         chosen = estimate.inliers
         if scan.pose is not None and chosen.sum() >= 3:
             triangulated = triangulate_centre(
