@@ -320,3 +320,43 @@ def test_map3d_study_needs_a_posed_rgbd_map(built):
     assert_clean_failure(
         visloc("eval", "map3d", str(root / "data"), "--db", str(db)), 7, "no poses"
     )
+
+
+def test_locate_refuses_a_non_positive_focal_length(built):
+    root, db = built
+    query = str(root / "data" / "room-0" / "view-0.png")
+    assert_clean_failure(
+        visloc("locate", query, "--db", str(db), "--focal", "-5"), 2, "--focal must be positive"
+    )
+
+
+def test_eval_queries_with_a_truth_csv(built, tmp_path):
+    _, db = built
+    queries = tmp_path / "queries"
+    rows = ["query,matching_refs"]
+    for p in range(3):
+        scene = textured_scene(100 + p)
+        write_image(
+            queries / f"q{p}.png", warped_view(scene, random_homography(77 + p, scene.shape[:2]))
+        )
+        rows.append(f"q{p}.png,room-{p}/view-0.png room-{p}/view-1.png room-{p}/view-2.png")
+    (tmp_path / "truth.csv").write_text("\n".join(rows) + "\n")
+    run = visloc(
+        "eval",
+        "queries",
+        "--queries",
+        str(queries),
+        "--truth",
+        str(tmp_path / "truth.csv"),
+        "--db",
+        str(db),
+        "--method",
+        "visloc",
+        "--report",
+        str(tmp_path / "r"),
+        "--json",
+    )
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(run.stdout)["methods"]["visloc"]
+    assert metrics["queries"] == 3 and metrics["recall_at_5"] == 1.0
+    assert (tmp_path / "r" / "report.html").is_file()

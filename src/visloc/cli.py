@@ -476,8 +476,8 @@ def eval_queries(
     reports = run_methods(
         map_data, query_list, configs, lambda label: progress_bar(label, not as_json)
     )
-    for report, config in zip(reports, configs, strict=True):
-        report.metrics["map_bytes"] = map_bytes_needed(config, stored)
+    for run, config in zip(reports, configs, strict=True):
+        run.metrics["map_bytes"] = map_bytes_needed(config, stored)
     metrics = {
         "map": map_data.info.name,
         "queries": str(queries),

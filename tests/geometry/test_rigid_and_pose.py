@@ -2,7 +2,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from visloc.geometry.pose import estimate_pose_pnp, triangulate_centre
+from visloc.geometry.pose import (
+    estimate_pose_pnp,
+    estimate_pose_unknown_focal,
+    triangulate_centre,
+)
 from visloc.geometry.rgbd import back_project, bearings, sample_depth, to_world
 from visloc.geometry.rigid import kabsch, ransac_rigid
 
@@ -96,3 +100,20 @@ def test_triangulation_from_angular_relations():
     robust = triangulate_centre(world, bad, K, initial=truth[:3, 3] + [0.3, 0.3, 0.0])
     assert np.linalg.norm(robust.centre - truth[:3, 3]) < 0.02
     assert not robust.inliers[:9].all() and robust.inliers[9:].mean() > 0.9
+
+
+def test_unknown_focal_length_is_found_with_the_pose():
+    truth = _pose([0.05, 0.3, -0.1], [0.2, -0.1, 0.4])
+    world, pixels = _scene(200, truth, seed=4)  # seen with f = 525, centre (320, 240)
+    rng = np.random.default_rng(5)
+    noisy = pixels + rng.normal(0, 0.5, pixels.shape)
+    noisy[:30] = rng.uniform(0, 640, (30, 2))
+    found = estimate_pose_unknown_focal(world, noisy, (640, 480), initial_focal=768.0)
+    assert found is not None
+    estimate, focal = found
+    assert abs(focal - 525.0) < 3.0
+    assert np.linalg.norm(estimate.centre - truth[:3, 3]) < 0.02
+    angle = Rotation.from_matrix(estimate.camera_to_world[:3, :3].T @ truth[:3, :3]).magnitude()
+    assert np.degrees(angle) < 0.3
+    assert estimate.inliers[30:].mean() > 0.95 and estimate.inliers[:30].mean() < 0.1
+    assert estimate_pose_unknown_focal(world[:8], pixels[:8], (640, 480), initial_focal=768) is None

@@ -8,7 +8,7 @@ from PIL import Image
 
 from tests.synthetic import textured_scene
 from visloc.errors import ImageError, NotFoundError
-from visloc.io.images import decode_image, limit_size, load_image
+from visloc.io.images import decode_image, exif_camera, limit_size, load_image
 
 
 def _encode(rgb: np.ndarray, fmt: str, **kwargs) -> bytes:
@@ -86,3 +86,25 @@ def test_limit_size():
     assert small.shape == (250, 500) and scale == 0.25
     same, one = limit_size(image, 0)
     assert same is image and one == 1.0
+
+
+def _jpeg_with_exif(tags: dict[int, float]) -> bytes:
+    exif = Image.Exif()
+    sub = exif.get_ifd(0x8769)
+    sub.update(tags)
+    out = io.BytesIO()
+    Image.fromarray(np.zeros((300, 400, 3), np.uint8)).save(out, "JPEG", exif=exif.tobytes())
+    return out.getvalue()
+
+
+def test_exif_focal_length_gives_the_query_camera():
+    # 28 mm equivalent: 28 / 43.27 mm of the 500 px diagonal.
+    camera = exif_camera(_jpeg_with_exif({0xA405: 28}), 400, 300)
+    assert camera is not None
+    assert camera.fx == pytest.approx(28 / np.hypot(36, 24) * 500)
+    assert (camera.cx, camera.cy, camera.width, camera.height) == (200, 150, 400, 300)
+    # 4 mm lens, 1000 px/mm on a sensor recorded 4000 px wide, decoded at 400 px.
+    focal_plane = {0x920A: 4.0, 0xA20E: 1000.0, 0xA210: 4, 0xA002: 4000}
+    assert exif_camera(_jpeg_with_exif(focal_plane), 400, 300).fx == pytest.approx(400.0)
+    assert exif_camera(_jpeg_with_exif({}), 400, 300) is None
+    assert exif_camera(b"not an image", 400, 300) is None

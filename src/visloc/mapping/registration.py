@@ -16,6 +16,7 @@ from visloc.features.sift import descriptors_for_matching
 from visloc.geometry.posegraph import Constraint, optimise_pose_graph, trajectory_errors
 from visloc.geometry.rgbd import to_world
 from visloc.geometry.rigid import ransac_rigid
+from visloc.index.vocabulary import InvertedIndex, Quantizer, train_vocabulary
 from visloc.io.datasets import Dataset, SevenScenesOptions, places_from_poses
 from visloc.mapping.build import ExtractedImage
 from visloc.matching.nn import ratio_matches
@@ -34,6 +35,10 @@ class RegistrationOptions:
     loop_min_inliers: int = 60
     ratio_squared: float = 0.64
     pose_graph: bool = True
+    #: Loop closures are tried with each scan's this many most similar earlier scans by
+    #: visual words (tf-idf cosine); 0 tries every pair (quadratic in the scans).
+    loop_candidates: int = 8
+    vocabulary_words: int = 1024
 
 
 @dataclass
@@ -44,6 +49,7 @@ class Registration:
     odometry_poses: list[np.ndarray]
     constraints: list[Constraint]
     failed_links: list[int]
+    loop_pairs_tried: int = 0
 
 
 def relative_pose(
@@ -63,6 +69,30 @@ def relative_pose(
     return fit.matrix(), int(fit.inliers.sum())
 
 
+def loop_closure_pairs(
+    scans: list[Features], options: RegistrationOptions
+) -> list[tuple[int, int]]:
+    """(i, j) pairs, i at least ``loop_gap`` before j, to try as loop closures: all of them,
+    or each scan's ``loop_candidates`` most similar earlier scans by tf-idf visual words."""
+    n = len(scans)
+    allowed = [(i, j) for j in range(n) for i in range(j - options.loop_gap + 1)]
+    if options.loop_candidates <= 0 or len(allowed) <= options.loop_candidates * n:
+        return allowed
+    descriptors = [descriptors_for_matching(s.descriptors, True) for s in scans]
+    stacked = np.concatenate(descriptors)
+    words = train_vocabulary(stacked, min(options.vocabulary_words, len(stacked)))
+    quantizer = Quantizer(words)
+    index = InvertedIndex.build(
+        words, [quantizer.assign(d) for d in descriptors], np.arange(n)
+    ).weighted("idf")
+    pairs = []
+    for j in range(options.loop_gap, n):
+        similarity = index.cosine(quantizer.assign(descriptors[j]))[: j - options.loop_gap + 1]
+        best = np.argsort(-similarity, kind="stable")[: options.loop_candidates]
+        pairs.extend((int(i), j) for i in sorted(best))
+    return pairs
+
+
 def register_scans(
     scans: list[Features], options: RegistrationOptions | None = None
 ) -> Registration:
@@ -80,14 +110,14 @@ def register_scans(
         constraints.append(Constraint(k - 1, k, link[0]))
         poses.append(poses[-1] @ link[0])
     odometry = [p.copy() for p in poses]
-    for j in range(len(scans)):
-        for i in range(j - options.loop_gap + 1):
-            link = relative_pose(scans[i], scans[j], options)
-            if link is not None and link[1] >= options.loop_min_inliers:
-                constraints.append(Constraint(i, j, link[0], loop=True))
+    tried = loop_closure_pairs(scans, options)
+    for i, j in tried:
+        link = relative_pose(scans[i], scans[j], options)
+        if link is not None and link[1] >= options.loop_min_inliers:
+            constraints.append(Constraint(i, j, link[0], loop=True))
     if options.pose_graph and any(c.loop for c in constraints):
         poses = optimise_pose_graph(poses, constraints)
-    return Registration(poses, odometry, constraints, failed)
+    return Registration(poses, odometry, constraints, failed, len(tried))
 
 
 def register_dataset(
@@ -123,6 +153,7 @@ def register_dataset(
         "scans": len(scans),
         "odometry_links": sum(not c.loop for c in registration.constraints),
         "failed_links": registration.failed_links,
+        "loop_pairs_tried": registration.loop_pairs_tried,
         "loop_closures": sum(c.loop for c in registration.constraints),
         "pose_graph": options.pose_graph,
     }
