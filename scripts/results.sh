@@ -2,7 +2,7 @@
 # Reproduce docs/results.md on the shared data. Metrics go to out/results/<study>/metrics.json,
 # plots and report.html beside them.
 #   scripts/results.sh                  every study
-#   scripts/results.sh compact          only some: node, hierarchical, compact
+#   scripts/results.sh compact          only some: node, hierarchical, compact, map3d
 set -euo pipefail
 cd "$(dirname "$0")/.."
 D="${VISLOC_DATA:-../shared/data}"
@@ -11,7 +11,7 @@ O=out/results
 DB="$O/maps.db"
 mkdir -p "$O"
 STUDIES=("$@")
-[ ${#STUDIES[@]} -gt 0 ] || STUDIES=(node hierarchical compact)
+[ ${#STUDIES[@]} -gt 0 ] || STUDIES=(node hierarchical compact map3d)
 
 node() {
   # 7-Scenes: every 4th frame (200) in 10 pose-derived places; held-out frames 2, 10, 18, ...
@@ -85,10 +85,36 @@ compact() {
     --report "$O/corridor-compact" --json > /dev/null
 }
 
+map3d() {
+  K7="$D/7scenes-redkitchen"
+  # The colour camera's focal length from posed frame pairs.
+  $V eval focal "$K7" --json > "$O/focal.json"
+  # First half of the trajectory (every 10th of frames 0-399) as the 3D map, with the shipped
+  # K for colour (before) and with the estimated colour focal (after); candidate queries every
+  # 4th frame from 2, 40 kept, spread over the angle to the nearest overlapping scan.
+  $V map build "$K7" --layout 7scenes --stride 10 --until 400 --name half-585 --db "$DB" --replace
+  $V map build "$K7" --layout 7scenes --stride 10 --until 400 --focal 518.2 --name half \
+    --db "$DB" --replace
+  $V eval map3d "$K7" --db "$DB" --map half-585 --report "$O/map3d-half-585" --json > /dev/null
+  $V eval map3d "$K7" --db "$DB" --map half --report "$O/map3d-half" --json > /dev/null
+  # The whole trajectory, every 20th frame: queries close to a scan.
+  $V map build "$K7" --layout 7scenes --stride 20 --focal 518.2 --name all20 --db "$DB" --replace
+  $V eval map3d "$K7" --db "$DB" --map all20 --report "$O/map3d-all20" --json > /dev/null
+  # Unknown query camera: the map's K against a focal length estimated with the pose.
+  for camera in map estimate; do
+    $V eval queries --db "$DB" --map half --layout 7scenes --queries "$K7" --stride 20 --offset 5 \
+      --method asift-3d --set asift.unknown_camera=$camera --report "$O/camera-$camera" \
+      --json > /dev/null
+  done
+  # Registration without poses (error against the recorded poses in the summary).
+  $V map build "$K7" --layout 7scenes --stride 20 --focal 518.2 --ignore-poses --name registered \
+    --db "$DB" --replace --json > "$O/registered.json"
+}
+
 for study in "${STUDIES[@]}"; do
   case "$study" in
-    node|hierarchical|compact) "$study" ;;
-    *) echo "unknown study $study (node, hierarchical, compact)" >&2; exit 2 ;;
+    node|hierarchical|compact|map3d) "$study" ;;
+    *) echo "unknown study $study (node, hierarchical, compact, map3d)" >&2; exit 2 ;;
   esac
 done
 echo "results in $O"
