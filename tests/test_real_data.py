@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.synthetic import textured_scene
 from visloc.config import get_method
 from visloc.engine import LocalExecutor
 from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv, run_queries
@@ -185,6 +186,25 @@ def test_asift_3d_metric_pose(shared_data, tmp_path):
         assert rotation_angle_deg(estimate, truth) < 3.0
         triangulated = np.array(result.details["triangulated_position"])
         assert np.linalg.norm(triangulated - truth[:3, 3]) < 0.1
+    # A corridor image has no place in the kitchen: a handful of chance PnP inliers
+    # (measured 14) is not an answer.
+    corridor = sorted((shared_data / "corridor" / "query").iterdir())[0]
+    result = localizer.locate(load_image(corridor))
+    assert result.status == "uncertain" and result.details["inliers"] < 40
+    # A generated texture matches nothing: the pose is unknown, not a scan's pose.
+    result = localizer.locate(textured_scene(7, (480, 640)))
+    assert result.status == "uncertain" and result.pose is None
+    assert "pose unknown" in (result.reason or "")
+    localizer.close()
+    # An uncalibrated query: the focal length is estimated with the pose.
+    estimating = create_localizer(get_method("asift-3d", ["asift.unknown_camera=estimate"]))
+    estimating.prepare(map_data)
+    result = estimating.locate(load_image(scene / "frames" / "frame-000333.color.jpg"))
+    estimating.close()
+    truth = np.loadtxt(scene / "frames" / "frame-000333.pose.txt")
+    assert result.details["camera"] == "estimated"
+    assert 480 <= result.details["focal_px"] <= 600  # measured 518.7 px (shipped K: 585)
+    assert np.linalg.norm(np.array(result.pose)[:3, 3] - truth[:3, 3]) < 0.1
 
 
 def test_7scenes_without_poses_is_registered(shared_data, tmp_path):

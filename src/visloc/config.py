@@ -287,7 +287,9 @@ METHODS: dict[str, MethodConfig] = {
         ),
         localizer="asift-3d",
         matching=MatchOptions(ratio_squared=0.64),
-        decision=DecisionOptions(uncertain_below=12.0),
+        # Measured: kitchen queries against a kitchen map keep 110-886 PnP inliers, images of
+        # other buildings 0-28 (ASIFT's ~15,000 features find a few random agreements).
+        decision=DecisionOptions(uncertain_below=40.0),
     ),
 }
 

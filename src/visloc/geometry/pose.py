@@ -96,9 +96,12 @@ def estimate_pose_pnp(
         return None
     chosen = inliers.ravel()
     rvec, tvec = cv2.solvePnPRefineLM(objects[chosen], images[chosen], K, None, rvec, tvec)
+    pose = _camera_to_world(rvec, tvec)
+    if not np.isfinite(pose).all():  # a degenerate sample (e.g. all points on a line)
+        return None
     mask = np.zeros(len(points3d), dtype=bool)
     mask[chosen] = True
-    return PoseEstimate(_camera_to_world(rvec, tvec), mask)
+    return PoseEstimate(pose, mask)
 
 
 def estimate_pose_unknown_focal(
@@ -146,7 +149,10 @@ def estimate_pose_unknown_focal(
     world_to_camera = np.eye(4)
     world_to_camera[:3, :4] = found["cam_from_world"].matrix()
     inliers = np.asarray(found["inlier_mask"], dtype=bool)
-    return PoseEstimate(np.linalg.inv(world_to_camera), inliers), float(camera.params[0])
+    focal = float(camera.params[0])
+    if not (np.isfinite(world_to_camera).all() and np.isfinite(focal) and focal > 0):
+        return None
+    return PoseEstimate(np.linalg.inv(world_to_camera), inliers), focal
 
 
 def triangulate_centre(

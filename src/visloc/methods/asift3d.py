@@ -7,6 +7,11 @@ from PnP (refined by Levenberg-Marquardt); the paper's triangulation from angula
 started at the winning scan's centre, is reported beside it. When no scan gives a pose, the
 answer names the best scan's place and says the pose is unknown — it never passes off the
 scan's own pose as the query's.
+
+The query camera is the one given (``--focal``, EXIF), else the matched scan's
+(``asift.unknown_camera = "map"``, the same sensor), else its focal length is estimated with the
+pose (``"estimate"``: pycolmap's P4Pf RANSAC and refinement). The ASIFT views, the matching
+against each scan and the PnP per candidate scan are tasks on the localizer's executor.
 """
 
 from __future__ import annotations
@@ -128,6 +133,7 @@ class Asift3dLocalizer(FeatureLocalizer):
                     scan.points[si],
                     pixels[qi],
                     (width, height),
+                    # COLMAP's prior for an unknown camera; the estimate moves away from it.
                     initial_focal=1.2 * max(width, height),
                     reprojection_px=options.reprojection_px,
                     min_inliers=options.min_inliers,
@@ -172,17 +178,19 @@ class Asift3dLocalizer(FeatureLocalizer):
             "matches": int(counts[winner]),
             "inliers": inliers[int(winner)],
         }
-        if found is None:
-            # Score 0 is below any threshold: the answer is "uncertain", naming the place.
+        # Below the decision threshold a PnP solution is as likely chance agreement as the
+        # query's pose (images of other buildings keep up to 28 ASIFT inliers): not reported.
+        needed = max(float(options.min_inliers), self.config.decision.uncertain_below)
+        if found is None or inliers[int(winner)] < needed:
             return self.answer(
                 features,
                 candidates,
                 pose=None,
                 timings=timings,
-                score=0.0,
+                score=float(inliers[int(winner)]),
                 uncertain_reason=(
-                    f"pose unknown: no scan gave {options.min_inliers} PnP "
-                    f"inliers; best scan {scan.name} ({scan.place})"
+                    f"pose unknown: the best scan, {scan.name} ({scan.place}), gave "
+                    f"{inliers[int(winner)]} PnP inliers, fewer than {needed:g}"
                 ),
                 details=details,
             )
