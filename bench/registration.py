@@ -30,8 +30,8 @@ def main() -> None:
             extracted = list(
                 executor.map(lambda r: extract_image(r, FeatureSettings()), dataset.images)
             )
-        for label, candidates in (("all pairs", 0), ("8 by visual words", 8)):
-            options = dataclasses.replace(RegistrationOptions(), loop_candidates=candidates)
+        for label, up_to in (("all pairs", 10**9), ("8 by visual words", 0)):
+            options = dataclasses.replace(RegistrationOptions(), loop_all_pairs_up_to=up_to)
             started = time.perf_counter()
             _, _, report = register_dataset(dataset, extracted, options)
             seconds = time.perf_counter() - started

@@ -106,9 +106,17 @@ map3d() {
       --method asift-3d --set asift.unknown_camera=$camera --report "$O/camera-$camera" \
       --json > /dev/null
   done
-  # Registration without poses (error against the recorded poses in the summary).
+  # Registration without poses (error against the recorded poses in the summary), with the
+  # shipped K for colour and with the estimated colour focal.
+  $V map build "$K7" --layout 7scenes --stride 20 --ignore-poses --name registered-585 \
+    --db "$DB" --replace --json > "$O/registered-585.json"
   $V map build "$K7" --layout 7scenes --stride 20 --focal 518.2 --ignore-poses --name registered \
     --db "$DB" --replace --json > "$O/registered.json"
+  # Fewer scans (every 50th of the first half: 8), queries every 8th frame from 3.
+  $V map build "$K7" --layout 7scenes --stride 50 --until 400 --focal 518.2 --name sparse8 \
+    --db "$DB" --replace
+  $V eval map3d "$K7" --db "$DB" --map sparse8 --stride 8 --offset 3 --report "$O/map3d-sparse8" \
+    --json > /dev/null
 }
 
 for study in "${STUDIES[@]}"; do

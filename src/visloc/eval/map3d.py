@@ -335,6 +335,7 @@ def _figures(
             xlabel="angle to the nearest map scan (degrees, start of bin)",
             ylabel=f"hit rate (overlap ≥ {HIT_OVERLAP:g})",
             title="Hit rate against the query's angle to the map",
+            ylim=(0.0, 1.05),
         )
     ]
     truth = np.stack([q.pose[:3, 3] for q in queries])

@@ -68,6 +68,7 @@ def line_plot(
     ylabel: str,
     title: str,
     logx: bool = False,
+    ylim: tuple[float, float] | None = None,
 ) -> Path:
     """Lines of y against a shared x."""
     fig, ax = plt.subplots(figsize=(5.5, 4))
@@ -75,6 +76,8 @@ def line_plot(
         ax.plot(x, y, marker="o", label=name)
     if logx:
         ax.set_xscale("log")
+    if ylim is not None:
+        ax.set_ylim(*ylim)
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     if len(series) > 1:
         ax.legend()

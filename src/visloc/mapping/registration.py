@@ -35,8 +35,10 @@ class RegistrationOptions:
     loop_min_inliers: int = 60
     ratio_squared: float = 0.64
     pose_graph: bool = True
-    #: Loop closures are tried with each scan's this many most similar earlier scans by
-    #: visual words (tf-idf cosine); 0 tries every pair (quadratic in the scans).
+    #: Beyond this many allowed pairs, loop closures are tried only with each scan's
+    #: ``loop_candidates`` most similar earlier scans by visual words (tf-idf cosine); below
+    #: it every pair is cheaper than training the vocabulary (docs/benchmarks.md).
+    loop_all_pairs_up_to: int = 2000
     loop_candidates: int = 8
     vocabulary_words: int = 1024
 
@@ -72,11 +74,12 @@ def relative_pose(
 def loop_closure_pairs(
     scans: list[Features], options: RegistrationOptions
 ) -> list[tuple[int, int]]:
-    """(i, j) pairs, i at least ``loop_gap`` before j, to try as loop closures: all of them,
-    or each scan's ``loop_candidates`` most similar earlier scans by tf-idf visual words."""
+    """(i, j) pairs, i at least ``loop_gap`` before j, to try as loop closures: all of them
+    while they are few, else each scan's ``loop_candidates`` most similar earlier scans by
+    tf-idf visual words."""
     n = len(scans)
     allowed = [(i, j) for j in range(n) for i in range(j - options.loop_gap + 1)]
-    if options.loop_candidates <= 0 or len(allowed) <= options.loop_candidates * n:
+    if len(allowed) <= max(options.loop_all_pairs_up_to, options.loop_candidates * n):
         return allowed
     descriptors = [descriptors_for_matching(s.descriptors, True) for s in scans]
     stacked = np.concatenate(descriptors)
