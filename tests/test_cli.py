@@ -360,3 +360,12 @@ def test_eval_queries_with_a_truth_csv(built, tmp_path):
     metrics = json.loads(run.stdout)["methods"]["visloc"]
     assert metrics["queries"] == 3 and metrics["recall_at_5"] == 1.0
     assert (tmp_path / "r" / "report.html").is_file()
+
+
+def test_map_build_refuses_an_unknown_executor(built, tmp_path):
+    root, _ = built
+    run = visloc(
+        "map", "build", str(root / "data"), "--db", str(tmp_path / "x.db"), "--executor", "spark"
+    )
+    assert_clean_failure(run, 2, "--executor must be 'local' or 'ray'")
+    assert not (tmp_path / "x.db").exists()  # refused before the database is touched

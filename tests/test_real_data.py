@@ -264,3 +264,31 @@ def test_map3d_study_scores_hits_and_poses(shared_data, tmp_path):
     assert pnp["pose_position_error_median_m"] < 0.15  # measured 0.03 m
     size = metrics["map_size"]
     assert size["dense_points"] > 100 * size["feature_points"] > 0
+
+
+def test_asift_3d_tasks_on_ray_give_the_local_answer(shared_data, tmp_path):
+    """The same query located with its views, scans and PnP as Ray tasks and as threads."""
+    pytest.importorskip("ray", reason="the ray package is not installed")
+    import numpy as np
+
+    from visloc.io.images import load_image
+
+    scene = shared_data / "7scenes-redkitchen"
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
+        build_map(read_7scenes(scene, SevenScenesOptions(stride=80)), store, ex, name="k10")
+        map_data = store.load_map()
+    query = load_image(scene / "frames" / "frame-000333.color.jpg")
+    poses = {}
+    for executor in ("local", "ray"):
+        config = get_method(
+            "asift-3d", ["asift.max_tilt=1", f"decision.executor={executor}", "decision.workers=2"]
+        )
+        localizer = create_localizer(config)
+        try:
+            localizer.prepare(map_data)
+            result = localizer.locate(query)
+        finally:
+            localizer.close()
+        assert result.status == "localized"
+        poses[executor] = np.array(result.pose)
+    np.testing.assert_allclose(poses["ray"], poses["local"], atol=1e-9)

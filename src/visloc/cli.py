@@ -11,7 +11,7 @@ import json
 import os
 import sys
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -21,7 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from visloc.config import DEFAULT_METHOD, METHODS, ImageOptions, SiftOptions, get_method
-from visloc.engine import LocalExecutor
+from visloc.engine import LocalExecutor, create_executor
 from visloc.errors import InsufficientFeaturesError, VislocError
 from visloc.io.datasets import LAYOUTS, SevenScenesOptions, read_dataset
 from visloc.mapping.build import FeatureSettings, MapMethodBuilder, build_map
@@ -131,6 +131,12 @@ def map_build(
         bool, typer.Option(help="List unreadable images instead of failing.")
     ] = False,
     workers: WorkersOption = 0,
+    executor_kind: Annotated[
+        str, typer.Option("--executor", help="Where feature extraction runs: local or ray.")
+    ] = "local",
+    ray_address: Annotated[
+        str | None, typer.Option(help="--executor ray: the cluster (default: start one here).")
+    ] = None,
     as_json: JsonOption = False,
 ) -> None:
     """Build a map from a dataset folder into the database (one transaction)."""
@@ -151,8 +157,8 @@ def map_build(
     builder = map_builder(method, overrides or [])
     map_name = name or data.resolve().name
     with (
+        closing(create_executor(executor_kind, workers, ray_address)) as executor,
         MapStore.open(db, create=True) as store,
-        LocalExecutor(workers) as executor,
         progress_bar(f"features of {len(dataset.images)} images", not as_json) as progress,
         progress_bar("method index", not as_json) as artefact_progress,
     ):

@@ -107,6 +107,10 @@ class DecisionOptions:
     top_k: int = 5
     #: Size of the worker pool that matches places in parallel (0 = one per CPU).
     workers: int = 0
+    #: Where asift-3d's per-query tasks (views, scans) run: "local" threads or "ray" tasks.
+    executor: str = "local"
+    #: The Ray cluster's address ("": start one on this machine).
+    ray_address: str = ""
 
 
 @dataclass(frozen=True)

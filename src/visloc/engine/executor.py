@@ -10,7 +10,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from threadpoolctl import threadpool_limits
 
@@ -37,9 +37,15 @@ def default_workers() -> int:
 
 
 class Executor(Protocol):
-    """Runs a function over items, yielding results in input order."""
+    """Runs a function over items, yielding results in input order.
 
-    def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]: ...
+    ``shared`` values are passed to every call after the item: an executor that ships work
+    elsewhere sends them once (a cluster's object store), not once per item.
+    """
+
+    workers: int
+
+    def map(self, fn: Callable[..., R], items: Iterable[T], *shared: Any) -> Iterator[R]: ...
 
     def close(self) -> None: ...
 
@@ -51,15 +57,16 @@ class LocalExecutor:
         self.workers = workers if workers > 0 else default_workers()
         self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="visloc")
 
-    def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
-        """Results of ``fn`` over ``items`` in order; the first exception is re-raised.
+    def map(self, fn: Callable[..., R], items: Iterable[T], *shared: Any) -> Iterator[R]:
+        """Results of ``fn(item, *shared)`` over ``items`` in order; the first exception is
+        re-raised.
 
         While the results are consumed, BLAS runs single-threaded: the pool's threads already
         fill the CPUs, and letting each matrix product spawn its own threads as well
         oversubscribes them (leave-one-out ran 2.25x slower that way; docs/benchmarks.md).
         """
         with single_threaded_blas(self.workers > 1):
-            yield from self._pool.map(fn, items)
+            yield from self._pool.map(lambda item: fn(item, *shared), items)
 
     def close(self) -> None:
         """Stop the pool."""
@@ -70,3 +77,17 @@ class LocalExecutor:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+def create_executor(kind: str = "local", workers: int = 0, address: str | None = None) -> Executor:
+    """The executor a user chose: ``local`` (threads, ``workers`` of them, 0 = one per CPU) or
+    ``ray`` (a Ray cluster at ``address``, or a local one with ``workers`` CPUs)."""
+    if kind == "local":
+        return LocalExecutor(workers)
+    if kind == "ray":
+        from visloc.engine.ray_executor import RayExecutor
+
+        return RayExecutor(address=address, num_cpus=workers or None)
+    from visloc.errors import OptionError
+
+    raise OptionError(f"--executor must be 'local' or 'ray', got {kind!r}")

@@ -68,6 +68,12 @@ def detect_views(
     return keypoint_table(keypoints), descriptors
 
 
+def _detect_group(
+    views: list[tuple[float, float]], gray: np.ndarray, sift: SiftOptions
+) -> tuple[np.ndarray, np.ndarray]:
+    return detect_views(gray, sift, views)
+
+
 def extract_asift(
     gray: np.ndarray,
     sift: SiftOptions,
@@ -85,7 +91,7 @@ def extract_asift(
         return features_from_table(*detect_views(gray, sift, views))
     size = options.views_per_task
     groups = [views[k : k + size] for k in range(0, len(views), size)]
-    parts = list(executor.map(lambda group: detect_views(gray, sift, group), groups))
+    parts = list(executor.map(_detect_group, groups, gray, sift))
     return features_from_table(
         np.concatenate([table for table, _ in parts]),
         np.concatenate([descriptors for _, descriptors in parts]),

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visloc.engine.executor import LocalExecutor
+from visloc.config import MatchOptions
+from visloc.engine.executor import create_executor
 from visloc.errors import IncompatibleMapError, OptionError
 from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
@@ -47,6 +48,15 @@ class _Scan:
     pose: np.ndarray | None
     intrinsics: np.ndarray | None
     tree: KdTreeIndex | None = None
+
+
+def _match_scan(
+    scan: _Scan, query: np.ndarray, matching: MatchOptions
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio-test matches of the query's descriptors to one scan's (a task: the query's
+    descriptors are shared by every scan's task)."""
+    scan.tree = tree_if_needed(scan.tree, scan.descriptors, len(query), matching)
+    return ratio_matches(query, scan.descriptors, matching, scan.tree)
 
 
 class Asift3dLocalizer(FeatureLocalizer):
@@ -85,7 +95,10 @@ class Asift3dLocalizer(FeatureLocalizer):
                 "asift.unknown_camera must be 'map' or 'estimate', got "
                 f"{self.config.asift.unknown_camera!r}"
             )
-        self._executor = LocalExecutor(self.config.decision.workers)
+        decision = self.config.decision
+        self._executor = create_executor(
+            decision.executor, decision.workers, decision.ray_address or None
+        )
 
     def close(self) -> None:
         """Stop the task pool."""
@@ -108,12 +121,7 @@ class Asift3dLocalizer(FeatureLocalizer):
         started = time.perf_counter()
         query = descriptors_for_matching(features.descriptors, matching.rootsift)
         pixels = features.keypoints[:, :2].astype(np.float64)
-
-        def match_scan(scan: _Scan) -> tuple[np.ndarray, np.ndarray]:
-            scan.tree = tree_if_needed(scan.tree, scan.descriptors, len(query), matching)
-            return ratio_matches(query, scan.descriptors, matching, scan.tree)
-
-        matches = list(self._executor.map(match_scan, self._scans))
+        matches = list(self._executor.map(_match_scan, self._scans, query, matching))
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         counts = np.array([len(q) for q, _ in matches])
