@@ -319,9 +319,8 @@ def locate(
     asift.unknown_camera decides (the map's camera, or estimate the focal length).
     """
     from visloc.errors import OptionError
-    from visloc.io.images import decode_image, exif_camera, read_image_bytes
+    from visloc.io.images import decode_image, query_camera, read_image_bytes
     from visloc.methods import create_localizer
-    from visloc.types import Camera
 
     if focal is not None and focal <= 0:
         raise OptionError(f"--focal must be positive, got {focal}")
@@ -335,13 +334,7 @@ def locate(
         localizer.prepare(map_data)
         data = read_image_bytes(image)
         rgb = decode_image(data, name=str(image), max_pixels=localizer.settings.image.max_pixels)
-        height, width = rgb.shape[:2]
-        camera = (
-            Camera(focal, focal, width / 2, height / 2, width, height)
-            if focal is not None
-            else exif_camera(data, width, height)
-        )
-        result = localizer.locate(rgb, camera)
+        result = localizer.locate(rgb, query_camera(data, rgb.shape[1], rgb.shape[0], focal))
     finally:
         localizer.close()
     if as_json:
@@ -666,6 +659,30 @@ def _cell(value: Any) -> str:
 
 
 # -- demo -----------------------------------------------------------------------------------
+
+
+@app.command("serve")
+def serve(
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    method: MethodOption = DEFAULT_METHOD,
+    overrides: SetOption = None,
+    host: Annotated[str, typer.Option(help="Interface to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.")] = 8000,
+) -> None:
+    """Serve localization over HTTP: POST /locate (multipart 'image'), GET /health, GET /."""
+    import uvicorn
+
+    from visloc.errors import OptionError
+    from visloc.service.app import LocalizationService, create_app
+
+    if not 0 < port < 65536:
+        raise OptionError(f"--port must be in 1-65535, got {port}")
+    service = LocalizationService(db, map_name, method, overrides)
+    err_console.print(
+        f"serving map {service.map_data.info.name!r} ({method}) on http://{host}:{port}"
+    )
+    uvicorn.run(create_app(service), host=host, port=port, log_level="warning")
 
 
 @app.command("demo")

@@ -11,7 +11,7 @@ import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from visloc.config import DEFAULT_MAX_PIXELS
-from visloc.errors import ImageError, NotFoundError
+from visloc.errors import ImageError, NotFoundError, OptionError
 from visloc.types import Camera
 
 #: File endings the dataset readers pick up as images.
@@ -146,3 +146,13 @@ def _positive(value: object) -> float | None:
     except (TypeError, ValueError, ZeroDivisionError):
         return None
     return number if np.isfinite(number) and number > 0 else None
+
+
+def query_camera(data: bytes, width: int, height: int, focal: float | None) -> Camera | None:
+    """The query's camera: ``focal`` pixels when given (principal point at the centre), else
+    what its EXIF implies, else None (unknown: the method decides)."""
+    if focal is None:
+        return exif_camera(data, width, height)
+    if not (np.isfinite(focal) and focal > 0):
+        raise OptionError(f"focal length must be a positive number of pixels, got {focal}")
+    return Camera(focal, focal, width / 2.0, height / 2.0, width, height)
