@@ -17,7 +17,7 @@ view the map holds of its scene.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
@@ -183,9 +183,13 @@ def _bin_labels() -> list[str]:
     return [f"{edges[k]:g}-{edges[k + 1]:g}" for k in range(len(edges) - 1)]
 
 
-def _outcome_poses(outcome: QueryOutcome) -> Iterator[tuple[str, np.ndarray | None]]:
-    yield "PnP", outcome.pose
-    yield "triangulation", outcome.other_poses.get("triangulated")
+#: The metric pose estimates reported side by side.
+ESTIMATORS = ("PnP", "triangulation")
+
+
+def _estimate(outcome: QueryOutcome, estimator: str) -> np.ndarray | None:
+    """A query's pose by PnP (the answer's pose) or by the paper's triangulation."""
+    return outcome.pose if estimator == "PnP" else outcome.other_poses.get("triangulated")
 
 
 def map3d_study(
@@ -199,9 +203,7 @@ def map3d_study(
     progress: Callable[[str], AbstractContextManager[Progress]],
 ) -> tuple[dict[str, Any], Section]:
     """Select queries by angle, run every method on them, and score hits, poses and time."""
-    if not any(
-        f.points3d is not None for f in map_data.features.values()
-    ):  # the 3D methods need it
+    if not any(f.points3d is not None for f in map_data.features.values()):
         raise IncompatibleMapError(
             f"map {map_data.info.name!r} has no 3-D points: build it from RGB-D frames "
             "(--layout 7scenes)"
@@ -255,12 +257,12 @@ def map3d_study(
                 for stage in stages
             }
         )
-        for estimator in ("PnP", "triangulation"):
+        for estimator in ESTIMATORS:
+            estimates = [_estimate(o, estimator) for o in report.outcomes]
             errors = [
                 pose_error(pose, q.pose)
-                for o, q in zip(report.outcomes, picked, strict=True)
-                for name, pose in _outcome_poses(o)
-                if name == estimator and pose is not None
+                for pose, q in zip(estimates, picked, strict=True)
+                if pose is not None
             ]
             if errors:
                 pose_rows.append(
@@ -346,12 +348,10 @@ def _figures(
             f"{first.method} {name}": np.stack(
                 [
                     np.full(3, np.nan) if pose is None else pose[:3, 3]
-                    for o in first.outcomes
-                    for label, pose in _outcome_poses(o)
-                    if label == name
+                    for pose in (_estimate(o, name) for o in first.outcomes)
                 ]
             )
-            for name in ("PnP", "triangulation")
+            for name in ESTIMATORS
         }
         figures.append(
             plots.positions_plot(
