@@ -1,7 +1,9 @@
 """`visloc demo`: the main job on the embedded default (SQLite file, local executor).
 
-Builds a map from every 4th 7-Scenes frame, locates held-out frames with the default method
-and the thesis method, prints them against the truth and writes the HTML report.
+Estimates the colour camera's focal length from posed frames, builds a 3D feature map from
+every 4th 7-Scenes frame, locates held-out frames with the default method and the thesis
+method, then a few of them metrically with asift-3d, prints them against the truth and writes
+the HTML report.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from rich.table import Table
 from visloc.config import DEFAULT_METHOD, get_method
 from visloc.engine import LocalExecutor
 from visloc.errors import NotFoundError
+from visloc.eval.calibration import focal_study
 from visloc.eval.queries import queries_from_7scenes
 from visloc.eval.report import Section, write_report
 from visloc.eval.studies import queries_section, run_methods
@@ -27,6 +30,8 @@ SCENE = "7scenes-redkitchen"
 MAP_STRIDE = 4
 QUERY_STRIDE, QUERY_OFFSET = 20, 2
 SHOWN = 8
+#: Held-out frames located metrically (asift-3d takes seconds each against 200 scans).
+METRIC_QUERIES = 6
 
 ProgressFactory = Callable[[str, bool], AbstractContextManager[Callable[[int, int], None]]]
 
@@ -41,7 +46,14 @@ def run_demo(
             f"no 7-Scenes data at {scene}: point VISLOC_DATA (or --data) at the folder that "
             f"holds {SCENE}/ (the project's shared data, ../shared/data from the repo root)"
         )
-    dataset = read_7scenes(scene, SevenScenesOptions(stride=MAP_STRIDE))
+    calibration = focal_study(scene)
+    focal = round(calibration["estimated_focal"], 1)
+    console.print(
+        f"colour focal length from {calibration['pairs']} posed frame pairs: {focal} px "
+        f"(median reprojection {calibration['estimated_median_px']:.2f} px; the shipped K says "
+        f"{calibration['shipped_focal']:g})"
+    )
+    dataset = read_7scenes(scene, SevenScenesOptions(stride=MAP_STRIDE, focal=focal))
     console.print(
         f"building map '{SCENE}' from {len(dataset.images)} frames (every {MAP_STRIDE}th) into {db}"
     )
@@ -106,6 +118,32 @@ def run_demo(
             f"{m['median_latency_ms']:.0f}",
         )
     console.print(summary_rows)
+    metric = run_methods(
+        map_data,
+        queries[:: max(1, len(queries) // METRIC_QUERIES)][:METRIC_QUERIES],
+        [get_method("asift-3d")],
+        lambda label: progress_bar(label, True),
+    )[0]
+    poses = Table(
+        "query",
+        "status",
+        "PnP inliers",
+        "position error m",
+        "rotation error °",
+        "ms",
+        title=f"metric pose, method {metric.method} (camera position and heading)",
+    )
+    for outcome in metric.outcomes:
+        poses.add_row(
+            Path(outcome.query).name,
+            outcome.status,
+            f"{outcome.score:g}",
+            _number(outcome.pose_position_error_m, "{:.3f}"),
+            _number(outcome.pose_rotation_error_deg, "{:.2f}"),
+            f"{outcome.latency_ms:.0f}",
+        )
+    console.print(poses)
+    reports.append(metric)
     sections = [
         Section(
             "Map",
@@ -145,3 +183,7 @@ def run_demo(
     )
     console.print(f"report: {page}")
     return page
+
+
+def _number(value: float | None, form: str) -> str:
+    return "" if value is None else form.format(value)
