@@ -20,11 +20,11 @@ demo: install
 
 ## Install, start a throw-away PostgreSQL on loopback, lint, run every test
 test: install
-	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff check src tests bench scripts
 	url="$$(scripts/postgres.sh start)" && VISLOC_TEST_POSTGRES_URL="$$url" $(BIN)/python -m pytest -ra
 
 lint: install
-	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff check src tests bench scripts
 	$(BIN)/ruff format --check src tests bench
 
 bench: install

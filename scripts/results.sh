@@ -7,6 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 D="${VISLOC_DATA:-../shared/data}"
 V="${VISLOC:-.venv/bin/visloc}"
+PY="${VISLOC_PYTHON:-.venv/bin/python}"
 O=out/results
 DB="$O/maps.db"
 mkdir -p "$O"
@@ -97,6 +98,9 @@ map3d() {
     --db "$DB" --replace
   $V eval map3d "$K7" --db "$DB" --map half-585 --report "$O/map3d-half-585" --json > /dev/null
   $V eval map3d "$K7" --db "$DB" --map half --report "$O/map3d-half" --json > /dev/null
+  # Rotation error inside / outside the mapped pass, and the recorded poses' own consistency.
+  $PY scripts/rotation_study.py "$DB" half-585 --data "$D" > "$O/rotation-585.json"
+  $PY scripts/rotation_study.py "$DB" half --data "$D" > "$O/rotation.json"
   # The whole trajectory, every 20th frame: queries close to a scan.
   $V map build "$K7" --layout 7scenes --stride 20 --focal 518.2 --name all20 --db "$DB" --replace
   $V eval map3d "$K7" --db "$DB" --map all20 --report "$O/map3d-all20" --json > /dev/null

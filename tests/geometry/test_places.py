@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from visloc.geometry.places import (
     assign_to_places,
@@ -38,3 +39,20 @@ def test_trajectory_edges_count_transitions_once_per_pair():
 def test_rotation_angle():
     assert rotation_angle_deg(_pose(0, 0, 0), _pose(1, 1, 90)) == np.float64(90.0)
     assert abs(rotation_angle_deg(_pose(0, 0, 10), _pose(0, 0, -20)) - 30.0) < 1e-9
+
+
+def test_rotation_angle_ignores_a_slightly_scaled_recorded_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from visloc.geometry.places import rotation_angle_deg
+    from visloc.geometry.rgbd import viewing_angle_deg
+
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_rotvec([0.2, -0.5, 0.1]).as_matrix()
+    recorded = pose.copy()
+    recorded[:3, :3] *= 0.99993  # like 7-Scenes' pose files (determinant ~0.9998)
+    assert rotation_angle_deg(pose, recorded) < 1e-6  # the trace formula alone gave 0.7°
+    turned = pose.copy()
+    turned[:3, :3] = pose[:3, :3] @ Rotation.from_rotvec([0, np.radians(10), 0]).as_matrix()
+    assert rotation_angle_deg(turned, recorded) == pytest.approx(10.0, abs=1e-6)
+    assert viewing_angle_deg(pose, recorded[None])[0] < 1e-6

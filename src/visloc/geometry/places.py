@@ -55,8 +55,25 @@ def trajectory_edges(labels: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(a), int(b), int(c)) for (a, b), c in zip(pairs, counts, strict=True)]
 
 
+def nearest_rotation(matrices: np.ndarray) -> np.ndarray:
+    """The rotation nearest each 3x3 matrix (..., 3, 3) in the Frobenius norm (SVD)."""
+    u, _, vt = np.linalg.svd(matrices)
+    # Flip the last axis where U·Vᵀ would be a reflection.
+    sign = np.sign(np.linalg.det(u @ vt))
+    u = u.copy()
+    u[..., :, 2] *= sign[..., None]
+    return u @ vt
+
+
 def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle in degrees of the relative rotation between camera-to-world poses (broadcasting)."""
-    relative = np.einsum("...ji,...jk->...ik", a[..., :3, :3], b[..., :3, :3])
+    """Angle in degrees of the relative rotation between camera-to-world poses (broadcasting).
+
+    Both rotations are first made exactly orthonormal: recorded poses are often slightly off
+    (7-Scenes' have determinants near 0.9998), and the trace formula would read that scale as
+    an angle — about 0.7° between two identical orientations.
+    """
+    relative = np.einsum(
+        "...ji,...jk->...ik", nearest_rotation(a[..., :3, :3]), nearest_rotation(b[..., :3, :3])
+    )
     cos = (np.trace(relative, axis1=-2, axis2=-1) - 1.0) / 2.0
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

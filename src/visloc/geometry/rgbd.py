@@ -98,8 +98,12 @@ def visible_shares(
 def viewing_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in degrees between the optical axes (camera z) of camera-to-world poses: a is
     (4, 4) or (N, 4, 4), b is (M, 4, 4); the result broadcasts to (N, M) or (M,)."""
+    # Unit axes: recorded rotations are not always exactly orthonormal, and a dot product of
+    # 0.9999 would already read as 0.8°.
     axes_a = np.asarray(a)[..., :3, 2]
     axes_b = np.asarray(b)[..., :3, 2]
+    axes_a = axes_a / np.linalg.norm(axes_a, axis=-1, keepdims=True)
+    axes_b = axes_b / np.linalg.norm(axes_b, axis=-1, keepdims=True)
     cos = np.clip(axes_a @ axes_b.T, -1.0, 1.0) if axes_a.ndim == 2 else axes_b @ axes_a
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
