@@ -101,6 +101,9 @@ map3d() {
   # Rotation error inside / outside the mapped pass, and the recorded poses' own consistency.
   $PY scripts/rotation_study.py "$DB" half-585 --data "$D" > "$O/rotation-585.json"
   $PY scripts/rotation_study.py "$DB" half --data "$D" > "$O/rotation.json"
+  # PnP inliers of right answers and of other buildings: the decision thresholds.
+  $PY scripts/inlier_study.py "$DB" half --data "$D" > "$O/inliers-asift.json"
+  $PY scripts/inlier_study.py "$DB" half --data "$D" --set asift.max_tilt=0 > "$O/inliers-sift.json"
   # The whole trajectory, every 20th frame: queries close to a scan.
   $V map build "$K7" --layout 7scenes --stride 20 --focal 518.2 --name all20 --db "$DB" --replace
   $V eval map3d "$K7" --db "$DB" --map all20 --report "$O/map3d-all20" --json > /dev/null

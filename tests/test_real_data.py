@@ -187,10 +187,11 @@ def test_asift_3d_metric_pose(shared_data, tmp_path):
         triangulated = np.array(result.details["triangulated_position"])
         assert np.linalg.norm(triangulated - truth[:3, 3]) < 0.1
     # A corridor image has no place in the kitchen: a handful of chance PnP inliers
-    # (measured 14) is not an answer.
+    # (measured 14) is not an answer, and no pose is given.
     corridor = sorted((shared_data / "corridor" / "query").iterdir())[0]
     result = localizer.locate(load_image(corridor))
-    assert result.status == "uncertain" and result.details["inliers"] < 40
+    assert result.status == "uncertain" and result.details["inliers"] < 60
+    assert result.pose is None
     # A generated texture matches nothing: the pose is unknown, not a scan's pose.
     result = localizer.locate(textured_scene(7, (480, 640)))
     assert result.status == "uncertain" and result.pose is None

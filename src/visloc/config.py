@@ -293,9 +293,10 @@ METHODS: dict[str, MethodConfig] = {
         # Exact matching: as fast as k-d trees at ASIFT's ~15,000 query features per scan, and
         # deterministic (FLANN trees built in parallel tasks differ from run to run).
         matching=MatchOptions(ratio_squared=0.64, matcher="brute"),
-        # Measured: kitchen queries against a kitchen map keep 110-886 PnP inliers, images of
-        # other buildings 0-28 (ASIFT's ~15,000 features find a few random agreements).
-        decision=DecisionOptions(uncertain_below=40.0),
+        # scripts/inlier_study.py: second-pass kitchen frames keep 116-848 PnP inliers against
+        # a kitchen map, images of other buildings 0-38 (ASIFT's ~15,000 features find a few
+        # chance agreements).
+        decision=DecisionOptions(uncertain_below=60.0),
     ),
 }
 

@@ -134,7 +134,7 @@ def comparison_methods(overrides: list[str] | None = None) -> list[MethodConfig]
         description="asift-3d with SIFT queries (no simulated views)",
         asift=dataclasses.replace(asift.asift, max_tilt=0, min_tilt=0),
         # SIFT's ~1,000 features find no chance PnP inliers in other buildings (measured 0,
-        # against 0-28 for ASIFT), and true answers keep 34-205: a lower bar fits.
+        # against 0-38 for ASIFT), and true answers keep 34-205: a lower bar fits.
         decision=dataclasses.replace(asift.decision, uncertain_below=20.0),
     )
     return [asift, sift, get_method("hierarchical-global")]

@@ -187,7 +187,7 @@ class Asift3dLocalizer(FeatureLocalizer):
             "inliers": inliers[int(winner)],
         }
         # Below the decision threshold a PnP solution is as likely chance agreement as the
-        # query's pose (images of other buildings keep up to 28 ASIFT inliers): not reported.
+        # query's pose (images of other buildings keep up to 38 ASIFT inliers): not reported.
         needed = max(float(options.min_inliers), self.config.decision.uncertain_below)
         if found is None or inliers[int(winner)] < needed:
             return self.answer(
