@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from visloc.config import get_method
-from visloc.eval.map3d import SceneDepth
+from visloc.eval.map3d import SceneDepth, comparison_methods
 from visloc.eval.queries import Query
 from visloc.geometry.places import rotation_angle_deg
 from visloc.io.datasets import SevenScenesOptions, seven_scenes_records
@@ -53,7 +52,7 @@ def main() -> None:
         map_data = store.load_map(args.map)
     focal = float(map_data.images[0].intrinsics[0, 0])
     records = seven_scenes_records(root, SevenScenesOptions(focal=focal))
-    localizer = create_localizer(get_method("asift-3d", ["asift.max_tilt=0"]))
+    localizer = create_localizer(comparison_methods()[1])  # sift-3d: SIFT queries
     localizer.prepare(map_data)
     inside, later = [], []
     for index in range(5, len(records), 16):
