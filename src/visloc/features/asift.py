@@ -16,7 +16,7 @@ import numpy as np
 
 from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine.executor import Executor
-from visloc.features.sift import features_from_table, keypoint_table
+from visloc.features.sift import features_from_table, keypoint_table, sift_detector
 from visloc.types import Features
 
 
@@ -53,14 +53,7 @@ def detect_views(
     The views are set explicitly (``setViewParams``): OpenCV's constructor refuses
     ``max_tilt = 0``, which is plain SIFT, the baseline ASIFT is compared with.
     """
-    backend = cv2.SIFT_create(
-        nfeatures=sift.n_features,
-        nOctaveLayers=sift.n_octave_layers,
-        contrastThreshold=sift.contrast_threshold,
-        edgeThreshold=sift.edge_threshold,
-        sigma=sift.sigma,
-    )
-    detector = cv2.AffineFeature_create(backend)
+    detector = cv2.AffineFeature_create(sift_detector(sift))
     detector.setViewParams([t for t, _ in views], [r for _, r in views])
     keypoints, descriptors = detector.detectAndCompute(gray, None)
     if descriptors is None:

@@ -9,6 +9,17 @@ from visloc.config import SiftOptions
 from visloc.types import Features
 
 
+def sift_detector(options: SiftOptions) -> cv2.SIFT:
+    """OpenCV's SIFT with the given parameters (also ASIFT's backend)."""
+    return cv2.SIFT_create(
+        nfeatures=options.n_features,
+        nOctaveLayers=options.n_octave_layers,
+        contrastThreshold=options.contrast_threshold,
+        edgeThreshold=options.edge_threshold,
+        sigma=options.sigma,
+    )
+
+
 def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
     """Detect and describe SIFT features in a grey image, strongest response first.
 
@@ -17,14 +28,7 @@ def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
     """
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"extract_sift needs a uint8 grey image, got {gray.dtype} {gray.shape}")
-    sift = cv2.SIFT_create(
-        nfeatures=options.n_features,
-        nOctaveLayers=options.n_octave_layers,
-        contrastThreshold=options.contrast_threshold,
-        edgeThreshold=options.edge_threshold,
-        sigma=options.sigma,
-    )
-    keypoints, descriptors = sift.detectAndCompute(gray, None)
+    keypoints, descriptors = sift_detector(options).detectAndCompute(gray, None)
     return keypoints_to_features(keypoints, descriptors)
 
 
