@@ -104,7 +104,7 @@ def viewing_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     axes_b = np.asarray(b)[..., :3, 2]
     axes_a = axes_a / np.linalg.norm(axes_a, axis=-1, keepdims=True)
     axes_b = axes_b / np.linalg.norm(axes_b, axis=-1, keepdims=True)
-    cos = np.clip(axes_a @ axes_b.T, -1.0, 1.0) if axes_a.ndim == 2 else axes_b @ axes_a
+    cos = axes_a @ axes_b.T if axes_a.ndim == 2 else axes_b @ axes_a
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 

@@ -85,12 +85,11 @@ def loop_closure_pairs(
     stacked = np.concatenate(descriptors)
     words = train_vocabulary(stacked, min(options.vocabulary_words, len(stacked)))
     quantizer = Quantizer(words)
-    index = InvertedIndex.build(
-        words, [quantizer.assign(d) for d in descriptors], np.arange(n)
-    ).weighted("idf")
+    word_lists = [quantizer.assign(d) for d in descriptors]
+    index = InvertedIndex.build(words, word_lists, np.arange(n)).weighted("idf")
     pairs = []
     for j in range(options.loop_gap, n):
-        similarity = index.cosine(quantizer.assign(descriptors[j]))[: j - options.loop_gap + 1]
+        similarity = index.cosine(word_lists[j])[: j - options.loop_gap + 1]
         best = np.argsort(-similarity, kind="stable")[: options.loop_candidates]
         pairs.extend((int(i), j) for i in sorted(best))
     return pairs
