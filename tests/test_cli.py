@@ -326,7 +326,9 @@ def test_locate_refuses_a_non_positive_focal_length(built):
     root, db = built
     query = str(root / "data" / "room-0" / "view-0.png")
     assert_clean_failure(
-        visloc("locate", query, "--db", str(db), "--focal", "-5"), 2, "--focal must be positive"
+        visloc("locate", query, "--db", str(db), "--focal", "-5"),
+        2,
+        "--focal must be a positive number",
     )
 
 

@@ -318,12 +318,10 @@ def locate(
     Metric methods use the query's camera: --focal, else the EXIF focal length, else
     asift.unknown_camera decides (the map's camera, or estimate the focal length).
     """
-    from visloc.errors import OptionError
-    from visloc.io.images import decode_image, query_camera, read_image_bytes
+    from visloc.io.images import check_focal, decode_query, read_image_bytes
     from visloc.methods import create_localizer
 
-    if focal is not None and focal <= 0:
-        raise OptionError(f"--focal must be positive, got {focal}")
+    check_focal(focal, "--focal")
     config = get_method(
         method, [*(overrides or []), *(["compact.codebook=true"] if codebook else [])]
     )
@@ -332,9 +330,13 @@ def locate(
     localizer = create_localizer(config)
     try:
         localizer.prepare(map_data)
-        data = read_image_bytes(image)
-        rgb = decode_image(data, name=str(image), max_pixels=localizer.settings.image.max_pixels)
-        result = localizer.locate(rgb, query_camera(data, rgb.shape[1], rgb.shape[0], focal))
+        rgb, camera = decode_query(
+            read_image_bytes(image),
+            name=str(image),
+            max_pixels=localizer.settings.image.max_pixels,
+            focal=focal,
+        )
+        result = localizer.locate(rgb, camera)
     finally:
         localizer.close()
     if as_json:

@@ -137,7 +137,7 @@ def exif_camera(data: bytes, width: int, height: int) -> Camera | None:
         focal_px = focal_mm * resolution / unit * max(width, height) / recorded_width
     if focal_px is None:
         return None
-    return Camera(focal_px, focal_px, width / 2.0, height / 2.0, width, height)
+    return centred_camera(focal_px, width, height)
 
 
 def _positive(value: object) -> float | None:
@@ -148,11 +148,26 @@ def _positive(value: object) -> float | None:
     return number if np.isfinite(number) and number > 0 else None
 
 
-def query_camera(data: bytes, width: int, height: int, focal: float | None) -> Camera | None:
-    """The query's camera: ``focal`` pixels when given (principal point at the centre), else
-    what its EXIF implies, else None (unknown: the method decides)."""
-    if focal is None:
-        return exif_camera(data, width, height)
-    if not (np.isfinite(focal) and focal > 0):
-        raise OptionError(f"focal length must be a positive number of pixels, got {focal}")
+def check_focal(focal: float | None, label: str = "focal length") -> float | None:
+    """A user-given focal length (pixels), refused unless finite and positive."""
+    if focal is not None and not (np.isfinite(focal) and focal > 0):
+        raise OptionError(f"{label} must be a positive number of pixels, got {focal}")
+    return focal
+
+
+def centred_camera(focal: float, width: int, height: int) -> Camera:
+    """A pinhole camera with square pixels and the principal point at the image centre."""
     return Camera(focal, focal, width / 2.0, height / 2.0, width, height)
+
+
+def decode_query(
+    data: bytes, *, name: str, max_pixels: int, focal: float | None = None
+) -> tuple[np.ndarray, Camera | None]:
+    """A query image and its camera: ``focal`` pixels when given, else what its EXIF
+    implies, else None (unknown: the method decides)."""
+    check_focal(focal)
+    rgb = decode_image(data, name=name, max_pixels=max_pixels)
+    height, width = rgb.shape[:2]
+    if focal is None:
+        return rgb, exif_camera(data, width, height)
+    return rgb, centred_camera(focal, width, height)

@@ -32,6 +32,7 @@ from visloc.geometry.pose import (
     estimate_pose_unknown_focal,
     triangulate_centre,
 )
+from visloc.io.images import centred_camera
 from visloc.matching.nn import KdTreeIndex, ratio_matches, tree_if_needed
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.store import MapData
@@ -149,8 +150,7 @@ class Asift3dLocalizer(FeatureLocalizer):
                 if solved is None:
                     return None
                 estimate, focal = solved
-                K = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1.0]])
-                return estimate, K, "estimated"
+                return estimate, centred_camera(focal, width, height).matrix(), "estimated"
             estimate = estimate_pose_pnp(
                 scan.points[si],
                 pixels[qi],

@@ -25,7 +25,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 
 from visloc.config import get_method
 from visloc.errors import VislocError
-from visloc.io.images import decode_image, query_camera
+from visloc.io.images import decode_query
 from visloc.methods import Localizer, create_localizer
 from visloc.store import MapData, MapStore
 
@@ -58,8 +58,9 @@ class LocalizationService:
     def locate(self, data: bytes, method: str | None, focal: float | None) -> dict[str, Any]:
         """Decode, locate, and the answer as JSON types."""
         localizer, lock = self._localizer(method or self.default_method)
-        rgb = decode_image(data, name="upload", max_pixels=localizer.settings.image.max_pixels)
-        camera = query_camera(data, rgb.shape[1], rgb.shape[0], focal)
+        rgb, camera = decode_query(
+            data, name="upload", max_pixels=localizer.settings.image.max_pixels, focal=focal
+        )
         with lock:
             return localizer.locate(rgb, camera).to_dict()
 
