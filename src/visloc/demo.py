@@ -86,7 +86,7 @@ def run_demo(
         "error m",
         title=f"{SHOWN} held-out frames, method {default.method}",
     )
-    for outcome in default.outcomes[:: max(1, len(default.outcomes) // SHOWN)][:SHOWN]:
+    for outcome in _spread(default.outcomes, SHOWN):
         mark = "[green]✓[/]" if outcome.place_correct else "[red]✗[/]"
         table.add_row(
             Path(outcome.query).name,
@@ -120,7 +120,7 @@ def run_demo(
     console.print(summary_rows)
     metric = run_methods(
         map_data,
-        queries[:: max(1, len(queries) // METRIC_QUERIES)][:METRIC_QUERIES],
+        _spread(queries, METRIC_QUERIES),
         [get_method("asift-3d")],
         lambda label: progress_bar(label, True),
     )[0]
@@ -183,6 +183,11 @@ def run_demo(
     )
     console.print(f"report: {page}")
     return page
+
+
+def _spread(items: list, count: int) -> list:
+    """Up to ``count`` items spread evenly over the list."""
+    return items[:: max(1, len(items) // count)][:count]
 
 
 def _number(value: float | None, form: str) -> str:
