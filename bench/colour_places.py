@@ -14,9 +14,10 @@ import numpy as np
 from common import data_root, machine
 from visloc.config import ColourClusterOptions, SegmentOptions
 from visloc.features.colour import segment_signature
-from visloc.io.datasets import SevenScenesOptions, seven_scenes_frames
 from visloc.io.images import load_image
-from visloc.mapping.colour_places import cluster_sequence
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
+from visloc.io.layouts.sevenscenes import frames as seven_scenes_frames
+from visloc.mapping.places import colour_labels
 
 
 def main() -> None:
@@ -36,7 +37,7 @@ def main() -> None:
     for distance in (0.05, 0.1, 0.15):
         for difference in (0.05, 0.1, 0.15):
             for similar in (2, 3, 4, 5, 6):
-                labels = cluster_sequence(
+                labels = colour_labels(
                     signatures, ColourClusterOptions(distance, difference, similar)
                 )
                 sizes = np.bincount(labels)

@@ -12,10 +12,12 @@ import dataclasses
 import time
 
 from common import data_root, machine
+from visloc.config import FeatureSettings
 from visloc.engine import LocalExecutor
-from visloc.io.datasets import SevenScenesOptions, read_7scenes
-from visloc.mapping.build import FeatureSettings, extract_image
-from visloc.mapping.registration import RegistrationOptions, register_dataset
+from visloc.io.layouts import read_dataset
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
+from visloc.mapping.extract import extract_image
+from visloc.mapping.register import RegistrationOptions, register_images
 
 
 def main() -> None:
@@ -23,8 +25,10 @@ def main() -> None:
     print("| scans | loop search | pairs tried | loop closures | seconds | ATE RMSE (m) |")
     print("|---|---|---|---|---|---|")
     for stride in (20, 10):
-        dataset = read_7scenes(
-            data_root() / "7scenes-redkitchen", SevenScenesOptions(stride=stride, ignore_poses=True)
+        dataset = read_dataset(
+            "7scenes",
+            data_root() / "7scenes-redkitchen",
+            SevenScenesOptions(stride=stride, ignore_poses=True),
         )
         with LocalExecutor() as executor:
             extracted = list(
@@ -33,7 +37,9 @@ def main() -> None:
         for label, up_to in (("all pairs", 10**9), ("8 by visual words", 0)):
             options = dataclasses.replace(RegistrationOptions(), loop_all_pairs_up_to=up_to)
             started = time.perf_counter()
-            _, _, report = register_dataset(dataset, extracted, options)
+            _, report = register_images(
+                [e.features for e in extracted], [e.record.truth_pose for e in extracted], options
+            )
             seconds = time.perf_counter() - started
             print(
                 f"| {len(extracted)} | {label} | {report['loop_pairs_tried']:,} | "

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from common import data_root, machine
-from visloc.config import get_method
 from visloc.engine import LocalExecutor
-from visloc.io.datasets import SevenScenesOptions, read_7scenes
 from visloc.io.images import load_image
+from visloc.io.layouts import read_dataset
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import build_map
-from visloc.methods import create_localizer
+from visloc.methods import configure
 from visloc.store import MapStore
 
 
@@ -41,7 +41,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for size in (int(s) for s in args.sizes.split(",")):
-            dataset = read_7scenes(scene, SevenScenesOptions(stride=800 // size))
+            dataset = read_dataset("7scenes", scene, SevenScenesOptions(stride=800 // size))
             db = str(Path(tmp) / f"map{size}.db")
             with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
                 started = time.perf_counter()
@@ -50,9 +50,7 @@ def main() -> None:
                 map_data = store.load_map()
             for method in ("thesis-sift", "visloc"):
                 for matcher in ("auto", "brute", "flann"):
-                    localizer = create_localizer(
-                        get_method(method, [f'matching.matcher="{matcher}"'])
-                    )
+                    localizer = configure(method, [f'matching.matcher="{matcher}"']).create()
                     localizer.prepare(map_data)
                     localizer.locate(queries[0])  # builds lazily made k-d trees
                     times = []

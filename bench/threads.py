@@ -12,12 +12,14 @@ import time
 from threadpoolctl import threadpool_limits
 
 from common import data_root, machine
-from visloc.config import SiftOptions, get_method
+from visloc.config import SiftOptions
 from visloc.engine import LocalExecutor
 from visloc.eval.loo import pairwise_counts
 from visloc.features.sift import descriptors_for_matching, extract_sift
-from visloc.io.datasets import SevenScenesOptions, seven_scenes_frames
 from visloc.io.images import load_image, to_gray
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
+from visloc.io.layouts.sevenscenes import frames as seven_scenes_frames
+from visloc.methods import configure
 
 
 class FreeBlasExecutor(LocalExecutor):
@@ -35,7 +37,7 @@ def main() -> None:
         )
         for f in frames
     ]
-    options = get_method("thesis-sift").matching
+    options = configure("thesis-sift").options.matching
     print(
         f"machine: {machine()}; {len(frames)} images, {len(frames) * (len(frames) - 1) // 2} "
         "pairs\n"

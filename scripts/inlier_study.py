@@ -12,10 +12,9 @@ import argparse
 import json
 from pathlib import Path
 
-from visloc.config import get_method
-from visloc.io.datasets import image_files
 from visloc.io.images import load_image
-from visloc.methods import create_localizer
+from visloc.io.layouts import image_files
+from visloc.methods import configure
 from visloc.store import MapStore
 
 
@@ -35,7 +34,7 @@ def main() -> None:
         "other_buildings": image_files(data / "corridor" / "query")[::12][:8]
         + image_files(data / "rtabmap-loop" / "samples")[::20][:4],
     }
-    localizer = create_localizer(get_method("asift-3d", args.overrides))
+    localizer = configure("asift-3d", args.overrides).create()
     localizer.prepare(map_data)
     report: dict[str, object] = {"map": args.map, "overrides": args.overrides}
     for name, files in sets.items():

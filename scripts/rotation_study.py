@@ -19,14 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from visloc.eval.map3d import SceneDepth, comparison_methods
-from visloc.eval.queries import Query
+from visloc.config import FeatureSettings
+from visloc.eval.map3d import SceneDepth
 from visloc.geometry.places import rotation_angle_deg
-from visloc.io.datasets import SevenScenesOptions, seven_scenes_records
 from visloc.io.images import load_image
-from visloc.mapping.build import FeatureSettings, extract_image
-from visloc.mapping.registration import RegistrationOptions, relative_pose
-from visloc.methods import create_localizer
+from visloc.io.layouts import Query
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
+from visloc.io.layouts.sevenscenes import records as seven_scenes_records
+from visloc.mapping.extract import extract_image
+from visloc.mapping.register import RegistrationOptions, relative_pose
+from visloc.methods import configure
 from visloc.store import MapStore
 
 
@@ -52,13 +54,14 @@ def main() -> None:
         map_data = store.load_map(args.map)
     focal = float(map_data.images[0].intrinsics[0, 0])
     records = seven_scenes_records(root, SevenScenesOptions(focal=focal))
-    localizer = create_localizer(comparison_methods()[1])  # sift-3d: SIFT queries
+    localizer = configure("sift-3d").create()  # SIFT queries
     localizer.prepare(map_data)
     inside, later = [], []
     for index in range(5, len(records), 16):
         result = localizer.locate(load_image(records[index].path))
-        if result.pose is not None:
-            error = float(rotation_angle_deg(np.array(result.pose), records[index].pose))
+        if result.camera_pose is not None:
+            estimate = np.array(result.camera_pose.camera_to_world)
+            error = float(rotation_angle_deg(estimate, records[index].pose))
             (inside if index < args.until else later).append(error)
     localizer.close()
 

@@ -72,3 +72,61 @@ def write_places(root: Path, n_places: int = 3, views: int = 3) -> dict[str, lis
             for v in range(views)
         ]
     return written
+
+
+#: The intrinsics of the generated RGB-D frames (640x480, like a Kinect).
+RGBD_K = np.array([[525.0, 0.0, 320.0], [0.0, 525.0, 240.0], [0.0, 0.0, 1.0]])
+#: The generated scene: a textured wall at z = WALL_Z metres, WALL_HALF metres each side of 0.
+WALL_Z = 2.5
+WALL_HALF = (2.4, 1.8)
+
+
+def look_pose(position: tuple[float, float, float], yaw_deg: float = 0.0) -> np.ndarray:
+    """A camera-to-world pose at ``position`` looking along +z, turned by ``yaw_deg`` about y."""
+    yaw = np.radians(yaw_deg)
+    pose = np.eye(4)
+    pose[:3, :3] = [[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]]
+    pose[:3, 3] = position
+    return pose
+
+
+def render_wall(
+    texture: np.ndarray, camera_to_world: np.ndarray, K: np.ndarray = RGBD_K
+) -> tuple[np.ndarray, np.ndarray]:
+    """The colour image and depth (uint16 mm) of a textured wall z = WALL_Z seen by a camera.
+
+    Each pixel's ray meets the wall; the texture (covering x in ±WALL_HALF[0], y in
+    ±WALL_HALF[1]) is sampled there, and the depth is the camera-frame z of that point.
+    """
+    height, width = 480, 640
+    u, v = np.meshgrid(np.arange(width) + 0.0, np.arange(height) + 0.0)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    rotation, centre = camera_to_world[:3, :3], camera_to_world[:3, 3]
+    world = rays @ rotation.T
+    t = (WALL_Z - centre[2]) / world[..., 2]  # camera-frame depth, as the ray's z is 1
+    points = centre + t[..., None] * world
+    tex_h, tex_w = texture.shape[:2]
+    map_x = ((points[..., 0] / WALL_HALF[0] + 1) / 2 * (tex_w - 1)).astype(np.float32)
+    map_y = ((points[..., 1] / WALL_HALF[1] + 1) / 2 * (tex_h - 1)).astype(np.float32)
+    colour = cv2.remap(texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    depth = np.clip(np.rint(t * 1000.0), 0, 65535).astype(np.uint16)
+    return colour, depth
+
+
+def write_rgbd_frames(root: Path, poses: list[np.ndarray], seed: int = 3) -> Path:
+    """A 7-Scenes-layout folder of a textured wall seen from ``poses``."""
+    texture = wall_texture(seed)
+    frames = root / "frames"
+    frames.mkdir(parents=True, exist_ok=True)
+    np.savetxt(root / "camera-intrinsics.txt", RGBD_K)
+    for i, pose in enumerate(poses):
+        colour, depth = render_wall(texture, pose)
+        write_image(frames / f"frame-{i:06d}.color.png", colour)
+        cv2.imwrite(str(frames / f"frame-{i:06d}.depth.png"), depth)
+        np.savetxt(frames / f"frame-{i:06d}.pose.txt", pose)
+    return root
+
+
+def wall_texture(seed: int = 3) -> np.ndarray:
+    """The texture :func:`write_rgbd_frames` paints on the wall."""
+    return cv2.resize(textured_scene(seed, (480, 640)), (1280, 960))

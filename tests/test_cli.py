@@ -209,13 +209,15 @@ def test_hierarchical_build_and_locate(tmp_path):
     )
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout)
-    assert summary["method"] == "hierarchical" and summary["places"] == 2
+    # Every map gets the default's index; --method adds the hierarchical one.
+    assert summary["method"] == "visloc, hierarchical" and summary["places"] == 2
     scene = textured_scene(101)
     query = write_image(tmp_path / "q.png", warped_view(scene, random_homography(9, (240, 320))))
     run = visloc("locate", str(query), "--db", db, "--method", "hierarchical", "--json")
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout)
-    assert result["status"] == "localized" and result["image"] in {"003.png", "004.png", "005.png"}
+    assert result["status"] == "localized"
+    assert result["view"]["image"] in {"003.png", "004.png", "005.png"}
     assert result["details"]["places"][0]["place"] == result["place"]
     bad = visloc(
         "map",
@@ -255,7 +257,7 @@ def test_compact_build_locate_and_study(tmp_path):
         "--json",
     )
     assert run.returncode == 0, run.stderr
-    assert json.loads(run.stdout)["artefacts"] == 3
+    assert json.loads(run.stdout)["artefacts"] == 2  # the default's index and the compact one
     scene = textured_scene(101)
     query = write_image(
         tmp_path / "q" / "q.png", warped_view(scene, random_homography(4, scene.shape[:2]))

@@ -6,23 +6,38 @@ regression in any stage fails them.
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from tests.synthetic import textured_scene
-from visloc.config import get_method
 from visloc.engine import LocalExecutor
-from visloc.eval.queries import queries_from_7scenes, queries_from_truth_csv, run_queries
+from visloc.eval.queries import load_queries, run_queries
 from visloc.eval.studies import loo_study
-from visloc.io.datasets import SevenScenesOptions, read_7scenes, read_sequence
-from visloc.mapping.build import build_map
-from visloc.methods import create_localizer
+from visloc.io.layouts import read_dataset
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
+from visloc.mapping.build import IndexRequest, build_map
+from visloc.methods import configure, get_method
 from visloc.store import MapStore
 
 pytestmark = pytest.mark.data
 
 
+def read_7scenes(scene, options):
+    return read_dataset("7scenes", scene, options)
+
+
+def queries_from_7scenes(scene, options, map_data):
+    return load_queries("7scenes", scene, options, None, map_data)
+
+
+def index_of(method, **options):
+    indexer = get_method(method).indexer
+    return [IndexRequest(indexer, dataclasses.replace(indexer.options, **options), method)]
+
+
 def _query_metrics(map_data, queries, method):
-    localizer = create_localizer(get_method(method))
+    localizer = configure(method).create()
     localizer.prepare(map_data)
     try:
         return run_queries(localizer, map_data, queries).metrics
@@ -53,7 +68,8 @@ def test_kitchen_map(kitchen):
 
 
 @pytest.mark.parametrize(
-    ("method", "place_floor", "near_floor"), [("thesis-sift", 0.9, 0.9), ("visloc", 0.9, 0.9)]
+    ("method", "place_floor", "near_floor"),
+    [("thesis-sift", 0.9, 0.9), ("visloc-exhaustive", 0.9, 0.9), ("visloc", 0.9, 0.9)],
 )
 def test_kitchen_held_out_frames(kitchen, method, place_floor, near_floor):
     _, map_data, queries = kitchen
@@ -66,7 +82,7 @@ def test_kitchen_held_out_frames(kitchen, method, place_floor, near_floor):
 def test_kitchen_leave_one_out(kitchen, tmp_path):
     _, map_data, _ = kitchen
     with LocalExecutor() as executor:
-        metrics, _ = loo_study(map_data, get_method("thesis-sift"), executor, tmp_path)
+        metrics, _ = loo_study(map_data, configure("thesis-sift"), executor, tmp_path)
     scores = metrics["scores"]
     assert metrics["images"] == 100
     assert scores["2min"]["accuracy"] >= 0.83  # measured 0.88
@@ -80,9 +96,10 @@ def corridor(shared_data, tmp_path_factory):
     root = shared_data / "corridor"
     db = str(tmp_path_factory.mktemp("corridor") / "map.db")
     with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
-        build_map(read_sequence(root / "ref"), store, executor, name="corridor")
+        build_map(read_dataset("sequence", root / "ref"), store, executor, name="corridor")
         map_data = store.load_map()
-    return map_data, queries_from_truth_csv(root / "query", root / "ground_truth.csv")
+    queries = load_queries("sequence", root / "query", None, root / "ground_truth.csv", map_data)
+    return map_data, queries
 
 
 def test_corridor_recall(corridor):
@@ -100,12 +117,8 @@ def test_corridor_recall(corridor):
 def kitchen_hierarchical(shared_data, tmp_path_factory):
     """Every 10th 7-Scenes frame with colour-derived Places and per-Place vocabularies."""
     from visloc.config import VocabularyOptions
-    from visloc.mapping.hierarchical import HierarchicalBuildOptions, HierarchicalMapBuilder
 
     scene = shared_data / "7scenes-redkitchen"
-    builder = HierarchicalMapBuilder(
-        HierarchicalBuildOptions(vocabulary=VocabularyOptions(global_max_words=1024))
-    )
     db = str(tmp_path_factory.mktemp("kitchen-h") / "map.db")
     with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
         summary = build_map(
@@ -113,7 +126,7 @@ def kitchen_hierarchical(shared_data, tmp_path_factory):
             store,
             executor,
             name="kitchen-h",
-            builder=builder,
+            indexes=index_of("hierarchical", vocabulary=VocabularyOptions(global_max_words=1024)),
         )
         map_data = store.load_map()
     queries = queries_from_7scenes(scene, SevenScenesOptions(stride=40, offset=5), map_data)
@@ -135,7 +148,6 @@ def test_kitchen_hierarchical(kitchen_hierarchical, method, floor):
 def test_kitchen_compact_topological(shared_data, tmp_path):
     """Every 10th frame, pose-derived places; 10 held-out queries; Ψ = 500, 52 % eliminated."""
     from visloc.eval.compact import compact_study
-    from visloc.mapping.compact import CompactMapBuilder
 
     scene = shared_data / "7scenes-redkitchen"
     with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
@@ -144,7 +156,7 @@ def test_kitchen_compact_topological(shared_data, tmp_path):
             store,
             ex,
             name="c",
-            builder=CompactMapBuilder(),
+            indexes=index_of("compact-topological"),
         )
         map_data = store.load_map()
     queries = queries_from_7scenes(scene, SevenScenesOptions(stride=80, offset=5), map_data)
@@ -175,44 +187,46 @@ def test_asift_3d_metric_pose(shared_data, tmp_path):
         map_data = store.load_map()
     features = next(iter(map_data.features.values()))
     assert np.isfinite(features.points3d).all(axis=1).mean() > 0.8
-    localizer = create_localizer(get_method("asift-3d"))
+    localizer = configure("asift-3d").create()
     localizer.prepare(map_data)
     for frame in (150, 333, 610):  # measured: 0.022 m 1.1°, 0.002 m 1.0°, 0.006 m 1.1°
         result = localizer.locate(load_image(scene / "frames" / f"frame-{frame:06d}.color.jpg"))
         truth = np.loadtxt(scene / "frames" / f"frame-{frame:06d}.pose.txt")
-        estimate = np.array(result.pose)
+        estimate = np.array(result.camera_pose.camera_to_world)
         assert result.status == "localized"
         assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.1
         assert rotation_angle_deg(estimate, truth) < 3.0
-        triangulated = np.array(result.details["triangulated_position"])
+        (alternative,) = result.alternatives
+        assert alternative.estimator == "triangulation"
+        triangulated = np.array(alternative.position)
         assert np.linalg.norm(triangulated - truth[:3, 3]) < 0.1
     # A corridor image has no place in the kitchen: a handful of chance PnP inliers
     # (measured 14) is not an answer, and no pose is given.
     corridor = sorted((shared_data / "corridor" / "query").iterdir())[0]
     result = localizer.locate(load_image(corridor))
     assert result.status == "uncertain" and result.details["inliers"] < 60
-    assert result.pose is None
+    assert result.camera_pose is None
     # A generated texture matches nothing: the pose is unknown, not a scan's pose.
     result = localizer.locate(textured_scene(7, (480, 640)))
-    assert result.status == "uncertain" and result.pose is None
+    assert result.status == "uncertain" and result.camera_pose is None
     assert "pose unknown" in (result.reason or "")
     localizer.close()
     # An uncalibrated query: the focal length is estimated with the pose.
-    estimating = create_localizer(get_method("asift-3d", ["asift.unknown_camera=estimate"]))
+    estimating = configure("asift-3d", ["asift.unknown_camera=estimate"]).create()
     estimating.prepare(map_data)
     result = estimating.locate(load_image(scene / "frames" / "frame-000333.color.jpg"))
     estimating.close()
     truth = np.loadtxt(scene / "frames" / "frame-000333.pose.txt")
-    assert result.details["camera"] == "estimated"
-    assert 480 <= result.details["focal_px"] <= 600  # measured 518.7 px (shipped K: 585)
-    assert np.linalg.norm(np.array(result.pose)[:3, 3] - truth[:3, 3]) < 0.1
+    assert result.camera_pose.camera == "estimated"
+    assert 480 <= result.camera_pose.focal_px <= 600  # measured 518.7 px (shipped K: 585)
+    assert np.linalg.norm(np.array(result.camera_pose.position) - truth[:3, 3]) < 0.1
 
 
 def test_7scenes_without_poses_is_registered(shared_data, tmp_path):
     """Every 20th frame, poses ignored: registration, loop closures, pose graph."""
     scene = shared_data / "7scenes-redkitchen"
     dataset = read_7scenes(scene, SevenScenesOptions(stride=20, ignore_poses=True))
-    assert dataset.register_poses and all(r.pose is None for r in dataset.images)
+    assert dataset.needs_registration and all(r.pose is None for r in dataset.images)
     with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor() as ex:
         summary = build_map(dataset, store, ex, name="registered")
         map_data = store.load_map()
@@ -281,15 +295,14 @@ def test_asift_3d_tasks_on_ray_give_the_local_answer(shared_data, tmp_path):
     query = load_image(scene / "frames" / "frame-000333.color.jpg")
     poses = {}
     for executor in ("local", "ray"):
-        config = get_method(
+        localizer = configure(
             "asift-3d", ["asift.max_tilt=1", f"decision.executor={executor}", "decision.workers=2"]
-        )
-        localizer = create_localizer(config)
+        ).create()
         try:
             localizer.prepare(map_data)
             result = localizer.locate(query)
         finally:
             localizer.close()
         assert result.status == "localized"
-        poses[executor] = np.array(result.pose)
+        poses[executor] = np.array(result.camera_pose.camera_to_world)
     np.testing.assert_allclose(poses["ray"], poses["local"], atol=1e-9)

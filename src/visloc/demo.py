@@ -15,15 +15,16 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from visloc.config import DEFAULT_METHOD, get_method
 from visloc.engine import LocalExecutor
 from visloc.errors import NotFoundError
 from visloc.eval.calibration import focal_study
-from visloc.eval.queries import queries_from_7scenes
+from visloc.eval.queries import load_queries
 from visloc.eval.report import Section, write_report
 from visloc.eval.studies import queries_section, run_methods
-from visloc.io.datasets import SevenScenesOptions, read_7scenes
+from visloc.io.layouts import get_reader
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import build_map
+from visloc.methods import DEFAULT_METHOD, configure
 from visloc.store import MapStore
 
 SCENE = "7scenes-redkitchen"
@@ -53,7 +54,7 @@ def run_demo(
         f"(median reprojection {calibration['estimated_median_px']:.2f} px; the shipped K says "
         f"{calibration['shipped_focal']:g})"
     )
-    dataset = read_7scenes(scene, SevenScenesOptions(stride=MAP_STRIDE, focal=focal))
+    dataset = get_reader("7scenes").read(scene, SevenScenesOptions(stride=MAP_STRIDE, focal=focal))
     console.print(
         f"building map '{SCENE}' from {len(dataset.images)} frames (every {MAP_STRIDE}th) into {db}"
     )
@@ -65,13 +66,17 @@ def run_demo(
             f" {summary.features} features, {summary.seconds:.1f} s"
         )
         map_data = store.load_map(SCENE)
-    queries = queries_from_7scenes(
-        scene, SevenScenesOptions(stride=QUERY_STRIDE, offset=QUERY_OFFSET), map_data
+    queries = load_queries(
+        "7scenes",
+        scene,
+        SevenScenesOptions(stride=QUERY_STRIDE, offset=QUERY_OFFSET),
+        None,
+        map_data,
     )
     reports = run_methods(
         map_data,
         queries,
-        [get_method(DEFAULT_METHOD), get_method("thesis-sift")],
+        [configure(DEFAULT_METHOD), configure("thesis-sift")],
         lambda label: progress_bar(label, True),
     )
     default = reports[0]
@@ -121,7 +126,7 @@ def run_demo(
     metric = run_methods(
         map_data,
         _spread(queries, METRIC_QUERIES),
-        [get_method("asift-3d")],
+        [configure("asift-3d")],
         lambda label: progress_bar(label, True),
     )[0]
     poses = Table(

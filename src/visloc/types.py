@@ -1,4 +1,4 @@
-"""Plain data carried between stages: features, cameras, poses and localization results."""
+"""Plain data carried between stages: features, cameras, poses and localization answers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,17 @@ import numpy as np
 #: Columns of :attr:`Features.keypoints`.
 KEYPOINT_COLUMNS = ("x", "y", "size", "angle")
 
-Status = Literal["localized", "uncertain", "insufficient_features"]
+#: Version of the answer's JSON; bumped when a field changes meaning or goes away.
+LOCALIZATION_SCHEMA = "visloc.localization/2"
+
+#: ``localized``: one place is clearly best. ``ambiguous``: several places are close (named,
+#: ranked, in ``places``). ``uncertain``: the best score is below the method's threshold (the
+#: seed methods' own rule). ``not_found``: nothing agrees with the query (probably not this
+#: map). ``insufficient_features``: too little texture to try.
+Status = Literal["localized", "ambiguous", "uncertain", "not_found", "insufficient_features"]
+
+#: Every status that is not a confident answer.
+NOT_CONFIDENT: tuple[Status, ...] = ("ambiguous", "uncertain", "not_found", "insufficient_features")
 
 
 @dataclass(frozen=True)
@@ -19,7 +29,8 @@ class Features:
 
     ``keypoints`` is float32 (N, 4) with columns x, y, size, angle (pixels, pixels, pixels,
     degrees); ``descriptors`` is uint8 (N, 128). Rows are sorted by decreasing detector
-    response, so ``subset(k)`` keeps the k strongest.
+    response, so ``subset(k)`` keeps the k strongest. ``points3d`` (float32 (N, 3), NaN where
+    unknown) are world points in a stored map.
     """
 
     keypoints: np.ndarray
@@ -41,6 +52,12 @@ class Features:
     def __len__(self) -> int:
         return len(self.keypoints)
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the arrays."""
+        arrays = (self.keypoints, self.descriptors, self.points3d, self.colours)
+        return sum(a.nbytes for a in arrays if a is not None)
+
     def subset(self, k: int | None) -> Features:
         """The k strongest features (all of them when k is None or larger than N)."""
         if k is None or k >= len(self):
@@ -53,9 +70,13 @@ class Features:
         )
 
 
+#: Where a query camera's intrinsics came from.
+CameraSource = Literal["given", "exif", "map", "estimated"]
+
+
 @dataclass(frozen=True)
 class Camera:
-    """Pinhole intrinsics of an image (pixels)."""
+    """Pinhole intrinsics of an image (pixels), and where they came from."""
 
     fx: float
     fy: float
@@ -63,6 +84,7 @@ class Camera:
     cy: float
     width: int
     height: int
+    source: CameraSource = "given"
 
     def matrix(self) -> np.ndarray:
         """The 3x3 calibration matrix K."""
@@ -71,54 +93,120 @@ class Camera:
         )
 
 
-@dataclass(frozen=True)
-class Pose:
-    """A camera-to-world rigid transform (4x4, metres)."""
-
-    matrix: np.ndarray
-
-    @property
-    def position(self) -> np.ndarray:
-        """Camera centre in world coordinates."""
-        return self.matrix[:3, 3]
-
-    @property
-    def viewing_direction(self) -> np.ndarray:
-        """Unit optical axis (camera +z) in world coordinates."""
-        z = self.matrix[:3, 2]
-        return z / np.linalg.norm(z)
-
-
 @dataclass
 class Candidate:
-    """One ranked answer: a map image, its place and its score."""
+    """One ranked map image. Every field means the same for every method; a method leaves
+    what it does not measure as None."""
 
-    score: float
     image_id: int
     image: str
     place: str
+    #: The method's ranking score (higher is better).
+    score: float
+    #: Ratio-test matches from the query to this image, and from this image to the query.
     forward: int | None = None
     reverse: int | None = None
+    #: Matches that are each other's nearest neighbour (both ratio tests passed).
+    mutual: int | None = None
+    #: Matches consistent with one geometric model (fundamental matrix, homography or pose).
+    inliers: int | None = None
+
+
+@dataclass
+class View:
+    """The matched map image: the answer to "which stored view is this?"."""
+
+    image_id: int
+    image: str
+    place: str
+    score: float
+    #: The map image's stored camera-to-world pose (4x4, metres), where the map has poses.
+    pose: list[list[float]] | None = None
+    position: list[float] | None = None
+
+
+@dataclass
+class CameraPose:
+    """An estimate of the query camera's own pose (metric, in the map's world frame)."""
+
+    camera_to_world: list[list[float]]
+    position: list[float]
+    #: How the pose was found ("pnp", "triangulation") and the matches it explains.
+    estimator: str
+    inliers: int
+    #: The 3x3 intrinsics used, and where they came from (given, exif, map, estimated).
+    K: list[list[float]]
+    camera: CameraSource
+    #: 0-1: how far the inlier count is above the chance level measured on other buildings.
+    confidence: float | None = None
+
+    @classmethod
+    def of(
+        cls,
+        camera_to_world: np.ndarray,
+        *,
+        estimator: str,
+        inliers: int,
+        K: np.ndarray,
+        camera: CameraSource,
+        confidence: float | None = None,
+    ) -> CameraPose:
+        """From NumPy arrays."""
+        return cls(
+            np.asarray(camera_to_world, dtype=float).tolist(),
+            [float(v) for v in camera_to_world[:3, 3]],
+            estimator,
+            int(inliers),
+            np.asarray(K, dtype=float).tolist(),
+            camera,
+            confidence,
+        )
+
+    @property
+    def focal_px(self) -> float:
+        """The focal length used (pixels)."""
+        return float(self.K[0][0])
+
+
+@dataclass
+class PlaceScore:
+    """A place and the decision's score for it (ranked answers of ``ambiguous``)."""
+
+    place: str
+    score: float
 
 
 @dataclass
 class Localization:
-    """What `locate` answers for one query image; JSON-serialisable through :meth:`to_dict`."""
+    """What `locate` answers for one query image; JSON through :meth:`to_dict`.
+
+    ``place`` is the answer's place; ``view`` the matched map image; ``camera_pose`` the
+    estimated camera pose or None (retrieval-only methods, or the pose is unknown);
+    ``alternatives`` other estimates of the same pose (e.g. the paper's triangulation).
+    """
 
     status: Status
     method: str
     n_features: int
     place: str | None = None
-    image: str | None = None
-    image_id: int | None = None
+    #: The decision's score (the method's own unit: matches, inliers, votes, cosine).
     score: float | None = None
+    view: View | None = None
+    camera_pose: CameraPose | None = None
+    alternatives: list[CameraPose] = field(default_factory=list)
     candidates: list[Candidate] = field(default_factory=list)
-    position: list[float] | None = None
-    pose: list[list[float]] | None = None
+    #: Places ranked by the decision's score, where the method scores places.
+    places: list[PlaceScore] = field(default_factory=list)
     reason: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
     #: Method-specific detail (e.g. the Places the hierarchical method searched).
     details: dict[str, Any] = field(default_factory=dict)
+    schema: str = LOCALIZATION_SCHEMA
+
+    @property
+    def confident(self) -> bool:
+        """Whether the answer is a confident one."""
+        return self.status == "localized"
 
     def to_dict(self) -> dict[str, Any]:
         """A plain dict of JSON types."""

@@ -10,8 +10,8 @@ from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine import LocalExecutor, create_executor
 from visloc.errors import ImageError
 from visloc.features.asift import extract_asift
-from visloc.io.datasets import read_folders
 from visloc.io.images import to_gray
+from visloc.io.layouts import read_dataset
 from visloc.mapping.build import build_map
 from visloc.store import MapStore
 
@@ -51,7 +51,7 @@ def test_asift_views_as_ray_tasks_match_one_call(ray_executor):
 
 def test_a_map_built_on_ray_equals_the_local_one(ray_executor, tmp_path):
     write_places(tmp_path / "data", n_places=2, views=2)
-    dataset = read_folders(tmp_path / "data")
+    dataset = read_dataset("folders", tmp_path / "data")
     maps = {}
     for name, executor in (("ray", ray_executor), ("local", LocalExecutor(2))):
         with MapStore.open(str(tmp_path / f"{name}.db"), create=True) as store:

@@ -17,7 +17,8 @@ def test_recall_precision_and_shares():
     metrics, curve = summarise(outcomes)
     assert metrics["recall_at_1"] == 0.5
     assert metrics["recall_at_5"] == 0.75
-    assert metrics["uncertain_share"] == 0.25
+    # Every answer that is not confident (uncertain and insufficient features) counts.
+    assert metrics["uncertain_share"] == 0.5
     assert metrics["insufficient_features_share"] == 0.25
     assert metrics["precision_when_localized"] == 0.5
     assert metrics["median_latency_ms"] == 10.0

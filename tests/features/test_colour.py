@@ -11,7 +11,7 @@ from visloc.features.colour import (
     matching_segments,
     segment_signature,
 )
-from visloc.mapping.colour_places import cluster_sequence
+from visloc.mapping.places import colour_labels
 
 
 def _rgb(*pixels):
@@ -88,4 +88,4 @@ def test_algorithm_1_similarity_and_clustering():
     assert matching_segments(a, b, 0.1, 0.1) == 1
     far = _sig([[0.5, 0.5]], [[0.9, 0.9]])
     options = ColourClusterOptions(max_distance=0.1, max_difference=0.1, min_similar=0)
-    assert cluster_sequence([a, b, a, far, far], options).tolist() == [0, 0, 0, 1, 1]
+    assert colour_labels([a, b, a, far, far], options).tolist() == [0, 0, 0, 1, 1]

@@ -3,7 +3,7 @@ from scipy.spatial.transform import Rotation
 
 from visloc.geometry.posegraph import Constraint, optimise_pose_graph, trajectory_errors
 from visloc.geometry.rgbd import to_world
-from visloc.mapping.registration import RegistrationOptions, register_scans
+from visloc.mapping.register import RegistrationOptions, register_scans
 from visloc.types import Features
 
 

@@ -1,23 +1,25 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.conftest import REPO
 from tests.synthetic import write_image, write_places
+from visloc.config import FeatureSettings
 from visloc.engine import LocalExecutor
 from visloc.errors import DatasetError, ImageError
-from visloc.io.datasets import read_folders
-from visloc.mapping.build import FeatureSettings, build_map
+from visloc.io.layouts import read_dataset
+from visloc.mapping.build import build_map
 from visloc.store import MapStore
 
 
 def test_build_stores_places_images_and_features(tmp_path, db_target):
     write_places(tmp_path / "data", n_places=3, views=2)
     write_image(tmp_path / "data" / "room-1" / "blank.png", np.full((120, 160, 3), 90, np.uint8))
-    dataset = read_folders(tmp_path / "data")
+    dataset = read_dataset("folders", tmp_path / "data")
     seen = []
     with MapStore.open(db_target, create=True) as store, LocalExecutor(2) as executor:
         summary = build_map(
@@ -46,7 +48,7 @@ def test_build_stores_places_images_and_features(tmp_path, db_target):
 def test_corrupt_image_stops_the_build_and_writes_nothing(tmp_path):
     write_places(tmp_path / "data", n_places=2, views=2)
     (tmp_path / "data" / "room-0" / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0garbage")
-    dataset = read_folders(tmp_path / "data")
+    dataset = read_dataset("folders", tmp_path / "data")
     db = str(tmp_path / "m.db")
     with MapStore.open(db, create=True) as store, LocalExecutor(2) as executor:
         with pytest.raises(ImageError, match=r"broken\.jpg"):
@@ -61,7 +63,7 @@ def test_nothing_usable_is_an_error(tmp_path):
     write_image(tmp_path / "data" / "a" / "flat.png", np.full((50, 50, 3), 7, np.uint8))
     with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(1) as ex:
         with pytest.raises(DatasetError, match="nothing to build"):
-            build_map(read_folders(tmp_path / "data"), store, ex, name="x")
+            build_map(read_dataset("folders", tmp_path / "data"), store, ex, name="x")
         assert store.list_maps() == []
 
 
@@ -69,19 +71,20 @@ KILLER = textwrap.dedent("""
     import os, signal, sys
     from pathlib import Path
     from visloc.engine import LocalExecutor
-    from visloc.io.datasets import read_folders
-    from visloc.mapping.build import build_map
+    from visloc.io.layouts import read_dataset
+    from visloc.mapping.build import IndexRequest, build_map
     from visloc.store import MapStore
 
     class DieWhileWriting:
         # Called inside the write transaction, after every image row is inserted.
-        method = "test"
-        def per_image(self, rgb):
+        key = "test"
+        options = None
+        def per_image(self, options):
+            return {}
+        def places(self, dataset, extras, options):
             return None
-        def regroup(self, dataset, extras):
-            return dataset
-        def artefacts(self, image_ids, places, descriptors, extras, progress=None):
-            assert len(image_ids) == 6
+        def build(self, source, options, progress=None):
+            assert len(source.images) == 6
             os.kill(os.getpid(), signal.SIGKILL)
 
     def die_extracting(done, total):
@@ -91,15 +94,15 @@ KILLER = textwrap.dedent("""
     store = MapStore.open(sys.argv[1], create=True)
     kill_while_writing = sys.argv[4] == "writing"
     with LocalExecutor(1) as executor:
-        build_map(read_folders(Path(sys.argv[2])), store, executor, name=sys.argv[3],
+        build_map(read_dataset("folders", Path(sys.argv[2])), store, executor, name=sys.argv[3],
                   replace=True, progress=None if kill_while_writing else die_extracting,
-                  builder=DieWhileWriting() if kill_while_writing else None)
+                  indexes=[IndexRequest(DieWhileWriting(), None)] if kill_while_writing else None)
 """)
 
 
 def test_kill_mid_build_leaves_the_database_as_it_was(tmp_path, db_target):
     write_places(tmp_path / "data", n_places=3, views=2)
-    dataset = read_folders(tmp_path / "data")
+    dataset = read_dataset("folders", tmp_path / "data")
     with MapStore.open(db_target, create=True) as store, LocalExecutor(2) as executor:
         build_map(dataset, store, executor, name="old")
     # A fresh map and a replacement of the existing one, killed while writing rows inside the
@@ -120,7 +123,8 @@ def test_kill_mid_build_leaves_the_database_as_it_was(tmp_path, db_target):
 
 
 def test_world_points_from_depth():
-    from visloc.mapping.build import with_world_points
+    from visloc.io.layouts import ImageRecord
+    from visloc.mapping.extract import ExtractedImage, in_world, with_camera_points
     from visloc.types import Features
 
     K = np.array([[500.0, 0, 4], [0, 500.0, 3], [0, 0, 1]])
@@ -133,7 +137,12 @@ def test_world_points_from_depth():
     features = Features(
         np.array([[4, 3, 1, 0], [7, 3, 1, 0]], np.float32), np.zeros((2, 128), np.uint8)
     )
-    out = with_world_points(features, rgb, depth, K, pose)
+    camera = with_camera_points(features, rgb, depth, K)
+    assert np.allclose(camera.points3d[0], [0.0, 0.0, 2.0])
+    record = ImageRecord("a.png", Path("a.png"), "", 0)
+    moved = in_world(ExtractedImage(record, camera), pose)
+    out = moved.features
     assert np.allclose(out.points3d[0], [1.0, 0.0, 2.0])
+    assert moved.record.pose is pose
     assert np.isnan(out.points3d[1]).all()
     assert out.colours[0].tolist() == [10, 20, 30]

@@ -2,18 +2,17 @@ import numpy as np
 import pytest
 
 from tests.synthetic import random_homography, textured_scene, warped_view, write_places
-from visloc.config import get_method
 from visloc.engine import LocalExecutor
 from visloc.errors import IncompatibleMapError
 from visloc.eval.compact import compact_study, precision_at_recall
-from visloc.eval.queries import Query
-from visloc.io.datasets import read_folders
-from visloc.mapping.build import build_map
-from visloc.mapping.compact import CompactBuildOptions, CompactMapBuilder
-from visloc.methods import create_localizer
+from visloc.io.layouts import Query, read_dataset
+from visloc.mapping.build import IndexRequest, build_map
+from visloc.methods import configure
+from visloc.methods.base import ARTEFACT_NAME
+from visloc.methods.compact.index import CompactIndex, CompactIndexer, CompactIndexOptions
 from visloc.store import MapStore
 
-OPTIONS = CompactBuildOptions(n_categories=60, features_per_codeword=4)
+OPTIONS = CompactIndexOptions(n_categories=60, features_per_codeword=4)
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +21,11 @@ def rooms(tmp_path_factory):
     write_places(root / "data", n_places=3, views=4)
     with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
         summary = build_map(
-            read_folders(root / "data"), store, ex, name="rooms", builder=CompactMapBuilder(OPTIONS)
+            read_dataset("folders", root / "data"),
+            store,
+            ex,
+            name="rooms",
+            indexes=[IndexRequest(CompactIndexer(), OPTIONS)],
         )
         return root, summary, store.load_map()
 
@@ -34,15 +37,15 @@ def _query(room: int) -> np.ndarray:
 
 def test_build_stores_masks_categories_codebook(rooms):
     _, summary, data = rooms
-    assert summary.artefacts == 3
-    options, masks = data.artefacts[("compact-topological", "masks")]
-    assert options["n_categories"] == 60 and options["places"] == ["room-0", "room-1", "room-2"]
-    assert masks["counts"].sum() == sum(len(f) for f in data.features.values())
-    outliers, selected = masks["outlier_keep"] > 0, masks["selected_keep"] > 0
+    assert summary.artefacts == 1
+    index = CompactIndex.from_arrays(*data.artefacts[("compact-topological", ARTEFACT_NAME)])
+    assert index.options["n_categories"] == 60
+    assert index.place_names == ["room-0", "room-1", "room-2"]
+    assert index.counts.sum() == sum(len(f) for f in data.features.values())
+    outliers, selected = index.outlier_keep > 0, index.selected_keep > 0
     assert not (selected & ~outliers).any(), "selection only keeps outlier-free keypoints"
     assert 0.3 < selected.sum() / outliers.sum() < 0.7  # about 48 % kept
-    _, categories = data.artefacts[("compact-topological", "categories")]
-    assert categories["centres"].shape == (60, 128)
+    assert index.centres.shape == (60, 128)
 
 
 @pytest.mark.parametrize(
@@ -51,7 +54,7 @@ def test_build_stores_masks_categories_codebook(rooms):
 )
 def test_votes_find_the_room(rooms, variant):
     _, _, data = rooms
-    localizer = create_localizer(get_method("compact-topological", variant))
+    localizer = configure("compact-topological", variant).create()
     localizer.prepare(data)
     for room in range(3):
         result = localizer.locate(_query(room))
@@ -94,10 +97,10 @@ def test_study_runs_every_variant(rooms, tmp_path):
 def test_plain_map_needs_compact_build(tmp_path):
     write_places(tmp_path / "data", n_places=1, views=2)
     with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        build_map(read_folders(tmp_path / "data"), store, ex, name="p")
+        build_map(read_dataset("folders", tmp_path / "data"), store, ex, name="p")
         data = store.load_map()
     with pytest.raises(IncompatibleMapError, match="compact-topological"):
-        create_localizer(get_method("compact-topological")).prepare(data)
-    plain = create_localizer(get_method("compact-topological", ['compact.stage="plain"']))
+        configure("compact-topological").create().prepare(data)
+    plain = configure("compact-topological", ['compact.stage="plain"']).create()
     plain.prepare(data)
     assert plain.locate(_query(0)).place == "room-0"

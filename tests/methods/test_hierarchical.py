@@ -1,14 +1,18 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from tests.synthetic import random_homography, textured_scene, warped_view, write_image
-from visloc.config import ColourClusterOptions, VocabularyOptions, get_method
+from visloc.config import ColourClusterOptions, VocabularyOptions
 from visloc.engine import LocalExecutor
 from visloc.errors import IncompatibleMapError
-from visloc.io.datasets import read_folders, read_sequence
-from visloc.mapping.build import build_map
-from visloc.mapping.hierarchical import HierarchicalBuildOptions, HierarchicalMapBuilder
-from visloc.methods import create_localizer
+from visloc.io.layouts import read_dataset
+from visloc.mapping.build import IndexRequest, build_map
+from visloc.mapping.index import index_map
+from visloc.methods import configure
+from visloc.methods.hierarchical import INDEXER
+from visloc.methods.hierarchical.index import HierarchicalIndexOptions
 from visloc.store import MapStore
 
 SMALL_VOCABULARY = VocabularyOptions(
@@ -30,9 +34,10 @@ def sequence_map(tmp_path_factory):
         for v in range(3):
             view = warped_view(scene, random_homography(1000 * room + v, scene.shape[:2]))
             write_image(root / "data" / f"{3 * room + v:03d}.png", view)
-    builder = HierarchicalMapBuilder(HierarchicalBuildOptions(vocabulary=SMALL_VOCABULARY))
+    request = IndexRequest(INDEXER, HierarchicalIndexOptions(vocabulary=SMALL_VOCABULARY))
     with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        summary = build_map(read_sequence(root / "data"), store, ex, name="seq", builder=builder)
+        dataset = read_dataset("sequence", root / "data")
+        summary = build_map(dataset, store, ex, name="seq", indexes=[request])
         return summary, store.load_map()
 
 
@@ -47,21 +52,19 @@ def test_algorithm_1_finds_the_three_rooms(sequence_map):
         ["003.png", "004.png", "005.png"],
         ["006.png", "007.png", "008.png"],
     ]
-    assert summary.artefacts == 3 + 2  # signatures, three Places, global
+    assert summary.artefacts == 1  # one hierarchical index: signatures, Places, vocabularies
 
 
 @pytest.mark.parametrize("method", ["hierarchical", "hierarchical-global"])
 @pytest.mark.parametrize("weighting", ["paper", "idf"])
 def test_new_views_are_found(sequence_map, method, weighting):
     _, map_data = sequence_map
-    localizer = create_localizer(get_method(method, [f"retrieval.weighting={weighting}"]))
+    localizer = configure(method, [f"retrieval.weighting={weighting}"]).create()
     localizer.prepare(map_data)
     for room in range(3):
         result = localizer.locate(_query(room))
         assert result.status == "localized", result.reason
-        assert result.image.startswith(f"00{3 * room}") or result.image[:3] in {
-            f"{3 * room + v:03d}" for v in range(3)
-        }
+        assert result.view.image[:3] in {f"{3 * room + v:03d}" for v in range(3)}
         assert 0.1 <= result.score <= 1.0
         if method == "hierarchical":
             assert result.details["places"][0]["place"] == result.place
@@ -70,7 +73,7 @@ def test_new_views_are_found(sequence_map, method, weighting):
 
 def test_place_ranking_puts_the_right_place_first(sequence_map):
     _, map_data = sequence_map
-    localizer = create_localizer(get_method("hierarchical", ["retrieval.places_considered=2"]))
+    localizer = configure("hierarchical", ["retrieval.places_considered=2"]).create()
     localizer.prepare(map_data)
     from visloc.features.colour import segment_signature
 
@@ -86,7 +89,7 @@ def test_an_unknown_place_gives_insufficient_information(sequence_map):
     # With Place vocabularies this small (<= 200 words) binary word vectors saturate: unknown
     # scenes still reach cosine ~0.6-0.7 and known ones >= 0.84, so the rule is tested at 0.8.
     _, map_data = sequence_map
-    localizer = create_localizer(get_method("hierarchical", ["decision.uncertain_below=0.8"]))
+    localizer = configure("hierarchical", ["decision.uncertain_below=0.8"]).create()
     localizer.prepare(map_data)
     for seed in (4242, 5, 6):
         result = localizer.locate(textured_scene(seed))
@@ -99,28 +102,61 @@ def test_given_places_are_kept_without_clustering(tmp_path):
     from tests.synthetic import write_places
 
     write_places(tmp_path / "data", n_places=2, views=2)
-    builder = HierarchicalMapBuilder(
-        HierarchicalBuildOptions(
+    request = IndexRequest(
+        INDEXER,
+        HierarchicalIndexOptions(
             vocabulary=SMALL_VOCABULARY,
             cluster_places=False,
             clustering=ColourClusterOptions(min_similar=1000),
-        )
+        ),
     )
     with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        summary = build_map(read_folders(tmp_path / "data"), store, ex, name="r", builder=builder)
+        dataset = read_dataset("folders", tmp_path / "data")
+        summary = build_map(dataset, store, ex, name="r", indexes=[request])
         data = store.load_map()
     assert summary.places == 2 and [p.name for p in data.places] == ["room-0", "room-1"]
-    localizer = create_localizer(get_method("hierarchical"))
+    localizer = configure("hierarchical").create()
     localizer.prepare(data)
     assert localizer.locate(_query(1)).place == "room-1"
 
 
-def test_plain_map_is_refused(tmp_path):
+def test_plain_map_is_refused_until_indexed(tmp_path, sequence_map):
     from tests.synthetic import write_places
 
     write_places(tmp_path / "data", n_places=1, views=2)
-    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        build_map(read_folders(tmp_path / "data"), store, ex, name="plain")
+    db = str(tmp_path / "m.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor(2) as ex:
+        build_map(read_dataset("folders", tmp_path / "data"), store, ex, name="plain")
         data = store.load_map()
-    with pytest.raises(IncompatibleMapError, match="--method hierarchical"):
-        create_localizer(get_method("hierarchical")).prepare(data)
+    with pytest.raises(IncompatibleMapError, match="map index --map plain --method hierarchical"):
+        configure("hierarchical").create().prepare(data)
+
+
+def test_an_index_added_later_equals_one_built_with_the_map(tmp_path, sequence_map):
+    _, built = sequence_map
+    root = tmp_path / "data"
+    for image in built.images:
+        write_image(root / image.name, __import__("cv2").imread(image.path)[:, :, ::-1])
+    request = IndexRequest(INDEXER, HierarchicalIndexOptions(vocabulary=SMALL_VOCABULARY))
+    db = str(tmp_path / "m.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor(2) as ex:
+        dataset = read_dataset("sequence", root)
+        build_map(dataset, store, ex, name="later")
+        done = index_map(store, "later", request)
+        assert done["index"] == "hierarchical" and done["images"] == 9
+        with pytest.raises(IncompatibleMapError, match="--replace"):
+            index_map(store, "later", request)
+        index_map(store, "later", request, replace=True)
+        later = store.load_map("later")
+    # The index computed on the stored map (signatures re-read from the files) ranks like the
+    # one built with the map, and its Places are Algorithm 1's even though the map kept its
+    # own sequence places.
+    assert len(later.places) == 9
+    for room in range(3):
+        answers = []
+        for map_data in (built, later):
+            localizer = configure("hierarchical").create()
+            localizer.prepare(map_data)
+            result = localizer.locate(_query(room))
+            answers.append((Path(result.view.image).name, round(result.score, 6)))
+        assert answers[0] == answers[1]

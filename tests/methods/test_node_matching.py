@@ -2,12 +2,10 @@ import numpy as np
 import pytest
 
 from tests.synthetic import random_homography, textured_scene, warped_view, write_places
-from visloc.config import get_method
 from visloc.engine import LocalExecutor
-from visloc.errors import OptionError
-from visloc.io.datasets import read_folders
+from visloc.io.layouts import read_dataset
 from visloc.mapping.build import build_map
-from visloc.methods import create_localizer
+from visloc.methods import configure
 from visloc.store import MapStore
 
 
@@ -16,14 +14,14 @@ def rooms_map(tmp_path_factory):
     root = tmp_path_factory.mktemp("rooms")
     write_places(root / "data", n_places=4, views=3)
     with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        build_map(read_folders(root / "data"), store, ex, name="rooms")
+        build_map(read_dataset("folders", root / "data"), store, ex, name="rooms")
         return store.load_map()
 
 
-@pytest.mark.parametrize("method", ["thesis-sift", "visloc"])
+@pytest.mark.parametrize("method", ["thesis-sift", "visloc-exhaustive"])
 @pytest.mark.parametrize("matcher", ["brute", "flann"])
 def test_a_new_view_is_placed_in_its_room(rooms_map, method, matcher):
-    localizer = create_localizer(get_method(method, [f'matching.matcher="{matcher}"']))
+    localizer = configure(method, [f'matching.matcher="{matcher}"']).create()
     localizer.prepare(rooms_map)
     try:
         for room in range(4):
@@ -36,16 +34,20 @@ def test_a_new_view_is_placed_in_its_room(rooms_map, method, matcher):
             assert result.candidates[0].place == result.place
             scores = [c.score for c in result.candidates]
             assert scores == sorted(scores, reverse=True)
+            best = result.candidates[0]
             if method == "thesis-sift":
-                best = result.candidates[0]
                 assert best.score == 2 * min(best.forward, best.reverse)
+            else:
+                assert best.score == best.mutual
+            assert result.view.image == best.image and result.view.place == result.place
+            assert result.camera_pose is None
             assert set(result.timings) == {"features_ms", "matching_ms", "decision_ms"}
     finally:
         localizer.close()
 
 
 def test_unknown_scene_is_uncertain(rooms_map):
-    localizer = create_localizer(get_method("thesis-sift"))
+    localizer = configure("thesis-sift").create()
     localizer.prepare(rooms_map)
     try:
         result = localizer.locate(textured_scene(999))
@@ -57,7 +59,7 @@ def test_unknown_scene_is_uncertain(rooms_map):
 
 
 def test_blank_query_has_insufficient_features(rooms_map):
-    localizer = create_localizer(get_method("thesis-sift"))
+    localizer = configure("thesis-sift").create()
     localizer.prepare(rooms_map)
     try:
         result = localizer.locate(np.full((240, 320, 3), 128, np.uint8))
@@ -66,13 +68,3 @@ def test_blank_query_has_insufficient_features(rooms_map):
     assert result.status == "insufficient_features"
     assert result.n_features == 0 and result.place is None
     assert result.to_dict()["status"] == "insufficient_features"
-
-
-def test_method_overrides_are_typed():
-    config = get_method("thesis-sift", ["matching.ratio_squared=0.64", "decision.top_k=3"])
-    assert config.matching.ratio_squared == 0.64 and config.decision.top_k == 3
-    for bad in ["matching.nope=1", "nosection.x=1", "matching.rootsift=3", "decision.score"]:
-        with pytest.raises(OptionError):
-            get_method("thesis-sift", [bad])
-    with pytest.raises(OptionError, match="unknown method"):
-        get_method("nope")

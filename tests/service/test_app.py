@@ -16,7 +16,7 @@ from PIL import Image
 from tests.io.test_images import huge_png_header
 from tests.synthetic import random_homography, textured_scene, warped_view, write_places
 from visloc.engine import LocalExecutor
-from visloc.io.datasets import read_folders
+from visloc.io.layouts import read_dataset
 from visloc.mapping.build import build_map
 from visloc.service.app import MAX_UPLOAD_BYTES
 from visloc.store import MapStore
@@ -34,7 +34,7 @@ def server(tmp_path_factory):
     write_places(root / "data", n_places=3, views=3)
     db = root / "map.db"
     with MapStore.open(str(db), create=True) as store, LocalExecutor() as executor:
-        build_map(read_folders(root / "data"), store, executor, name="rooms")
+        build_map(read_dataset("folders", root / "data"), store, executor, name="rooms")
     port = _free_port()
     process = subprocess.Popen(
         [sys.executable, "-m", "visloc", "serve", "--db", str(db), "--port", str(port)],

@@ -16,8 +16,9 @@ from visloc.geometry.calibration import (
     intrinsics_with_focal,
     reprojection_errors,
 )
-from visloc.io.datasets import SevenScenesOptions, seven_scenes_records
 from visloc.io.images import load_depth, load_image
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
+from visloc.io.layouts.sevenscenes import records as seven_scenes_records
 from visloc.matching.nn import mutual_matches
 
 

@@ -21,23 +21,26 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import get_method
+from visloc.config import FeatureSettings
 from visloc.errors import DatasetError
 from visloc.eval import plots
-from visloc.eval.queries import Query, names_image
+from visloc.eval.queries import names_image
 from visloc.eval.report import Section
 from visloc.features import extract_features
 from visloc.io.images import load_image
-from visloc.mapping.build import FeatureSettings
-from visloc.mapping.compact import (
-    METHOD,
-    CompactBuildOptions,
+from visloc.io.layouts import Query
+from visloc.methods import configure
+from visloc.methods.base import ARTEFACT_NAME
+from visloc.methods.compact.index import (
+    KEY,
+    CompactIndex,
+    CompactIndexOptions,
     MapRows,
-    compact_artefacts,
+    compact_index,
     learn_selection,
     remove_outliers,
 )
-from visloc.methods.compact import CompactLocalizer
+from visloc.methods.compact.localizer import CompactLocalizer
 from visloc.store import MapData
 from visloc.types import Features
 
@@ -65,9 +68,9 @@ def correct_images(query: Query, map_data: MapData) -> np.ndarray:
     return np.array([map_data.place_name(i.place_id) == query.truth_place for i in map_data.images])
 
 
-def _variant_map(map_data: MapData, artefacts: list) -> MapData:
+def _variant_map(map_data: MapData, artefact: CompactIndex) -> MapData:
     return dataclasses.replace(
-        map_data, artefacts={(METHOD, name): (o, a) for name, o, a in artefacts}
+        map_data, artefacts={(KEY, ARTEFACT_NAME): (artefact.options, artefact.to_arrays())}
     )
 
 
@@ -78,11 +81,11 @@ def compact_study(
     *,
     psis: list[int],
     eliminated: list[float],
-    options: CompactBuildOptions | None = None,
+    options: CompactIndexOptions | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[dict[str, Any], Section]:
     """Run every variant on the queries; the table, Fig.-3-style sweep and PR curves."""
-    options = options or CompactBuildOptions()
+    options = options or CompactIndexOptions()
     settings = FeatureSettings.from_dict(map_data.info.feature_options)
     query_features: list[Features] = []
     extraction_ms = []
@@ -108,7 +111,7 @@ def compact_study(
     }
     default_psi = options.n_categories if options.n_categories in models else psis[0]
     variants: list[tuple[str, dict[str, Any], MapData, str, bool]] = []
-    base = compact_artefacts(rows, image_ids, outlier_keep, models[default_psi], options)
+    base = compact_index(rows, image_ids, outlier_keep, models[default_psi], options)
     variants.append(("plain SIFT", {"psi": None, "kept": 1.0}, map_data, "plain", False))
     variants.append(
         (
@@ -122,8 +125,8 @@ def compact_study(
     for psi in psis:
         for share in sorted(set(eliminated) | {1.0 - options.keep_fraction}):
             kept = dataclasses.replace(options, keep_fraction=1.0 - share, n_categories=psi)
-            arts = compact_artefacts(rows, image_ids, outlier_keep, models[psi], kept)
-            selected = float(arts[0][2]["selected_keep"].mean())
+            arts = compact_index(rows, image_ids, outlier_keep, models[psi], kept)
+            selected = float(arts.selected_keep.mean())
             variants.append(
                 (
                     f"entropy Ψ={psi} eliminate {share:.0%}",
@@ -146,11 +149,12 @@ def compact_study(
     default_label = f"entropy Ψ={default_psi} eliminate {1.0 - options.keep_fraction:.0%}"
     rows_out, curves = [], {}
     for step, (label, info, variant_map, stage, codebook) in enumerate(variants, start=1):
-        config = get_method(
+        method = configure(
             "compact-topological",
             [f'compact.stage="{stage}"', f"compact.codebook={str(codebook).lower()}"],
         )
-        localizer = CompactLocalizer(config)
+        localizer = method.create()
+        assert isinstance(localizer, CompactLocalizer)
         localizer.prepare(variant_map)
         precisions, place_hits, match_ms, pr = [], [], [], []
         image_place = np.array(

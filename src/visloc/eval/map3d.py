@@ -25,21 +25,21 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import MethodConfig, get_method
 from visloc.errors import DatasetError, IncompatibleMapError
 from visloc.eval import plots
-from visloc.eval.queries import Query, QueryOutcome, QueryReport, pose_error, pose_error_summary
+from visloc.eval.queries import QueryOutcome, QueryReport, pose_error, pose_error_summary
 from visloc.eval.report import Section
 from visloc.eval.studies import Progress, run_methods
 from visloc.geometry.rgbd import depth_points, to_world, viewing_angle_deg, visible_shares
-from visloc.io.datasets import read_matrix, seven_scenes_depth_path
-from visloc.io.images import load_depth, load_image
-from visloc.mapping.hierarchical import (
-    GLOBAL,
-    METHOD,
-    HierarchicalBuildOptions,
-    HierarchicalMapBuilder,
-)
+from visloc.io.images import load_depth
+from visloc.io.layouts import Query, read_matrix
+from visloc.io.layouts.sevenscenes import depth_path as seven_scenes_depth_path
+from visloc.mapping.build import IndexRequest
+from visloc.mapping.index import compute_artefact
+from visloc.methods import ConfiguredMethod, configure, get_method
+from visloc.methods.base import ARTEFACT_NAME
+from visloc.methods.hierarchical.index import KEY as HIERARCHICAL
+from visloc.methods.hierarchical.index import HierarchicalIndexOptions
 from visloc.store import MapData
 
 #: Share of the query's depth points the returned scan must see for a hit.
@@ -123,42 +123,32 @@ def stratified_by_angle(angles: np.ndarray, count: int) -> np.ndarray:
     return np.sort(np.concatenate(chosen))
 
 
-def comparison_methods(overrides: list[str] | None = None) -> list[MethodConfig]:
-    """The paper's comparison on one map: ASIFT queries, SIFT queries (one view, the same
-    matching, RANSAC and winner-take-all), and visual-vocabulary retrieval (the hierarchical
-    method's tf-idf machinery on one global vocabulary)."""
-    asift = get_method("asift-3d", overrides)
-    sift = dataclasses.replace(
-        asift,
-        name="sift-3d",
-        description="asift-3d with SIFT queries (no simulated views)",
-        asift=dataclasses.replace(asift.asift, max_tilt=0, min_tilt=0),
-        # SIFT's ~1,000 features find no chance PnP inliers in other buildings (measured 0,
-        # against 0-38 for ASIFT), and true answers keep 34-205: a lower bar fits.
-        decision=dataclasses.replace(asift.decision, uncertain_below=20.0),
-    )
-    return [asift, sift, get_method("hierarchical-global")]
+def comparison_methods(overrides: list[str] | None = None) -> list[ConfiguredMethod]:
+    """The paper's comparison on one map: ASIFT queries, SIFT queries (``sift-3d``: one view,
+    the same matching, RANSAC and winner-take-all), and visual-vocabulary retrieval (the
+    hierarchical method's tf-idf machinery on one global vocabulary). ``overrides`` apply to
+    the two 3D methods."""
+    return [
+        configure("asift-3d", overrides),
+        configure("sift-3d", overrides),
+        configure("hierarchical-global"),
+    ]
 
 
 def with_global_vocabulary(map_data: MapData, progress: Progress | None = None) -> MapData:
-    """The map with the hierarchical method's index (computed here when it was not built
-    with ``--method hierarchical``); its Places are left as they are."""
-    if (METHOD, GLOBAL) in map_data.artefacts:
+    """The map with the hierarchical index (computed here, with the map's own places, when it
+    was not built with ``--method hierarchical``)."""
+    if (HIERARCHICAL, ARTEFACT_NAME) in map_data.artefacts:
         return map_data
-    builder = HierarchicalMapBuilder(HierarchicalBuildOptions(cluster_places=False))
-    signatures = []
-    for done, image in enumerate(map_data.images, start=1):
-        signatures.append(builder.per_image(load_image(image.path)))
-        if progress is not None:
-            progress(done, len(map_data.images))
-    artefacts = builder.artefacts(
-        [i.id for i in map_data.images],
-        [map_data.place_name(i.place_id) for i in map_data.images],
-        [map_data.features[i.id].descriptors for i in map_data.images],
-        signatures,
+    indexer = get_method("hierarchical-global").indexer
+    assert indexer is not None
+    artefact = compute_artefact(
+        map_data,
+        IndexRequest(indexer, HierarchicalIndexOptions(cluster_places=False)),
+        progress,
     )
     found = dict(map_data.artefacts)
-    found.update({(METHOD, name): (options, arrays) for name, options, arrays in artefacts})
+    found[(HIERARCHICAL, ARTEFACT_NAME)] = (artefact.options, artefact.to_arrays())
     return dataclasses.replace(map_data, artefacts=found)
 
 
@@ -199,7 +189,7 @@ def map3d_study(
     out_dir: Path,
     *,
     max_queries: int = 40,
-    methods: list[MethodConfig] | None = None,
+    methods: list[ConfiguredMethod] | None = None,
     progress: Callable[[str], AbstractContextManager[Progress]],
 ) -> tuple[dict[str, Any], Section]:
     """Select queries by angle, run every method on them, and score hits, poses and time."""
@@ -225,7 +215,7 @@ def map3d_study(
     picked_overlaps = [overlaps[k] for k in chosen]
     picked_angles = angles[chosen]
     configs = methods or comparison_methods()
-    if any(c.localizer == "hierarchical" for c in configs):
+    if any(c.spec.indexer is not None and c.spec.indexer.key == HIERARCHICAL for c in configs):
         with progress("colour signatures for the vocabulary") as bar:
             map_data = with_global_vocabulary(map_data, bar)
     reports = run_methods(map_data, picked, configs, progress)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -12,71 +13,48 @@ import numpy as np
 
 from visloc.errors import DatasetError, VislocError
 from visloc.geometry.places import assign_to_places, rotation_angle_deg
-from visloc.io.datasets import (
-    SevenScenesOptions,
-    image_files,
-    read_truth_csv,
-    seven_scenes_records,
-)
 from visloc.io.images import load_image
+from visloc.io.layouts import Query, get_reader
 from visloc.methods import Localizer
 from visloc.store import MapData
-from visloc.types import Candidate, Localization
+from visloc.types import NOT_CONFIDENT, Candidate, Localization
 
 #: A returned view is "near" the query when within these of its true pose (every method uses it).
 NEAR_METRES = 0.5
 NEAR_DEGREES = 30.0
 
 
-@dataclass(frozen=True)
-class Query:
-    """A query image and its ground truth: acceptable map images, or a true place and pose."""
-
-    name: str
-    path: Path
-    truth_images: frozenset[str] = frozenset()
-    truth_place: str | None = None
-    pose: np.ndarray | None = None
-
-
-def queries_from_truth_csv(folder: Path, truth_file: Path) -> list[Query]:
-    """Queries listed in a ``query,matching_refs`` CSV, found in ``folder``."""
-    truth = read_truth_csv(truth_file)
-    files = {p.name: p for p in image_files(folder)} if folder.is_dir() else {}
-    if not files:
-        raise DatasetError(f"{folder} holds no query images")
-    missing = sorted(set(truth) - set(files))
-    if missing:
-        raise DatasetError(
-            f"{len(missing)} queries in {truth_file} are not in {folder}: "
-            f"{', '.join(missing[:3])}..."
-        )
-    return [Query(name, files[name], frozenset(refs)) for name, refs in truth.items()]
-
-
-def queries_from_7scenes(root: Path, options: SevenScenesOptions, map_data: MapData) -> list[Query]:
-    """7-Scenes frames not in the map as queries, with their true poses.
-
-    Where the map's places were derived from poses, each query's true place is the place whose
-    pose centre is nearest (the same rule that made the places).
-    """
-    if not any(i.pose is not None for i in map_data.images):
-        raise DatasetError(f"map {map_data.info.name!r} has no poses to score 7-Scenes queries")
-    map_names = {Path(i.name).name for i in map_data.images}
-    records = [r for r in seven_scenes_records(root, options) if Path(r.name).name not in map_names]
-    if not records:
-        raise DatasetError("every chosen frame is in the map: pick another --stride/--offset")
-    poses = np.stack([r.pose for r in records])
-    centres = [p.attributes.get("centre") for p in map_data.places]
-    places: list[str | None] = [None] * len(records)
-    if all(c is not None for c in centres):
-        weight = float(map_data.places[0].attributes.get("heading_weight", 1.0))
-        nearest = assign_to_places(poses, np.array(centres), weight)
-        places = [map_data.places[k].name for k in nearest]
-    return [
-        Query(r.name, r.path, truth_place=place, pose=r.pose)
-        for r, place in zip(records, places, strict=True)
-    ]
+def load_queries(
+    layout: str, root: Path, options: Any, truth: Path | None, map_data: MapData
+) -> list[Query]:
+    """A layout's queries for a map: images that are in the map are left out, and a query
+    with a true pose but no true place gets the map place whose pose centre is nearest (the
+    rule that made pose-derived places)."""
+    queries = get_reader(layout).queries(root, options, truth)
+    if any(q.pose is not None for q in queries):
+        if not any(i.pose is not None for i in map_data.images):
+            raise DatasetError(f"map {map_data.info.name!r} has no poses to score these queries")
+        map_names = {Path(i.name).name for i in map_data.images}
+        queries = [q for q in queries if Path(q.name).name not in map_names]
+        if not queries:
+            raise DatasetError("every chosen frame is in the map: pick another --stride/--offset")
+        centres = [p.attributes.get("centre") for p in map_data.places]
+        if all(c is not None for c in centres):
+            weight = float(map_data.places[0].attributes.get("heading_weight", 1.0))
+            posed = [q for q in queries if q.pose is not None]
+            nearest = assign_to_places(np.stack([q.pose for q in posed]), np.array(centres), weight)
+            truth_place = {
+                q.name: map_data.places[k].name for q, k in zip(posed, nearest, strict=True)
+            }
+            queries = [
+                q
+                if q.truth_place is not None or q.name not in truth_place
+                else dataclasses.replace(q, truth_place=truth_place[q.name])
+                for q in queries
+            ]
+    if not queries:
+        raise DatasetError(f"no queries found in {root}")
+    return queries
 
 
 def names_image(truth: frozenset[str], image: str) -> bool:
@@ -121,8 +99,8 @@ class QueryOutcome:
     pose_position_error_m: float | None = None
     pose_rotation_error_deg: float | None = None
     error: str | None = None
-    #: The estimated camera-to-world pose, and any other estimate the method reports beside
-    #: it (``<name>_pose`` in its details, e.g. "triangulated").
+    #: The estimated camera-to-world pose, and the other estimates the method reports beside
+    #: it, by estimator (e.g. "triangulation").
     pose: np.ndarray | None = None
     other_poses: dict[str, np.ndarray] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
@@ -165,16 +143,14 @@ def run_queries(
             score=float(result.score or 0.0),
             correct_at=[is_correct(query, c, poses) for c in result.candidates],
             place=result.place,
-            image=result.image,
+            image=None if result.view is None else result.view.image,
             latency_ms=latency,
-            pose=None if result.pose is None else np.array(result.pose),
-            other_poses={
-                key.removesuffix("_pose"): np.array(value)
-                for key, value in result.details.items()
-                if key.endswith("_pose")
-            },
+            pose=None
+            if result.camera_pose is None
+            else np.array(result.camera_pose.camera_to_world),
+            other_poses={a.estimator: np.array(a.camera_to_world) for a in result.alternatives},
             timings=dict(result.timings),
-            focal_px=_number(result.details.get("focal_px")),
+            focal_px=None if result.camera_pose is None else result.camera_pose.focal_px,
         )
         if query.pose is not None and outcome.pose is not None:
             outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(
@@ -182,7 +158,7 @@ def run_queries(
             )
         if query.truth_place is not None and result.place is not None:
             outcome.place_correct = result.place == query.truth_place
-        matched_pose = poses.get(result.image) if result.image else None
+        matched_pose = poses.get(outcome.image) if outcome.image else None
         if query.pose is not None and matched_pose is not None:
             outcome.position_error_m = float(
                 np.linalg.norm(query.pose[:3, 3] - matched_pose[:3, 3])
@@ -191,17 +167,13 @@ def run_queries(
         outcomes.append(outcome)
         if progress is not None:
             progress(done, len(queries))
-    report = QueryReport(localizer.config.name, outcomes)
+    report = QueryReport(localizer.name, outcomes)
     report.metrics, report.pr_curve = summarise(outcomes)
     return report
 
 
 #: (metres, degrees) bands of the metric pose error, as localization benchmarks report them.
 POSE_BANDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
-
-
-def _number(value: object) -> float | None:
-    return float(value) if isinstance(value, int | float) else None
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -257,7 +229,8 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
         "recall_at_1": float(top1.mean()),
         "recall_at_5": float(top5.mean()),
         "localized_share": float(localized.mean()),
-        "uncertain_share": float(np.mean([s == "uncertain" for s in status])),
+        # Every answer that is not a confident one (the name is kept across versions).
+        "uncertain_share": float(np.mean([s in NOT_CONFIDENT for s in status])),
         "insufficient_features_share": float(
             np.mean([s == "insufficient_features" for s in status])
         ),

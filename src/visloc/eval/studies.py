@@ -9,14 +9,15 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import MethodConfig
 from visloc.engine import Executor
+from visloc.errors import OptionError
 from visloc.eval import plots
 from visloc.eval.loo import LOO_SCORES, evaluate_loo, pairwise_counts, per_place_table
 from visloc.eval.queries import Query, QueryReport, run_queries
 from visloc.eval.report import Section
 from visloc.features.sift import descriptors_for_matching
-from visloc.methods import create_localizer
+from visloc.methods import ConfiguredMethod
+from visloc.methods.node_matching import NodeMatchingOptions
 from visloc.store import MapData
 
 Progress = Callable[[int, int], None]
@@ -30,13 +31,26 @@ def _sample(map_data: MapData, max_images: int | None) -> list[int]:
     return sorted({round(v) for v in np.linspace(0, n - 1, max_images)})
 
 
-def _loo_inputs(map_data: MapData, method: MethodConfig, chosen: list[int], budget: int | None):
+def node_matching_method(method: ConfiguredMethod, study: str) -> NodeMatchingOptions:
+    """The options of a node-matching method; other methods are refused by name."""
+    if not isinstance(method.options, NodeMatchingOptions):
+        raise OptionError(
+            f"{study} compares node-matching scores (every map image against every other): "
+            f"method {method.name!r} is not a node-matching method; use thesis-sift or "
+            "visloc-exhaustive"
+        )
+    return method.options
+
+
+def _loo_inputs(
+    map_data: MapData, options: NodeMatchingOptions, chosen: list[int], budget: int | None
+):
     names = [p.name for p in map_data.places]
     index_of = {p.id: k for k, p in enumerate(map_data.places)}
     images = [map_data.images[k] for k in chosen]
     descriptors = [
         descriptors_for_matching(
-            map_data.features[i.id].subset(budget).descriptors, method.matching.rootsift
+            map_data.features[i.id].subset(budget).descriptors, options.matching.rootsift
         )
         for i in images
     ]
@@ -46,7 +60,7 @@ def _loo_inputs(map_data: MapData, method: MethodConfig, chosen: list[int], budg
 
 def loo_study(
     map_data: MapData,
-    method: MethodConfig,
+    method: ConfiguredMethod,
     executor: Executor,
     out_dir: Path,
     *,
@@ -54,9 +68,10 @@ def loo_study(
     progress: Progress | None = None,
 ) -> tuple[dict[str, Any], Section]:
     """Leave-one-out with the sum, max and 2·min scores: per-place tables, ROC, accuracy."""
+    options = node_matching_method(method, "eval loo")
     chosen = _sample(map_data, max_images)
-    names, descriptors, place_index = _loo_inputs(map_data, method, chosen, None)
-    counts = pairwise_counts(descriptors, method.matching, executor, progress)
+    names, descriptors, place_index = _loo_inputs(map_data, options, chosen, None)
+    counts = pairwise_counts(descriptors, options.matching, executor, progress)
     results = {s: evaluate_loo(counts, place_index, len(names), s) for s in LOO_SCORES}
     tables = {s: per_place_table(r, names) for s, r in results.items()}
     roc = plots.roc_plot(
@@ -99,21 +114,23 @@ def loo_study(
 
 def mapsize_study(
     map_data: MapData,
-    method: MethodConfig,
+    method: ConfiguredMethod,
     executor: Executor,
     out_dir: Path,
     *,
     budgets: list[int],
     max_images: int | None = None,
-    score: str = "2min",
     progress: Progress | None = None,
 ) -> tuple[dict[str, Any], Section]:
-    """Error rate and matching time per query as the features kept per image grow."""
+    """Error rate and matching time per query as the features kept per image grow, scored
+    with the method's own image score."""
+    options = node_matching_method(method, "eval mapsize")
+    score = options.decision.score
     chosen = _sample(map_data, max_images)
     rows = []
     for step, budget in enumerate(sorted(budgets), start=1):
-        names, descriptors, place_index = _loo_inputs(map_data, method, chosen, budget)
-        counts = pairwise_counts(descriptors, method.matching, executor)
+        names, descriptors, place_index = _loo_inputs(map_data, options, chosen, budget)
+        counts = pairwise_counts(descriptors, options.matching, executor)
         result = evaluate_loo(counts, place_index, len(names), score)
         per_place = np.bincount(place_index, weights=[len(d) for d in descriptors])
         rows.append(
@@ -167,14 +184,14 @@ def mapsize_study(
 def run_methods(
     map_data: MapData,
     queries: list[Query],
-    configs: list[MethodConfig],
+    configs: list[ConfiguredMethod],
     progress: Callable[[str], AbstractContextManager[Progress]],
 ) -> list[QueryReport]:
     """Each method prepared on the map and run on every query; ``progress(label)`` gives a
     (done, total) callback for each run."""
     reports = []
     for config in configs:
-        localizer = create_localizer(config)
+        localizer = config.create()
         try:
             localizer.prepare(map_data)
             with progress(f"{config.name}: {len(queries)} queries") as bar:

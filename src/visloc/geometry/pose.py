@@ -104,38 +104,52 @@ def estimate_pose_pnp(
     return PoseEstimate(pose, mask)
 
 
-def estimate_pose_unknown_focal(
+def estimate_pose_colmap(
     points3d: np.ndarray,
     pixels: np.ndarray,
     image_size: tuple[int, int],
     *,
-    initial_focal: float,
+    K: np.ndarray | None = None,
+    initial_focal: float | None = None,
     reprojection_px: float = 4.0,
     min_inliers: int = 12,
     seed: int = 0,
-) -> tuple[PoseEstimate, float] | None:
-    """Pose and focal length of an uncalibrated camera (principal point at the image centre,
-    square pixels): pycolmap's LO-RANSAC over minimal P4Pf solutions, then refinement of the
-    pose with the focal length. ``image_size`` is (width, height). None when fewer than
-    ``min_inliers`` matches agree.
+) -> tuple[PoseEstimate, np.ndarray] | None:
+    """Camera pose from 2D-3D matches with pycolmap's LO-RANSAC and non-linear refinement:
+    with a known ``K`` (P3P samples), or an uncalibrated camera (``K`` None: principal point
+    at the image centre, square pixels, the focal length estimated with the pose from
+    ``initial_focal``, P4Pf samples). ``image_size`` is (width, height). Returns the pose and
+    the K it used, or None when fewer than ``min_inliers`` matches agree.
     """
     import pycolmap
 
     if len(points3d) < max(min_inliers, 4):
         return None
     width, height = image_size
-    camera = pycolmap.Camera(
-        model="SIMPLE_PINHOLE",
-        width=int(width),
-        height=int(height),
-        params=[float(initial_focal), width / 2.0, height / 2.0],
-    )
     estimation = pycolmap.AbsolutePoseEstimationOptions()
-    estimation.estimate_focal_length = True
     estimation.ransac.max_error = float(reprojection_px)
     estimation.ransac.random_seed = seed
     refinement = pycolmap.AbsolutePoseRefinementOptions()
-    refinement.refine_focal_length = True
+    if K is None:
+        if initial_focal is None:
+            raise ValueError("an uncalibrated camera needs an initial focal length")
+        camera = pycolmap.Camera(
+            model="SIMPLE_PINHOLE",
+            width=int(width),
+            height=int(height),
+            params=[float(initial_focal), width / 2.0, height / 2.0],
+        )
+        estimation.estimate_focal_length = True
+        refinement.refine_focal_length = True
+    else:
+        camera = pycolmap.Camera(
+            model="PINHOLE",
+            width=int(width),
+            height=int(height),
+            params=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])],
+        )
+        refinement.refine_focal_length = False
+    refinement.refine_extra_params = False
     found = pycolmap.estimate_and_refine_absolute_pose(
         np.ascontiguousarray(pixels, dtype=np.float64),
         np.ascontiguousarray(points3d, dtype=np.float64),
@@ -149,10 +163,37 @@ def estimate_pose_unknown_focal(
     world_to_camera = np.eye(4)
     world_to_camera[:3, :4] = found["cam_from_world"].matrix()
     inliers = np.asarray(found["inlier_mask"], dtype=bool)
-    focal = float(camera.params[0])
-    if not (np.isfinite(world_to_camera).all() and np.isfinite(focal) and focal > 0):
+    if K is None:
+        focal = float(camera.params[0])
+        used = np.array([[focal, 0, width / 2.0], [0, focal, height / 2.0], [0, 0, 1.0]])
+    else:
+        used = np.asarray(K, dtype=np.float64)
+    if not (np.isfinite(world_to_camera).all() and np.isfinite(used).all() and used[0, 0] > 0):
         return None
-    return PoseEstimate(np.linalg.inv(world_to_camera), inliers), focal
+    return PoseEstimate(np.linalg.inv(world_to_camera), inliers), used
+
+
+def estimate_pose_unknown_focal(
+    points3d: np.ndarray,
+    pixels: np.ndarray,
+    image_size: tuple[int, int],
+    *,
+    initial_focal: float,
+    reprojection_px: float = 4.0,
+    min_inliers: int = 12,
+    seed: int = 0,
+) -> tuple[PoseEstimate, float] | None:
+    """Pose and focal length of an uncalibrated camera (see :func:`estimate_pose_colmap`)."""
+    found = estimate_pose_colmap(
+        points3d,
+        pixels,
+        image_size,
+        initial_focal=initial_focal,
+        reprojection_px=reprojection_px,
+        min_inliers=min_inliers,
+        seed=seed,
+    )
+    return None if found is None else (found[0], float(found[1][0, 0]))
 
 
 def triangulate_centre(

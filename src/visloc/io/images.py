@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 import warnings
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 
 from visloc.config import DEFAULT_MAX_PIXELS
 from visloc.errors import ImageError, NotFoundError, OptionError
-from visloc.types import Camera
+from visloc.types import Camera, CameraSource
 
 #: File endings the dataset readers pick up as images.
 IMAGE_SUFFIXES = frozenset(
@@ -20,15 +21,28 @@ IMAGE_SUFFIXES = frozenset(
 )
 
 
-def read_image_bytes(path: str | Path) -> bytes:
-    """The bytes of an image file, with a clear error when it is missing or unreadable."""
+#: Image files larger than this are refused before they are read (a 50 Mpx PNG is ~150 MB).
+MAX_FILE_BYTES = 256 * 1024 * 1024
+
+
+def read_image_bytes(path: str | Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of an image file, with a clear error when it is missing, unreadable or
+    larger than ``max_bytes`` (checked before reading)."""
     path = Path(path)
     if not path.is_file():
         raise NotFoundError(f"no image file at {path}")
     try:
-        return path.read_bytes()
+        with path.open("rb") as handle:
+            size = os.fstat(handle.fileno()).st_size
+            data = handle.read(max_bytes + 1) if size <= max_bytes else b""
     except OSError as exc:
         raise ImageError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    if size > max_bytes or len(data) > max_bytes:
+        raise ImageError(
+            f"{path}: {max(size, len(data)) / 2**20:.0f} MiB file exceeds the limit of "
+            f"{max_bytes / 2**20:.0f} MiB"
+        )
+    return data
 
 
 def decode_image(
@@ -137,7 +151,7 @@ def exif_camera(data: bytes, width: int, height: int) -> Camera | None:
         focal_px = focal_mm * resolution / unit * max(width, height) / recorded_width
     if focal_px is None:
         return None
-    return centred_camera(focal_px, width, height)
+    return centred_camera(focal_px, width, height, "exif")
 
 
 def _positive(value: object) -> float | None:
@@ -155,9 +169,9 @@ def check_focal(focal: float | None, label: str = "focal length") -> float | Non
     return focal
 
 
-def centred_camera(focal: float, width: int, height: int) -> Camera:
+def centred_camera(focal: float, width: int, height: int, source: CameraSource = "given") -> Camera:
     """A pinhole camera with square pixels and the principal point at the image centre."""
-    return Camera(focal, focal, width / 2.0, height / 2.0, width, height)
+    return Camera(focal, focal, width / 2.0, height / 2.0, width, height, source)
 
 
 def decode_query(

@@ -1,92 +1,55 @@
-"""build_map: extract features of a dataset's images and store them as a map, atomically."""
+"""build_map: a dataset in, a stored map out, in one transaction. It orchestrates the steps:
+
+extract (features, depth points, per-image stages of the indexes) on the executor → register
+the scans when they have depth but no poses → move 3-D points into the world → places (a
+method's own, else the place policy) → write places, edges, images and features → run each
+requested method's indexer on the written map, in the same transaction.
+"""
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
-import numpy as np
-
-from visloc.config import ImageOptions, SiftOptions
+from visloc.config import FeatureSettings, ImageOptions, SiftOptions
 from visloc.engine import Executor
-from visloc.errors import DatasetError, ImageError, IncompatibleMapError
-from visloc.features import extract_features
-from visloc.geometry.rgbd import back_project, colour_to_depth_pixels, sample_depth, to_world
-from visloc.io.datasets import Dataset, ImageRecord
-from visloc.io.images import decode_image, load_depth, read_image_bytes
+from visloc.errors import DatasetError
+from visloc.io.layouts import Dataset
+from visloc.mapping.extract import ExtractedImage, extract_image, in_world
+from visloc.mapping.places import PlaceOptions, assign_places
+from visloc.mapping.register import RegistrationOptions, register_images
+from visloc.methods.base import ARTEFACT_NAME, Indexer, IndexImage, IndexInput
 from visloc.store import MapStore
 from visloc.types import Features
-
-EXTRACTOR = "sift"
 
 ProgressCallback = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)
-class FeatureSettings:
-    """Everything that decides what features a map holds; stored on the map and checked."""
+class BuildOptions:
+    """Everything a build decides: features, places, registration (``--set section.field``)."""
 
     image: ImageOptions = field(default_factory=ImageOptions)
     sift: SiftOptions = field(default_factory=SiftOptions)
-    extractor: str = EXTRACTOR
+    places: PlaceOptions = field(default_factory=PlaceOptions)
+    registration: RegistrationOptions = field(default_factory=RegistrationOptions)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON types."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> FeatureSettings:
-        """The settings stored by :meth:`to_dict`; unknown ones mean another visloc built it."""
-        try:
-            return cls(
-                image=ImageOptions(**data["image"]),
-                sift=SiftOptions(**data["sift"]),
-                extractor=data.get("extractor", EXTRACTOR),
-            )
-        except (KeyError, TypeError) as exc:
-            raise IncompatibleMapError(
-                f"the map's feature settings are not ones this visloc knows ({exc}): "
-                "rebuild the map with this version"
-            ) from exc
+    @property
+    def features(self) -> FeatureSettings:
+        """The feature settings stored on the map."""
+        return FeatureSettings(image=self.image, sift=self.sift)
 
 
 @dataclass(frozen=True)
-class ExtractedImage:
-    """One image after feature extraction (or the reason it was skipped)."""
+class IndexRequest:
+    """A method index to build: the indexer and its options."""
 
-    record: ImageRecord
-    features: Features | None
-    width: int = 0
-    height: int = 0
-    content_hash: str = ""
-    skipped: str | None = None
-    extra: Any = None
-
-
-class MapMethodBuilder(Protocol):
-    """What a method adds to a map build: a per-image stage, new Places, artefacts."""
-
-    method: str
-
-    def per_image(self, rgb: np.ndarray) -> Any:
-        """Computed beside the features of each image (e.g. a colour signature)."""
-
-    def regroup(self, dataset: Dataset, extras: list[Any]) -> Dataset:
-        """The dataset with the method's own Places (images in the same order), or as it was."""
-
-    def artefacts(
-        self,
-        image_ids: list[int],
-        places: list[str],
-        descriptors: list[np.ndarray],
-        extras: list[Any],
-        progress: ProgressCallback | None = None,
-    ) -> list[tuple[str, dict[str, Any], dict[str, np.ndarray]]]:
-        """(name, options, arrays) of each artefact to store with the map."""
+    indexer: Indexer
+    options: Any
+    method: str = ""
 
 
 @dataclass
@@ -104,71 +67,19 @@ class BuildSummary:
     method: str | None = None
     artefacts: int = 0
     registration: dict[str, Any] | None = None
+    steps: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
         return dataclasses.asdict(self)
 
 
-def extract_image(
-    record: ImageRecord,
-    settings: FeatureSettings,
-    skip_bad_images: bool = False,
-    per_image: Callable[[np.ndarray], Any] | None = None,
-) -> ExtractedImage:
-    """Read, decode and describe one image; too few features marks it skipped."""
-    data = read_image_bytes(record.path)
-    try:
-        rgb = decode_image(data, name=record.name, max_pixels=settings.image.max_pixels)
-    except ImageError as exc:
-        if not skip_bad_images:
-            raise
-        return ExtractedImage(record, None, skipped=str(exc))
-    features = extract_features(rgb, settings.image, settings.sift)
-    digest = hashlib.sha256(data).hexdigest()
-    height, width = rgb.shape[:2]
-    if len(features) < settings.sift.min_features:
-        reason = f"{len(features)} features < {settings.sift.min_features}"
-        return ExtractedImage(record, None, width, height, digest, skipped=reason)
-    if record.depth_path is not None and record.intrinsics is not None:
-        # Without a pose (scans still to register) the points stay in the camera frame.
-        pose = record.pose if record.pose is not None else np.eye(4)
-        features = with_world_points(
-            features,
-            rgb,
-            load_depth(record.depth_path),
-            record.intrinsics,
-            pose,
-            depth_K=record.depth_intrinsics,
-        )
-    extra = per_image(rgb) if per_image is not None else None
-    return ExtractedImage(record, features, width, height, digest, extra=extra)
+def default_indexes() -> list[IndexRequest]:
+    """The default method's index with its default options (every map has one)."""
+    from visloc.methods import DEFAULT_METHOD, get_method
 
-
-def with_world_points(
-    features: Features,
-    rgb: np.ndarray,
-    depth: np.ndarray,
-    K: np.ndarray,
-    camera_to_world: np.ndarray,
-    depth_K: np.ndarray | None = None,
-) -> Features:
-    """The features with each keypoint's world point (NaN where depth is invalid) and colour.
-
-    Depth is looked up (median of a 3x3 window) where the keypoint's colour ray meets the depth
-    image — through ``depth_K`` when the depth camera has its own, else at the same relative
-    position — and back-projected with the colour camera's K.
-    """
-    pixels = features.keypoints[:, :2].astype(np.float64)
-    if depth_K is not None:
-        at = colour_to_depth_pixels(pixels, K, depth_K)
-    else:
-        at = pixels * np.array([depth.shape[1] / rgb.shape[1], depth.shape[0] / rgb.shape[0]])
-    metres = sample_depth(depth, at)
-    points = to_world(back_project(pixels, metres, K), camera_to_world).astype(np.float32)
-    at = np.clip(np.rint(pixels).astype(np.int64), 0, [rgb.shape[1] - 1, rgb.shape[0] - 1])
-    colours = rgb[at[:, 1], at[:, 0]].astype(np.uint8)
-    return dataclasses.replace(features, points3d=points, colours=colours)
+    indexer = get_method(DEFAULT_METHOD).indexer
+    return [] if indexer is None else [IndexRequest(indexer, indexer.options, DEFAULT_METHOD)]
 
 
 def build_map(
@@ -177,26 +88,33 @@ def build_map(
     executor: Executor,
     *,
     name: str,
-    settings: FeatureSettings | None = None,
+    options: BuildOptions | None = None,
     replace: bool = False,
     skip_bad_images: bool = False,
     progress: ProgressCallback | None = None,
-    builder: MapMethodBuilder | None = None,
-    artefact_progress: ProgressCallback | None = None,
+    indexes: list[IndexRequest] | None = None,
+    index_progress: ProgressCallback | None = None,
 ) -> BuildSummary:
     """Extract features of every image on the executor, then write the map in one transaction.
 
     Nothing is written unless the whole build succeeds. Images with fewer than
-    ``settings.sift.min_features`` features are skipped and listed; unreadable images stop the
-    build unless ``skip_bad_images``. A method's ``builder`` may compute a per-image extra,
-    replace the dataset's Places and add artefacts (vocabularies, signatures...).
+    ``options.sift.min_features`` features are skipped and listed; unreadable images stop the
+    build unless ``skip_bad_images``. ``indexes`` None builds the default method's index;
+    ``[]`` builds none.
     """
-    settings = settings or FeatureSettings()
+    options = options or BuildOptions()
+    settings = options.features
+    indexes = default_indexes() if indexes is None else indexes
     if not dataset.images:
         raise DatasetError(f"{dataset.root} has no images to build a map from")
     store.check_new_map(name, replace=replace)
     started = time.perf_counter()
-    per_image = builder.per_image if builder is not None else None
+    per_image = {
+        stage: fn
+        for request in indexes
+        for stage, fn in request.indexer.per_image(request.options).items()
+    }
+    steps = ["extract"]
     extracted: list[ExtractedImage] = []
     results = executor.map(
         lambda r: extract_image(r, settings, skip_bad_images, per_image), dataset.images
@@ -215,16 +133,22 @@ def build_map(
             "nothing to build"
         )
     registration: dict[str, Any] | None = None
-    if dataset.register_poses:
-        from visloc.mapping.registration import register_dataset
-
-        dataset, kept, registration = register_dataset(dataset, kept)
-    if builder is not None:
-        dataset = builder.regroup(
-            dataclasses.replace(dataset, images=[e.record for e in kept]),
-            [e.extra for e in kept],
+    if dataset.needs_registration:
+        steps.append("register")
+        poses, registration = register_images(
+            [e.features for e in kept],  # type: ignore[misc]
+            [e.record.truth_pose for e in kept],
+            options.registration,
         )
-        kept = [dataclasses.replace(e, record=r) for e, r in zip(kept, dataset.images, strict=True)]
+    else:
+        poses = [e.record.pose for e in kept]
+    kept = [in_world(e, pose) for e, pose in zip(kept, poses, strict=True)]
+    dataset = dataclasses.replace(dataset, images=[e.record for e in kept])
+    proposed = [r.indexer.places(dataset, [e.extras for e in kept], r.options) for r in indexes]
+    own = [d for d in proposed if d is not None]
+    steps.append("places")
+    dataset = own[0] if own else assign_places(dataset, options.places)
+    kept = [dataclasses.replace(e, record=r) for e, r in zip(kept, dataset.images, strict=True)]
     with store.write_map(
         name,
         layout=dataset.layout,
@@ -232,6 +156,7 @@ def build_map(
         feature_options=settings.to_dict(),
         replace=replace,
     ) as writer:
+        steps.append("write")
         place_ids = {
             p.name: writer.add_place(p.name, p.description, p.attributes) for p in dataset.places
         }
@@ -247,37 +172,45 @@ def build_map(
                 width=e.width,
                 height=e.height,
                 extractor=settings.extractor,
-                features=e.features,
+                features=e.features,  # type: ignore[arg-type]
                 pose=e.record.pose,
                 intrinsics=e.record.intrinsics,
             )
             for e in kept
-            if e.features is not None
         ]
-        artefact_names: list[str] = []
-        if builder is not None:
-            for artefact, options, arrays in builder.artefacts(
-                image_ids,
-                [e.record.place for e in kept],
-                [e.features.descriptors for e in kept if e.features is not None],
-                [e.extra for e in kept],
-                artefact_progress,
-            ):
-                writer.add_artefact(builder.method, artefact, options, arrays)
-                artefact_names.append(artefact)
+        features: dict[int, Features] = {
+            i: e.features for i, e in zip(image_ids, kept, strict=True) if e.features is not None
+        }
+        source = IndexInput(
+            map_name=name,
+            images=[
+                IndexImage(i, e.record.name, str(e.record.path), e.record.place)
+                for i, e in zip(image_ids, kept, strict=True)
+            ],
+            features=features.__getitem__,
+            settings=settings,
+            extras={i: e.extras for i, e in zip(image_ids, kept, strict=True)},
+        )
+        for request in indexes:
+            steps.append(f"index:{request.indexer.key}")
+            artefact = request.indexer.build(source, request.options, index_progress)
+            writer.add_artefact(
+                request.indexer.key, ARTEFACT_NAME, artefact.options, artefact.to_arrays()
+            )
         used = {e.record.place for e in kept}
         summary = BuildSummary(
             map_name=name,
             places=len(dataset.places),
             images=len(kept),
-            features=sum(len(e.features) for e in kept if e.features is not None),
+            features=sum(len(f) for f in features.values()),
             edges=len(dataset.edges),
             skipped=skipped,
             empty_places=[p.name for p in dataset.places if p.name not in used],
             seconds=round(time.perf_counter() - started, 3),
-            method=builder.method if builder is not None else None,
-            artefacts=len(artefact_names),
+            method=", ".join(r.method for r in indexes) or None,
+            artefacts=len(indexes),
             registration=registration,
+            steps=steps,
         )
         writer.set_summary(summary.to_dict())
     return summary

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
-from visloc.config import ScoreName
 from visloc.errors import OptionError
+
+ScoreName = Literal["2min", "sum", "max", "mutual"]
 
 SCORE_NAMES: tuple[ScoreName, ...] = ("2min", "sum", "max", "mutual")
 

@@ -17,13 +17,14 @@ against each scan and the PnP per candidate scan are tasks on the localizer's ex
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
-from visloc.config import MatchOptions
+from visloc.config import AsiftOptions, MatchOptions, bounded
 from visloc.engine.executor import create_executor
-from visloc.errors import IncompatibleMapError, OptionError
+from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
 from visloc.features.sift import descriptors_for_matching
 from visloc.geometry.pose import (
@@ -35,8 +36,40 @@ from visloc.geometry.pose import (
 from visloc.io.images import centred_camera
 from visloc.matching.nn import KdTreeIndex, ratio_matches, tree_if_needed
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
+from visloc.methods.registry import MethodSpec
 from visloc.store import MapData
-from visloc.types import Camera, Candidate, Localization
+from visloc.types import Camera, CameraPose, CameraSource, Candidate, Localization
+
+
+@dataclass(frozen=True)
+class Asift3dDecision:
+    """When a pose is reported, and where the per-query tasks run."""
+
+    #: Fewer PnP inliers than this: "pose unknown" (answered as uncertain).
+    uncertain_below: float = bounded(60.0, 0.0, 1e9)
+    top_k: int = bounded(5, 1, 1000)
+    #: Task pool size (0 = one per CPU).
+    workers: int = bounded(0, 0, 256)
+    #: Where the ASIFT views, per-scan matching and PnP run: "local" threads or "ray" tasks.
+    executor: Literal["local", "ray"] = "local"
+    #: The Ray cluster's address ("": start one on this machine).
+    ray_address: str = ""
+
+
+@dataclass(frozen=True)
+class Asift3dOptions:
+    """Options of the 3D-feature-map method."""
+
+    # Exact matching: as fast as k-d trees at ASIFT's ~15,000 query features per scan, and
+    # deterministic (FLANN trees built in parallel tasks differ from run to run).
+    matching: MatchOptions = field(
+        default_factory=lambda: MatchOptions(ratio_squared=0.64, matcher="brute")
+    )
+    asift: AsiftOptions = field(default_factory=AsiftOptions)
+    # scripts/inlier_study.py: second-pass kitchen frames keep 116-848 PnP inliers against
+    # a kitchen map, images of other buildings 0-38 (ASIFT's ~15,000 features find a few
+    # chance agreements).
+    decision: Asift3dDecision = field(default_factory=Asift3dDecision)
 
 
 @dataclass
@@ -63,6 +96,8 @@ def _match_scan(
 class Asift3dLocalizer(FeatureLocalizer):
     """Metric localization against the scans of a 3D feature map."""
 
+    options: Asift3dOptions
+
     def prepare(self, map_data: MapData) -> None:
         """Keep each scan's descriptors that have world points; start the task pool that
         runs the ASIFT views, the per-scan matching and the per-scan PnP."""
@@ -79,7 +114,7 @@ class Asift3dLocalizer(FeatureLocalizer):
                     image.name,
                     map_data.place_name(image.place_id),
                     descriptors_for_matching(
-                        features.descriptors[valid], self.config.matching.rootsift
+                        features.descriptors[valid], self.options.matching.rootsift
                     ),
                     features.points3d[valid].astype(np.float64),
                     image.pose,
@@ -91,12 +126,7 @@ class Asift3dLocalizer(FeatureLocalizer):
                 f"map {map_data.info.name!r} has no 3-D points: build it from RGB-D frames "
                 "(--layout 7scenes)"
             )
-        if self.config.asift.unknown_camera not in ("map", "estimate"):
-            raise OptionError(
-                "asift.unknown_camera must be 'map' or 'estimate', got "
-                f"{self.config.asift.unknown_camera!r}"
-            )
-        decision = self.config.decision
+        decision = self.options.decision
         self._executor = create_executor(
             decision.executor, decision.workers, decision.ray_address or None
         )
@@ -109,7 +139,7 @@ class Asift3dLocalizer(FeatureLocalizer):
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """ASIFT, matching to every scan, PnP on the best scans, winner-take-all."""
-        options, matching = self.config.asift, self.config.matching
+        options, matching = self.options.asift, self.options.matching
         started = time.perf_counter()
         # Computed once and shared by every scan's matching task (the paper's cache file).
         features = extract_features(
@@ -130,11 +160,12 @@ class Asift3dLocalizer(FeatureLocalizer):
 
         height, width = rgb.shape[:2]
 
-        def pose_from_scan(k: int) -> tuple[PoseEstimate, np.ndarray, str] | None:
+        def pose_from_scan(k: int) -> tuple[PoseEstimate, np.ndarray, CameraSource] | None:
             """The pose from one scan's matches, the K it used, and where K came from."""
             scan, (qi, si) = self._scans[k], matches[k]
+            source: CameraSource
             if camera is not None:
-                K, source = camera.matrix(), "given"
+                K, source = camera.matrix(), camera.source
             elif options.unknown_camera == "map" and scan.intrinsics is not None:
                 K, source = scan.intrinsics, "map"
             else:
@@ -172,11 +203,12 @@ class Asift3dLocalizer(FeatureLocalizer):
         timings["pose_ms"] = elapsed_ms(started)
         candidates = [
             Candidate(
-                score=float(inliers[int(k)]),
                 image_id=self._scans[k].id,
                 image=self._scans[k].name,
                 place=self._scans[k].place,
+                score=float(inliers[int(k)]),
                 forward=int(counts[k]),
+                inliers=inliers[int(k)],
             )
             for k in sorted(ranked, key=lambda k: (-inliers[int(k)], -counts[k]))
         ]
@@ -188,12 +220,12 @@ class Asift3dLocalizer(FeatureLocalizer):
         }
         # Below the decision threshold a PnP solution is as likely chance agreement as the
         # query's pose (images of other buildings keep up to 38 ASIFT inliers): not reported.
-        needed = max(float(options.min_inliers), self.config.decision.uncertain_below)
+        needed = max(float(options.min_inliers), self.options.decision.uncertain_below)
         if found is None or inliers[int(winner)] < needed:
             return self.answer(
                 features,
                 candidates,
-                pose=None,
+                view_pose=scan.pose,
                 timings=timings,
                 score=float(inliers[int(winner)]),
                 uncertain_reason=(
@@ -203,26 +235,72 @@ class Asift3dLocalizer(FeatureLocalizer):
                 details=details,
             )
         estimate, K, source = found
-        details["camera"] = source
-        details["focal_px"] = float(K[0, 0])
+        camera_pose = CameraPose.of(
+            estimate.camera_to_world,
+            estimator="pnp",
+            inliers=inliers[int(winner)],
+            K=K,
+            camera=source,
+        )
         qi, si = matches[winner]
         chosen = estimate.inliers
+        alternatives = []
         if scan.pose is not None and chosen.sum() >= 3:
             triangulated = triangulate_centre(
                 scan.points[si][chosen], pixels[qi][chosen], K, initial=scan.pose[:3, 3]
             )
-            details["triangulated_position"] = [float(v) for v in triangulated.centre]
-            details["triangulated_pose"] = triangulated.camera_to_world.tolist()
-        result = self.answer(
+            alternatives.append(
+                CameraPose.of(
+                    triangulated.camera_to_world,
+                    estimator="triangulation",
+                    inliers=int(triangulated.inliers.sum()),
+                    K=K,
+                    camera=source,
+                )
+            )
+        return self.answer(
             features,
             candidates,
-            pose=estimate.camera_to_world,
+            view_pose=scan.pose,
+            camera_pose=camera_pose,
+            alternatives=alternatives,
             timings=timings,
             uncertain_reason=(
                 f"{inliers[int(winner)]} PnP inliers, fewer than "
-                f"{self.config.decision.uncertain_below:g}"
+                f"{self.options.decision.uncertain_below:g}"
             ),
             details=details,
         )
-        result.pose = estimate.camera_to_world.tolist()
-        return result
+
+
+ASIFT_3D = MethodSpec(
+    name="asift-3d",
+    description=(
+        "ASIFT on a 3D feature map (Hsiang et al.): ASIFT query features ratio-matched to "
+        "every RGB-D scan, PnP + RANSAC on the best scans, most inliers wins; metric pose "
+        "by PnP, triangulation from angular relations reported beside it. Matches every scan "
+        "(linear in the map)."
+    ),
+    options=Asift3dOptions(),
+    localizer=Asift3dLocalizer,
+    uses=("keypoints", "descriptors", "points3d"),
+    reproduces="ASIFT on a 3D feature map (Hsiang et al.)",
+)
+
+SIFT_3D = MethodSpec(
+    name="sift-3d",
+    description=(
+        "asift-3d with plain SIFT queries (one view): the same exact matching, RANSAC and "
+        "winner-take-all; a pose needs 20 PnP inliers (SIFT's ~1,000 features find no chance "
+        "inliers in other buildings, true answers keep 34-205)."
+    ),
+    options=Asift3dOptions(
+        asift=AsiftOptions(max_tilt=0, min_tilt=0),
+        decision=Asift3dDecision(uncertain_below=20.0),
+    ),
+    localizer=Asift3dLocalizer,
+    uses=("keypoints", "descriptors", "points3d"),
+    reproduces="ASIFT on a 3D feature map (Hsiang et al.), SIFT queries",
+)
+
+METHODS = [ASIFT_3D, SIFT_3D]

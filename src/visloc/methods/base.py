@@ -1,23 +1,30 @@
-"""The Localizer protocol and the factory that builds one from a method config."""
+"""What every method is made of: the Localizer protocol, the build-time Indexer protocol and
+its typed Artefact, and the steps the localizers share."""
 
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol, Self, TypeVar
 
 import numpy as np
 
-from visloc.config import MethodConfig
+from visloc.config import FeatureSettings
+from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
-from visloc.mapping.build import FeatureSettings
+from visloc.io.layouts import Dataset
 from visloc.store import MapData
-from visloc.types import Camera, Candidate, Features, Localization
+from visloc.types import Camera, CameraPose, Candidate, Features, Localization, View
+
+ProgressCallback = Callable[[int, int], None]
 
 
 class Localizer(Protocol):
     """Prepare once from a map, then answer queries."""
 
-    config: MethodConfig
+    name: str
+    options: Any
 
     def prepare(self, map_data: MapData) -> None:
         """Load what queries need from the map (indexes, descriptor arrays...)."""
@@ -29,46 +36,122 @@ class Localizer(Protocol):
         """Release worker pools."""
 
 
-def map_bytes_needed(config: MethodConfig, stored: dict[str, int]) -> int:
-    """Bytes of a map's stored arrays that the method localizes from (see MapStore.stored_bytes).
+class Artefact(Protocol):
+    """A method's stored index: arrays and the options that made them (never pickled)."""
 
-    Node matching needs every keypoint and descriptor; the hierarchical method only its
-    signatures, vocabularies and inverted indexes.
-    """
-    if config.localizer == "hierarchical":
-        return stored.get("artefacts:hierarchical", 0)
-    if config.localizer == "compact-topological":
-        return stored.get("artefacts:compact-topological", 0)
-    return stored.get("keypoints", 0) + stored.get("descriptors", 0)
+    #: The options that made it, as plain JSON types.
+    options: dict[str, Any]
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays to store, by name."""
+
+    @classmethod
+    def from_arrays(cls, options: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
+        """The artefact stored by :meth:`to_arrays`."""
 
 
-def create_localizer(config: MethodConfig) -> Localizer:
-    """A Localizer for the method's ``localizer`` kind."""
-    if config.localizer == "node-matching":
-        from visloc.methods.node_matching import NodeMatchingLocalizer
+@dataclass(frozen=True)
+class IndexImage:
+    """A map image as an indexer sees it."""
 
-        return NodeMatchingLocalizer(config)
-    if config.localizer == "hierarchical":
-        from visloc.methods.hierarchical import HierarchicalLocalizer
+    id: int
+    name: str
+    path: str
+    place: str
 
-        return HierarchicalLocalizer(config)
-    if config.localizer == "compact-topological":
-        from visloc.methods.compact import CompactLocalizer
 
-        return CompactLocalizer(config)
-    if config.localizer == "asift-3d":
-        from visloc.methods.asift3d import Asift3dLocalizer
+@dataclass
+class IndexInput:
+    """What an indexer builds from: the map's images (in map order) with their places, their
+    features, and any per-image extras the build computed beside them."""
 
-        return Asift3dLocalizer(config)
-    raise ValueError(f"no localizer of kind {config.localizer!r}")
+    map_name: str
+    images: list[IndexImage]
+    features: Callable[[int], Features]
+    settings: FeatureSettings
+    #: image id -> {extra name: value}, from :meth:`Indexer.per_image` stages at build time.
+    extras: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    def extra(self, name: str, compute: Callable[[IndexImage], Any]) -> list[Any]:
+        """One extra per image: as the build computed it, else computed now (from the file)."""
+        return [
+            self.extras[i.id][name] if name in self.extras.get(i.id, {}) else compute(i)
+            for i in self.images
+        ]
+
+
+class Indexer(Protocol):
+    """The build-time stage of a method: a stored map in, the method's artefact out."""
+
+    #: The artefact's name space in the store (several methods may share one artefact).
+    key: str
+    #: The index options (a frozen dataclass instance with the defaults).
+    options: Any
+    #: The artefact's type.
+    artefact: ClassVar[type]
+
+    def per_image(self, options: Any) -> dict[str, Callable[[np.ndarray], Any]]:
+        """Stages run on each image's pixels during a build (none: {})."""
+
+    def places(
+        self, dataset: Dataset, extras: list[dict[str, Any]], options: Any
+    ) -> Dataset | None:
+        """The method's own places for a new map (None: the build's place policy decides)."""
+
+    def build(self, source: IndexInput, options: Any, progress: ProgressCallback | None) -> Any:
+        """The artefact of a map."""
+
+
+ARTEFACT_NAME = "index"
+
+A = TypeVar("A")
+
+
+def stored_artefact(map_data: MapData, key: str, kind: type[A], method: str) -> A:
+    """The typed artefact stored under ``key``, or an error saying how to make it."""
+    found = map_data.artefacts.get((key, ARTEFACT_NAME))
+    if found is None:
+        raise IncompatibleMapError(
+            f"map {map_data.info.name!r} has no {key} index: run 'visloc map index --map "
+            f"{map_data.info.name} --method {method}' (or build with --method {method})"
+        )
+    options, arrays = found
+    try:
+        return kind.from_arrays(options, arrays)  # type: ignore[attr-defined]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise IncompatibleMapError(
+            f"map {map_data.info.name!r} holds a {key} index this visloc cannot read ({exc}): "
+            f"run 'visloc map index --map {map_data.info.name} --method {method} --replace'"
+        ) from exc
+
+
+def elapsed_ms(started: float) -> float:
+    """Milliseconds since ``started`` (a perf_counter reading), rounded to microseconds."""
+    return round((time.perf_counter() - started) * 1000.0, 3)
+
+
+def view_of(candidate: Candidate, pose: np.ndarray | None) -> View:
+    """The answer's view: a candidate and its map image's stored pose."""
+    return View(
+        candidate.image_id,
+        candidate.image,
+        candidate.place,
+        candidate.score,
+        None if pose is None else np.asarray(pose).tolist(),
+        None if pose is None else [float(v) for v in pose[:3, 3]],
+    )
 
 
 class FeatureLocalizer:
     """Shared steps of the localizers: query features with the map's settings, the
-    too-few-features answer, and the answer from ranked candidates."""
+    too-few-features answer, and the answer from ranked candidates.
 
-    def __init__(self, config: MethodConfig) -> None:
-        self.config = config
+    ``options`` must have a ``decision`` section with ``uncertain_below`` and ``top_k``.
+    """
+
+    def __init__(self, name: str, options: Any) -> None:
+        self.name = name
+        self.options = options
         self._settings: FeatureSettings | None = None
 
     @property
@@ -100,7 +183,7 @@ class FeatureLocalizer:
             return None
         return Localization(
             status="insufficient_features",
-            method=self.config.name,
+            method=self.name,
             n_features=len(features),
             reason=f"{len(features)} features, fewer than {minimum}: turn and try again",
             timings=timings,
@@ -111,37 +194,34 @@ class FeatureLocalizer:
         features: Features,
         candidates: list[Candidate],
         *,
-        pose: np.ndarray | None,
+        view_pose: np.ndarray | None,
         uncertain_reason: str,
         timings: dict[str, float],
         score: float | None = None,
         place: str | None = None,
+        camera_pose: CameraPose | None = None,
+        alternatives: list[CameraPose] | None = None,
         details: dict[str, Any] | None = None,
     ) -> Localization:
         """The answer from ranked candidates: the best one, 'uncertain' below the threshold.
 
-        ``score`` and ``place`` default to the best candidate's; ``pose`` is the returned
-        view's (its position is where the map says the place was seen from).
+        ``score`` and ``place`` default to the best candidate's; ``view_pose`` is the returned
+        view's stored pose (where the map says that image was taken from).
         """
         best = candidates[0]
         score = best.score if score is None else score
-        confident = score >= self.config.decision.uncertain_below
+        confident = score >= self.options.decision.uncertain_below
         return Localization(
             status="localized" if confident else "uncertain",
-            method=self.config.name,
+            method=self.name,
             n_features=len(features),
             place=best.place if place is None else place,
-            image=best.image,
-            image_id=best.image_id,
-            score=score,
+            score=float(score),
+            view=view_of(best, view_pose),
+            camera_pose=camera_pose,
+            alternatives=alternatives or [],
             candidates=candidates,
-            position=None if pose is None else [float(v) for v in pose[:3, 3]],
             reason=None if confident else uncertain_reason,
             timings=timings,
             details=details or {},
         )
-
-
-def elapsed_ms(start: float) -> float:
-    """Milliseconds since a perf_counter() reading, rounded to microseconds."""
-    return round((time.perf_counter() - start) * 1000.0, 3)

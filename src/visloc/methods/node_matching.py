@@ -1,24 +1,24 @@
-"""Node matching (the thesis' SIFT method, and visloc's default built from the same stages).
+"""Node matching: the thesis' SIFT method, and visloc's exhaustive RootSIFT baseline.
 
 The query is matched against every image of every place: forward (query -> image) and reverse
 (image -> query) ratio-test matches give each image a score; each place's worker returns its
-best image; the best place wins, or the answer is "uncertain" below a threshold.
+best image; the best place wins, or the answer is "uncertain" below a threshold. This scans the
+whole map by design (the thesis' method): its cost grows linearly with the map.
 """
 
 from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from visloc.config import MethodConfig
+from visloc.config import EXTRACTOR, MatchOptions, bounded
 from visloc.engine import default_workers
 from visloc.engine.executor import single_threaded_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features.sift import descriptors_for_matching
-from visloc.mapping.build import EXTRACTOR, FeatureSettings
 from visloc.matching.nn import (
     KdTreeIndex,
     MatchCounts,
@@ -26,10 +26,32 @@ from visloc.matching.nn import (
     tree_if_needed,
     use_brute_force,
 )
-from visloc.matching.scores import image_scores
+from visloc.matching.scores import ScoreName, image_scores
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
+from visloc.methods.registry import MethodSpec
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Features, Localization
+
+
+@dataclass(frozen=True)
+class NodeDecisionOptions:
+    """How image scores become an answer."""
+
+    #: "2min" = 2·min(forward, reverse) (the thesis), "sum", "max", or "mutual" (mutual matches).
+    score: ScoreName = "2min"
+    #: Below this best score the answer is "uncertain".
+    uncertain_below: float = bounded(20.0, 0.0, 1e9)
+    top_k: int = bounded(5, 1, 1000)
+    #: Size of the worker pool that matches places in parallel (0 = one per CPU).
+    workers: int = bounded(0, 0, 256)
+
+
+@dataclass(frozen=True)
+class NodeMatchingOptions:
+    """Options of node matching."""
+
+    matching: MatchOptions = field(default_factory=MatchOptions)
+    decision: NodeDecisionOptions = field(default_factory=NodeDecisionOptions)
 
 
 @dataclass
@@ -51,8 +73,10 @@ class _PlaceResult:
 class NodeMatchingLocalizer(FeatureLocalizer):
     """Match the query against all map images, one pool worker per place."""
 
-    def __init__(self, config: MethodConfig) -> None:
-        super().__init__(config)
+    options: NodeMatchingOptions
+
+    def __init__(self, name: str, options: NodeMatchingOptions) -> None:
+        super().__init__(name, options)
         self._places: dict[str, list[_MapImage]] = {}
         self._images: dict[int, _MapImage] = {}
         self._pool: ThreadPoolExecutor | None = None
@@ -60,14 +84,13 @@ class NodeMatchingLocalizer(FeatureLocalizer):
 
     def prepare(self, map_data: MapData) -> None:
         """Hold every image's matching descriptors in memory, grouped by place."""
-        settings = FeatureSettings.from_dict(map_data.info.feature_options)
-        if settings.extractor != EXTRACTOR:
-            raise IncompatibleMapError(
-                f"map {map_data.info.name!r} holds {settings.extractor!r} features; "
-                f"method {self.config.name!r} matches {EXTRACTOR!r} features"
-            )
         self.use_map_settings(map_data)
-        use_root = self.config.matching.rootsift
+        if self.settings.extractor != EXTRACTOR:
+            raise IncompatibleMapError(
+                f"map {map_data.info.name!r} holds {self.settings.extractor!r} features; "
+                f"method {self.name!r} matches {EXTRACTOR!r} features"
+            )
+        use_root = self.options.matching.rootsift
         self._places = {p.name: [] for p in map_data.places}
         self._images = {}
         for image in map_data.images:
@@ -83,7 +106,7 @@ class NodeMatchingLocalizer(FeatureLocalizer):
             self._places[entry.place].append(entry)
             self._images[image.id] = entry
         self._places = {name: imgs for name, imgs in self._places.items() if imgs}
-        workers = self.config.decision.workers or default_workers()
+        workers = self.options.decision.workers or default_workers()
         self.close()
         self._workers = max(1, min(workers, len(self._places)))
         self._pool = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="place")
@@ -108,15 +131,15 @@ class NodeMatchingLocalizer(FeatureLocalizer):
         too_few = self.too_few_features(features, {})
         if too_few is not None:
             return too_few
-        decision = self.config.decision
+        decision = self.options.decision
         started = time.perf_counter()
-        query = descriptors_for_matching(features.descriptors, self.config.matching.rootsift)
+        query = descriptors_for_matching(features.descriptors, self.options.matching.rootsift)
         query_tree = None
         if not all(
-            use_brute_force(len(query), len(i.descriptors), self.config.matching)
+            use_brute_force(len(query), len(i.descriptors), self.options.matching)
             for i in self._images.values()
         ):
-            query_tree = KdTreeIndex(query, self.config.matching)
+            query_tree = KdTreeIndex(query, self.options.matching)
         with single_threaded_blas(self._workers > 1):
             per_place = list(
                 self._pool.map(
@@ -135,12 +158,13 @@ class NodeMatchingLocalizer(FeatureLocalizer):
         order = np.argsort(-scores, kind="stable")[: decision.top_k]
         candidates = [
             Candidate(
-                score=float(scores[k]),
                 image_id=int(image_ids[k]),
                 image=self._images[int(image_ids[k])].name,
                 place=self._images[int(image_ids[k])].place,
+                score=float(scores[k]),
                 forward=int(forward[k]),
                 reverse=int(reverse[k]),
+                mutual=int(mutual[k]),
             )
             for k in order
         ]
@@ -148,7 +172,7 @@ class NodeMatchingLocalizer(FeatureLocalizer):
         return self.answer(
             features,
             candidates,
-            pose=self._images[best.image_id].pose,
+            view_pose=self._images[best.image_id].pose,
             uncertain_reason=(
                 f"best score {best.score:g} is below {decision.uncertain_below:g}: try again"
             ),
@@ -158,9 +182,38 @@ class NodeMatchingLocalizer(FeatureLocalizer):
     def _match_place(
         self, query: np.ndarray, query_tree: KdTreeIndex | None, images: list[_MapImage]
     ) -> _PlaceResult:
-        options = self.config.matching
+        options = self.options.matching
         counts = []
         for image in images:
             image.tree = tree_if_needed(image.tree, image.descriptors, len(query), options)
             counts.append(match_counts(query, image.descriptors, options, query_tree, image.tree))
         return _PlaceResult(np.array([i.id for i in images], dtype=np.int64), counts)
+
+
+THESIS = MethodSpec(
+    name="thesis-sift",
+    description=(
+        "SIFT node matching (the thesis): k-d tree or exact matching with the squared ratio "
+        "test t = 0.49, forward and reverse, image score 2·min(forward, reverse), best place "
+        "wins, 'uncertain' below 20. Matches every map image (linear in the map)."
+    ),
+    options=NodeMatchingOptions(),
+    localizer=NodeMatchingLocalizer,
+    reproduces="SIFT node matching (a thesis)",
+)
+
+EXHAUSTIVE = MethodSpec(
+    name="visloc-exhaustive",
+    description=(
+        "visloc's first default, kept as the exhaustive baseline: RootSIFT, ratio 0.8, mutual "
+        "nearest neighbours against every map image; the image score is the number of mutual "
+        "matches, 'uncertain' below 12 (linear in the map)."
+    ),
+    options=NodeMatchingOptions(
+        matching=MatchOptions(ratio_squared=0.64, rootsift=True, mutual=True),
+        decision=NodeDecisionOptions(score="mutual", uncertain_below=12.0),
+    ),
+    localizer=NodeMatchingLocalizer,
+)
+
+METHODS = [THESIS, EXHAUSTIVE]

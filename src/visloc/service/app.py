@@ -23,10 +23,9 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 
-from visloc.config import get_method
 from visloc.errors import VislocError
 from visloc.io.images import decode_query
-from visloc.methods import Localizer, create_localizer
+from visloc.methods import Localizer, configure
 from visloc.store import MapData, MapStore
 
 #: Uploads larger than this are refused (413) before decoding.
@@ -43,14 +42,14 @@ class LocalizationService:
             self.map_data: MapData = store.load_map(map_name)
         self.default_method = method
         self.overrides = overrides or []
-        get_method(method, self.overrides)  # refuse a bad default before serving
+        configure(method, self.overrides)  # refuse a bad default before serving
         self._localizers: dict[str, tuple[Localizer, threading.Lock]] = {}
         self._guard = threading.Lock()
 
     def _localizer(self, method: str) -> tuple[Localizer, threading.Lock]:
         with self._guard:
             if method not in self._localizers:
-                localizer = create_localizer(get_method(method, self.overrides))
+                localizer = configure(method, self.overrides).create()
                 localizer.prepare(self.map_data)
                 self._localizers[method] = (localizer, threading.Lock())
             return self._localizers[method]

@@ -1,5 +1,6 @@
 """The map database: schema and repository. The only package that talks to the database."""
 
-from visloc.store.repository import MapData, MapStore, StoredImage, StoredPlace
+from visloc.store.records import FeatureCache, MapData, StoredImage, StoredPlace
+from visloc.store.repository import MapStore
 
-__all__ = ["MapData", "MapStore", "StoredImage", "StoredPlace"]
+__all__ = ["FeatureCache", "MapData", "MapStore", "StoredImage", "StoredPlace"]

@@ -5,10 +5,8 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from sqlalchemy import Connection, Engine, create_engine, event, func, insert, select
@@ -18,58 +16,26 @@ from sqlalchemy.engine import make_url
 from visloc import __version__
 from visloc.errors import DatabaseError, IncompatibleMapError, NotFoundError
 from visloc.store import schema
-from visloc.store.arrays import decode_array, encode_array
+from visloc.store.arrays import decode_array
+from visloc.store.records import (
+    FeatureCache,
+    MapData,
+    StoredImage,
+    StoredPlace,
+    pose_array,
+)
+from visloc.store.writer import (
+    FEATURE_BLOBS,
+    MapWriter,
+    delete_artefacts,
+    delete_map,
+    now,
+    refuse_existing,
+)
 from visloc.types import Features, MapInfo
 
-_FEATURE_BLOBS = ("keypoints", "descriptors", "points3d", "colours")
-
-
-@dataclass(frozen=True)
-class StoredPlace:
-    """A place (node) as stored."""
-
-    id: int
-    name: str
-    description: str
-    attributes: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class StoredImage:
-    """An image row as stored (features are loaded separately)."""
-
-    id: int
-    place_id: int
-    name: str
-    path: str
-    sequence_index: int
-    width: int
-    height: int
-    n_features: int
-    pose: np.ndarray | None
-    intrinsics: np.ndarray | None
-
-
-@dataclass
-class MapData:
-    """A whole map in memory: what a Localizer prepares from."""
-
-    info: MapInfo
-    places: list[StoredPlace]
-    edges: list[tuple[int, int, float]]
-    images: list[StoredImage]
-    features: dict[int, Features] = field(default_factory=dict)
-    #: (method, name) -> (options, arrays) of every artefact stored with the map.
-    artefacts: dict[tuple[str, str], tuple[dict[str, Any], dict[str, np.ndarray]]] = field(
-        default_factory=dict
-    )
-
-    def place_name(self, place_id: int) -> str:
-        """Name of the place with this id."""
-        return self._place_names[place_id]
-
-    def __post_init__(self) -> None:
-        self._place_names = {p.id: p.name for p in self.places}
+#: Bytes of per-image features a lazily loaded map keeps in memory by default.
+DEFAULT_CACHE_BYTES = 256 * 1024 * 1024
 
 
 def database_url(target: str) -> str:
@@ -77,10 +43,6 @@ def database_url(target: str) -> str:
     if "://" in target:
         return target
     return f"sqlite:///{Path(target).expanduser().resolve()}"
-
-
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _describe(url: str) -> str:
@@ -96,21 +58,6 @@ def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.execute("PRAGMA busy_timeout=30000")
     cursor.close()
-
-
-def _pose_bytes(matrix: np.ndarray | None, shape: tuple[int, int]) -> bytes | None:
-    if matrix is None:
-        return None
-    matrix = np.asarray(matrix, dtype="<f8")
-    if matrix.shape != shape:
-        raise ValueError(f"expected a {shape} matrix, got {matrix.shape}")
-    return matrix.tobytes()
-
-
-def _pose_array(data: bytes | None, shape: tuple[int, int]) -> np.ndarray | None:
-    if data is None:
-        return None
-    return decode_array(data, {"dtype": "<f8", "shape": list(shape)})
 
 
 class MapStore:
@@ -215,15 +162,15 @@ class MapStore:
         in the same transaction, so readers see the old map or the new one, never a mixture.
         """
         with self.engine.connect() as conn, conn.begin():
-            existing = _refuse_existing(conn, name, replace, self.description)
+            existing = refuse_existing(conn, name, replace, self.description)
             if existing is not None:
-                _delete_map(conn, existing)
+                delete_map(conn, existing)
             map_id = conn.execute(
                 insert(schema.maps).values(
                     name=name,
                     layout=layout,
                     source=source,
-                    created_at=_now(),
+                    created_at=now(),
                     visloc_version=__version__,
                     feature_options=json.dumps(feature_options, sort_keys=True),
                     summary="{}",
@@ -231,16 +178,51 @@ class MapStore:
             ).inserted_primary_key[0]
             yield MapWriter(conn, map_id)
 
+    @contextmanager
+    def extend_map(self, name: str | None) -> Iterator[MapWriter]:
+        """Add rows to an existing map (and replace its artefacts) in one transaction."""
+        with self.engine.connect() as conn, conn.begin():
+            yield MapWriter(conn, self._map_id(conn, name))
+
     def check_new_map(self, name: str, *, replace: bool = False) -> None:
         """Fail early, before a long build, when ``name`` is taken and may not be replaced."""
         with self.engine.connect() as conn:
-            _refuse_existing(conn, name, replace, self.description)
+            refuse_existing(conn, name, replace, self.description)
+
+    def write_artefact(
+        self,
+        map_name: str | None,
+        key: str,
+        name: str,
+        options: dict[str, Any],
+        arrays: dict[str, np.ndarray],
+        *,
+        replace: bool = False,
+    ) -> None:
+        """Store one artefact on an existing map in one transaction (an old one of that key and
+        name is an error unless ``replace``; then it goes in the same transaction)."""
+        with self.engine.connect() as conn, conn.begin():
+            map_id = self._map_id(conn, map_name)
+            existing = conn.execute(
+                select(schema.artefacts.c.id).where(
+                    (schema.artefacts.c.map_id == map_id)
+                    & (schema.artefacts.c.method == key)
+                    & (schema.artefacts.c.name == name)
+                )
+            ).scalar_one_or_none()
+            if existing is not None:
+                if not replace:
+                    raise IncompatibleMapError(
+                        f"the map already has a {key} index (use --replace to rebuild it)"
+                    )
+                delete_artefacts(conn, [existing])
+            MapWriter(conn, map_id).add_artefact(key, name, options, arrays)
 
     def delete_map(self, name: str) -> None:
         """Remove a map and everything it owns."""
         with self.engine.begin() as conn:
             map_id = self._map_id(conn, name)
-            _delete_map(conn, map_id)
+            delete_map(conn, map_id)
 
     # -- reading ---------------------------------------------------------------------------
 
@@ -257,8 +239,15 @@ class MapStore:
             row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id)).mappings()
             return self._info(conn, row.one())
 
-    def load_map(self, name: str | None = None, *, with_features: bool = True) -> MapData:
-        """A whole map: places, edges, images and (by default) every image's features."""
+    def load_map(
+        self,
+        name: str | None = None,
+        *,
+        features: Literal["all", "lazy", "none"] = "all",
+        cache_bytes: int = DEFAULT_CACHE_BYTES,
+    ) -> MapData:
+        """A map: places, edges, images, artefacts and the images' features — every one in
+        memory (``all``), read on demand through a bounded cache (``lazy``), or none."""
         with self.engine.connect() as conn:
             map_id = self._map_id(conn, name)
             info_row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id))
@@ -293,15 +282,19 @@ class MapStore:
                     width=r["width"],
                     height=r["height"],
                     n_features=r["n_features"],
-                    pose=_pose_array(r["pose"], (4, 4)),
-                    intrinsics=_pose_array(r["intrinsics"], (3, 3)),
+                    pose=pose_array(r["pose"], (4, 4)),
+                    intrinsics=pose_array(r["intrinsics"], (3, 3)),
                 )
                 for r in image_rows
             ]
             data = MapData(info, places, edge_list, image_list)
-            if with_features:
+            data.artefacts = self._load_artefacts(conn, map_id)
+            if features == "all":
                 data.features = self._load_features(conn, map_id)
-                data.artefacts = self._load_artefacts(conn, map_id)
+            elif features == "lazy":
+                data.features = FeatureCache(
+                    [i.id for i in image_list], self.read_features, cache_bytes
+                )
             return data
 
     def _load_artefacts(
@@ -332,15 +325,21 @@ class MapStore:
             .join(schema.images, schema.images.c.id == schema.features.c.image_id)
             .where(schema.images.c.map_id == map_id)
         ).mappings()
+        return {row["image_id"]: _features_of(row) for row in rows}
+
+    def read_features(self, image_ids: list[int]) -> dict[int, Features]:
+        """The stored features of some images (of any map), by image id, in one query."""
         loaded: dict[int, Features] = {}
-        for row in rows:
-            layout = json.loads(row["layout"])
-            arrays = {
-                column: decode_array(row[column], layout[column])
-                for column in _FEATURE_BLOBS
-                if row[column] is not None
-            }
-            loaded[row["image_id"]] = Features(**arrays)
+        with self.engine.connect() as conn:
+            for start in range(0, len(image_ids), 500):
+                chunk = image_ids[start : start + 500]
+                rows = conn.execute(
+                    select(schema.features).where(schema.features.c.image_id.in_(chunk))
+                ).mappings()
+                loaded.update({row["image_id"]: _features_of(row) for row in rows})
+        missing = [i for i in image_ids if i not in loaded]
+        if missing:
+            raise NotFoundError(f"image {missing[0]} has no stored features (removed?)")
         return loaded
 
     def load_artefact(
@@ -428,141 +427,11 @@ class MapStore:
         )
 
 
-class MapWriter:
-    """Adds rows to the map being written; handed out by :meth:`MapStore.write_map`."""
-
-    def __init__(self, conn: Connection, map_id: int) -> None:
-        self.conn = conn
-        self.map_id = map_id
-
-    def add_place(self, name: str, description: str = "", attributes: dict | None = None) -> int:
-        """Insert a place; returns its id."""
-        return int(
-            self.conn.execute(
-                insert(schema.places).values(
-                    map_id=self.map_id,
-                    name=name,
-                    description=description,
-                    attributes=json.dumps(attributes or {}, sort_keys=True),
-                )
-            ).inserted_primary_key[0]
-        )
-
-    def add_edge(self, source_id: int, target_id: int, weight: float = 1.0) -> None:
-        """Join two places."""
-        self.conn.execute(
-            insert(schema.edges).values(
-                map_id=self.map_id, source_id=source_id, target_id=target_id, weight=weight
-            )
-        )
-
-    def add_image(
-        self,
-        *,
-        place_id: int,
-        name: str,
-        path: str,
-        content_hash: str,
-        sequence_index: int,
-        width: int,
-        height: int,
-        extractor: str,
-        features: Features,
-        pose: np.ndarray | None = None,
-        intrinsics: np.ndarray | None = None,
-    ) -> int:
-        """Insert an image and its feature blob; returns the image id."""
-        image_id = int(
-            self.conn.execute(
-                insert(schema.images).values(
-                    map_id=self.map_id,
-                    place_id=place_id,
-                    name=name,
-                    path=path,
-                    content_hash=content_hash,
-                    sequence_index=sequence_index,
-                    width=width,
-                    height=height,
-                    n_features=len(features),
-                    extractor=extractor,
-                    pose=_pose_bytes(pose, (4, 4)),
-                    intrinsics=_pose_bytes(intrinsics, (3, 3)),
-                )
-            ).inserted_primary_key[0]
-        )
-        blobs: dict[str, bytes | None] = {}
-        layout: dict[str, Any] = {}
-        for column in _FEATURE_BLOBS:
-            array = getattr(features, column)
-            if array is None:
-                blobs[column] = None
-            else:
-                blobs[column], layout[column] = encode_array(array)
-        self.conn.execute(
-            insert(schema.features).values(image_id=image_id, layout=json.dumps(layout), **blobs)
-        )
-        return image_id
-
-    def add_artefact(
-        self, method: str, name: str, options: dict[str, Any], arrays: dict[str, np.ndarray]
-    ) -> int:
-        """Store a method artefact (vocabulary, codebook...) with the options that made it."""
-        artefact_id = int(
-            self.conn.execute(
-                insert(schema.artefacts).values(
-                    map_id=self.map_id,
-                    method=method,
-                    name=name,
-                    options=json.dumps(options, sort_keys=True),
-                    created_at=_now(),
-                )
-            ).inserted_primary_key[0]
-        )
-        for array_name, array in arrays.items():
-            data, spec = encode_array(array)
-            self.conn.execute(
-                insert(schema.artefact_arrays).values(
-                    artefact_id=artefact_id,
-                    name=array_name,
-                    dtype=spec["dtype"],
-                    shape=json.dumps(spec["shape"]),
-                    data=data,
-                )
-            )
-        return artefact_id
-
-    def set_summary(self, summary: dict[str, Any]) -> None:
-        """Record the build summary on the map row."""
-        self.conn.execute(
-            schema.maps.update()
-            .where(schema.maps.c.id == self.map_id)
-            .values(summary=json.dumps(summary, sort_keys=True))
-        )
-
-
-def _refuse_existing(conn: Connection, name: str, replace: bool, description: str) -> int | None:
-    """The id of the map called ``name`` (None if none); an error when it may not be replaced."""
-    existing = conn.execute(
-        select(schema.maps.c.id).where(schema.maps.c.name == name)
-    ).scalar_one_or_none()
-    if existing is not None and not replace:
-        raise IncompatibleMapError(
-            f"a map named {name!r} already exists in {description} "
-            "(use --replace to rebuild it, or --name for another)"
-        )
-    return existing
-
-
-def _delete_map(conn: Connection, map_id: int) -> None:
-    image_ids = select(schema.images.c.id).where(schema.images.c.map_id == map_id)
-    artefact_ids = select(schema.artefacts.c.id).where(schema.artefacts.c.map_id == map_id)
-    conn.execute(
-        schema.artefact_arrays.delete().where(
-            schema.artefact_arrays.c.artefact_id.in_(artefact_ids)
-        )
-    )
-    conn.execute(schema.artefacts.delete().where(schema.artefacts.c.map_id == map_id))
-    conn.execute(schema.features.delete().where(schema.features.c.image_id.in_(image_ids)))
-    for table in (schema.images, schema.edges, schema.places):
-        conn.execute(table.delete().where(table.c.map_id == map_id))
-    conn.execute(schema.maps.delete().where(schema.maps.c.id == map_id))
+def _features_of(row: Any) -> Features:
+    layout = json.loads(row["layout"])
+    arrays = {
+        column: decode_array(row[column], layout[column])
+        for column in FEATURE_BLOBS
+        if row[column] is not None
+    }
+    return Features(**arrays)

@@ -4,43 +4,39 @@ neighbours add loop closures, and a pose graph (gtsam) reconciles them."""
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from visloc.config import MatchOptions
+from visloc.config import MatchOptions, bounded
 from visloc.errors import DatasetError
 from visloc.features.sift import descriptors_for_matching
 from visloc.geometry.posegraph import Constraint, optimise_pose_graph, trajectory_errors
-from visloc.geometry.rgbd import to_world
 from visloc.geometry.rigid import ransac_rigid
 from visloc.index.vocabulary import InvertedIndex, Quantizer, train_vocabulary
-from visloc.io.datasets import Dataset, SevenScenesOptions, places_from_poses
-from visloc.mapping.build import ExtractedImage
 from visloc.matching.nn import ratio_matches
 from visloc.types import Features
 
 
 @dataclass(frozen=True)
 class RegistrationOptions:
-    """Thresholds of scan registration."""
+    """Thresholds of scan registration (the build step for RGB-D scans without poses)."""
 
-    inlier_metres: float = 0.03
-    min_inliers: int = 20
+    inlier_metres: float = bounded(0.03, 0.0001, 10.0)
+    min_inliers: int = bounded(20, 3, 1_000_000)
     #: Loop closures: scans at least this many apart in the sequence...
-    loop_gap: int = 3
+    loop_gap: int = bounded(3, 1, 1_000_000)
     #: ...whose RANSAC keeps at least this many inliers.
-    loop_min_inliers: int = 60
-    ratio_squared: float = 0.64
+    loop_min_inliers: int = bounded(60, 3, 1_000_000)
+    ratio_squared: float = bounded(0.64, 0.0, 1.0)
     pose_graph: bool = True
     #: Beyond this many allowed pairs, loop closures are tried only with each scan's
     #: ``loop_candidates`` most similar earlier scans by visual words (tf-idf cosine); below
     #: it every pair is cheaper than training the vocabulary (docs/benchmarks.md).
-    loop_all_pairs_up_to: int = 2000
-    loop_candidates: int = 8
-    vocabulary_words: int = 1024
+    loop_all_pairs_up_to: int = bounded(2000, 0, 100_000_000)
+    loop_candidates: int = bounded(8, 1, 100_000)
+    vocabulary_words: int = bounded(1024, 2, 1_000_000)
 
 
 @dataclass
@@ -122,35 +118,15 @@ def register_scans(
     return Registration(poses, odometry, constraints, failed, len(tried))
 
 
-def register_dataset(
-    dataset: Dataset, extracted: list[ExtractedImage], options: RegistrationOptions | None = None
-) -> tuple[Dataset, list[ExtractedImage], dict[str, Any]]:
-    """Estimate the scans' poses, move their points into the world, derive the places.
-
-    The report has the link and loop-closure counts and, where the recorded poses were kept
-    aside, the trajectory errors with and without the pose graph.
-    """
-    options = options or RegistrationOptions()
-    scans = [e.features for e in extracted]
-    if any(f is None or f.points3d is None for f in scans):
+def register_images(
+    scans: list[Features], truth: list[np.ndarray | None], options: RegistrationOptions
+) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """Camera-to-world poses of scans (features with camera-frame points, in sequence order)
+    and a report: link and loop-closure counts and, where the recorded poses were kept aside
+    (``truth``), the trajectory errors with and without the pose graph."""
+    if any(f.points3d is None for f in scans):
         raise DatasetError("every scan needs depth to be registered")
-    registration = register_scans(scans, options)  # type: ignore[arg-type]
-    moved = []
-    for e, pose in zip(extracted, registration.poses, strict=True):
-        assert e.features is not None and e.features.points3d is not None
-        world = to_world(e.features.points3d.astype(np.float64), pose).astype(np.float32)
-        moved.append(
-            dataclasses.replace(
-                e,
-                record=dataclasses.replace(e.record, pose=pose),
-                features=dataclasses.replace(e.features, points3d=world),
-            )
-        )
-    regrouped = places_from_poses(
-        dataclasses.replace(dataset, images=[e.record for e in moved]),
-        dataset.place_options or SevenScenesOptions(),
-    )
-    moved = [dataclasses.replace(e, record=r) for e, r in zip(moved, regrouped.images, strict=True)]
+    registration = register_scans(scans, options)
     report: dict[str, Any] = {
         "scans": len(scans),
         "odometry_links": sum(not c.loop for c in registration.constraints),
@@ -159,9 +135,8 @@ def register_dataset(
         "loop_closures": sum(c.loop for c in registration.constraints),
         "pose_graph": options.pose_graph,
     }
-    truth = [e.record.truth_pose for e in extracted]
-    if all(t is not None for t in truth):
-        stacked = np.stack(truth)
+    if truth and all(t is not None for t in truth):
+        stacked = np.stack(truth)  # type: ignore[arg-type]
         report["odometry_error"] = trajectory_errors(np.stack(registration.odometry_poses), stacked)
         report["error"] = trajectory_errors(np.stack(registration.poses), stacked)
-    return regrouped, moved, report
+    return registration.poses, report

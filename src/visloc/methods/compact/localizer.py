@@ -11,17 +11,40 @@ images its members came from.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from scipy import sparse
 
-from visloc.errors import IncompatibleMapError
-from visloc.mapping.compact import METHOD
+from visloc.config import bounded
 from visloc.matching.cosine import CosineIndex, similarity_to_cosine
-from visloc.methods.base import FeatureLocalizer
+from visloc.methods.base import FeatureLocalizer, stored_artefact
+from visloc.methods.compact.index import KEY, CompactIndex
+from visloc.methods.hierarchical.localizer import ThresholdDecision
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Features, Localization
+
+
+@dataclass(frozen=True)
+class CompactOptions:
+    """Matching and voting of the compact topological map."""
+
+    #: Map features matched: "plain" (all), "outliers" (after outlier removal), "selected".
+    stage: Literal["plain", "outliers", "selected"] = "selected"
+    #: Match codewords instead of keypoints.
+    codebook: bool = False
+    #: Similarities as the paper states them (see visloc.matching.cosine for the cosine).
+    keypoint_similarity: float = bounded(0.6, 0.0, 1.0)
+    codeword_similarity: float = bounded(0.5, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class CompactMethodOptions:
+    """Options of the compact topological method."""
+
+    compact: CompactOptions = field(default_factory=CompactOptions)
+    decision: ThresholdDecision = field(default_factory=lambda: ThresholdDecision(8.0))
 
 
 @dataclass(frozen=True)
@@ -37,15 +60,14 @@ class Votes:
 class CompactLocalizer(FeatureLocalizer):
     """Vote places by cosine matches to the compact map's keypoints or codewords."""
 
+    options: CompactMethodOptions
+
     def prepare(self, map_data: MapData) -> None:
         """Index the chosen map features (plain, outlier-free, selected) or the codewords."""
-        options = self.config.compact
-        masks = map_data.artefacts.get((METHOD, "masks"))
-        if masks is None and (options.stage != "plain" or options.codebook):
-            raise IncompatibleMapError(
-                f"map {map_data.info.name!r} has no compact index: build it with "
-                "'visloc map build ... --method compact-topological'"
-            )
+        options = self.options.compact
+        artefact = None
+        if options.stage != "plain" or options.codebook:
+            artefact = stored_artefact(map_data, KEY, CompactIndex, self.name)
         self.use_map_settings(map_data)
         self.place_names = [p.name for p in map_data.places]
         place_index = {p.id: k for k, p in enumerate(map_data.places)}
@@ -53,32 +75,30 @@ class CompactLocalizer(FeatureLocalizer):
         self._image_place = np.array([place_index[i.place_id] for i in self.images])
         position = {i.id: k for k, i in enumerate(self.images)}
         if options.codebook:
-            _, arrays = map_data.artefacts[(METHOD, "codebook")]
-            names = map_data.artefacts[(METHOD, "codebook")][0]["places"]
-            remap = np.array([self.place_names.index(n) for n in names])
-            columns = np.array([position[int(i)] for i in arrays["image_ids"]])
+            assert artefact is not None
+            remap = np.array([self.place_names.index(n) for n in artefact.place_names])
+            columns = np.array([position[int(i)] for i in artefact.image_ids])
             refs = sparse.csr_matrix(
-                (arrays["refs_data"], arrays["refs_indices"], arrays["refs_indptr"]),
-                shape=(len(arrays["codewords"]), len(arrays["image_ids"])),
+                (artefact.refs_data, artefact.refs_indices, artefact.refs_indptr),
+                shape=(len(artefact.codewords), len(artefact.image_ids)),
             )
             # Each codeword's vote is shared among its images by member count.
             shares = sparse.diags(1.0 / np.maximum(np.asarray(refs.sum(axis=1)).ravel(), 1.0))
             self._row_images = (shares @ refs).tocsr()[:, np.argsort(columns)]
-            self._row_place = remap[arrays["places"]]
-            self._index = CosineIndex(arrays["codewords"])
+            self._row_place = remap[artefact.codeword_places]
+            self._index = CosineIndex(artefact.codewords)
             self._threshold = similarity_to_cosine(options.codeword_similarity)
-            self.n_map_features = len(arrays["codewords"])
+            self.n_map_features = len(artefact.codewords)
             return
         descriptors = [map_data.features[i.id].descriptors for i in self.images]
         row_image = np.repeat(np.arange(len(self.images)), [len(d) for d in descriptors])
         keep = np.ones(len(row_image), dtype=bool)
-        if options.stage != "plain":
-            _, arrays = masks
-            flags = arrays["outlier_keep" if options.stage == "outliers" else "selected_keep"]
+        if artefact is not None:
+            flags = artefact.outlier_keep if options.stage == "outliers" else artefact.selected_keep
             per_image = dict(
                 zip(
-                    arrays["image_ids"].tolist(),
-                    np.split(flags > 0, np.cumsum(arrays["counts"])[:-1]),
+                    artefact.image_ids.tolist(),
+                    np.split(flags > 0, np.cumsum(artefact.counts)[:-1]),
                     strict=True,
                 )
             )
@@ -121,22 +141,22 @@ class CompactLocalizer(FeatureLocalizer):
         order = np.lexsort((-votes.images, self._image_place != winner))
         candidates = [
             Candidate(
-                score=float(votes.images[k]),
                 image_id=self.images[k].id,
                 image=self.images[k].name,
                 place=self.place_names[self._image_place[k]],
+                score=float(votes.images[k]),
             )
-            for k in order[: self.config.decision.top_k]
+            for k in order[: self.options.decision.top_k]
         ]
         score = float(votes.places[winner])
         return self.answer(
             features,
             candidates,
-            pose=self.images[order[0]].pose,
+            view_pose=self.images[order[0]].pose,
             score=score,
             place=self.place_names[winner],
             uncertain_reason=(
-                f"{score:g} votes, fewer than {self.config.decision.uncertain_below:g}"
+                f"{score:g} votes, fewer than {self.options.decision.uncertain_below:g}"
             ),
             timings=timings,
             details={

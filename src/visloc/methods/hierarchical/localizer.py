@@ -11,25 +11,48 @@ ranks every map image.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
-from visloc.config import SegmentOptions
+from visloc.config import bounded
 from visloc.errors import IncompatibleMapError
 from visloc.features.colour import dissimilarities, segment_signature
 from visloc.features.sift import descriptors_for_matching
 from visloc.index.vocabulary import Quantizer, WeightedIndex
-from visloc.mapping.hierarchical import (
-    GLOBAL,
-    METHOD,
-    SIGNATURES,
-    index_from_arrays,
-    place_artefact,
-)
-from visloc.methods.base import FeatureLocalizer, elapsed_ms
+from visloc.methods.base import FeatureLocalizer, elapsed_ms, stored_artefact
+from visloc.methods.hierarchical.index import KEY, HierarchicalIndex
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Localization
+
+
+@dataclass(frozen=True)
+class RetrievalOptions:
+    """Image retrieval by visual words."""
+
+    #: "paper": u_k = log(N_i / N_k) (Tseng et al.); "idf": log(n_images / N_k).
+    weighting: Literal["paper", "idf"] = "paper"
+    #: Search the images of this many most similar Places (the paper: 1).
+    places_considered: int = bounded(1, 1, 100_000)
+    #: Off: skip the colour-signature Place stage and rank all images with one vocabulary.
+    place_stage: bool = True
+
+
+@dataclass(frozen=True)
+class ThresholdDecision:
+    """'uncertain' below a score; the top k candidates reported."""
+
+    uncertain_below: float = bounded(0.1, 0.0, 1e9)
+    top_k: int = bounded(5, 1, 1000)
+
+
+@dataclass(frozen=True)
+class HierarchicalOptions:
+    """Options of the hierarchical method."""
+
+    retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
+    decision: ThresholdDecision = field(default_factory=ThresholdDecision)
 
 
 @dataclass
@@ -41,40 +64,36 @@ class _PlaceIndex:
 class HierarchicalLocalizer(FeatureLocalizer):
     """Place by colour signature, then image by cosine similarity of weighted visual words."""
 
+    options: HierarchicalOptions
+
     def prepare(self, map_data: MapData) -> None:
-        """Load signatures and vocabularies from the map's hierarchical artefacts."""
-        stored = map_data.artefacts.get((METHOD, SIGNATURES))
-        if stored is None:
-            raise IncompatibleMapError(
-                f"map {map_data.info.name!r} has no hierarchical index: build it with "
-                "'visloc map build ... --method hierarchical'"
-            )
+        """Load signatures and vocabularies from the map's hierarchical index."""
+        artefact = stored_artefact(map_data, KEY, HierarchicalIndex, self.name)
         self.use_map_settings(map_data)
-        options, arrays = stored
-        self.segment_options = SegmentOptions(**options["segments"])
-        self._place_name_by_id = {p.id: p.name for p in map_data.places}
-        place_of_image = {i.id: map_data.place_name(i.place_id) for i in map_data.images}
+        self.segment_options = artefact.segment_options
+        self._rootsift = bool(artefact.options.get("rootsift", False))
         self._images = {i.id: i for i in map_data.images}
-        weighting = self.config.retrieval.weighting
-        names = [place_of_image[int(i)] for i in arrays["image_ids"]]
-        self.place_names = sorted(set(names), key=names.index)
-        number = {name: k for k, name in enumerate(self.place_names)}
-        segment_place = np.repeat([number[n] for n in names], arrays["counts"])
+        self._place_of_image = {i.id: map_data.place_name(i.place_id) for i in map_data.images}
+        missing = set(artefact.image_ids.tolist()) - set(self._images)
+        if missing:
+            raise IncompatibleMapError(
+                f"map {map_data.info.name!r}: its hierarchical index names {len(missing)} images "
+                "the map no longer has: run 'visloc map index --replace'"
+            )
+        self.place_names = artefact.place_names
+        segment_place = np.repeat(artefact.image_place, artefact.segment_counts)
         # Segments grouped by Place, so each Place's columns are one contiguous block.
         order = np.argsort(segment_place, kind="stable")
-        self._place_histograms = arrays["histograms"][order]
+        self._place_histograms = artefact.histograms[order]
         counts = np.bincount(segment_place, minlength=len(self.place_names))
         self._place_starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        self._indexes: dict[str, _PlaceIndex] = {}
-        wanted = self.place_names if self.config.retrieval.place_stage else []
-        for key in [place_artefact(p) for p in wanted] + [GLOBAL]:
-            found = map_data.artefacts.get((METHOD, key))
-            if found is None:
-                raise IncompatibleMapError(f"map {map_data.info.name!r} lacks artefact {key!r}")
-            vocab_options, vocab_arrays = found
-            self._rootsift = bool(vocab_options.get("rootsift", False))
-            index = index_from_arrays(vocab_arrays)
-            self._indexes[key] = _PlaceIndex(Quantizer(index.words), index.weighted(weighting))
+        weighting = self.options.retrieval.weighting
+        chosen = artefact.places if self.options.retrieval.place_stage else []
+        self._place_indexes = [
+            _PlaceIndex(Quantizer(index.words), index.weighted(weighting)) for index in chosen
+        ]
+        index = artefact.global_index
+        self._global = _PlaceIndex(Quantizer(index.words), index.weighted(weighting))
 
     def place_ranking(self, histograms: np.ndarray) -> np.ndarray:
         """Set-to-set dissimilarity of the query's segments to each Place (lower is closer)."""
@@ -84,7 +103,7 @@ class HierarchicalLocalizer(FeatureLocalizer):
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Segment and describe the query, choose Places, rank their images by cosine."""
-        retrieval, decision = self.config.retrieval, self.config.decision
+        retrieval, decision = self.options.retrieval, self.options.decision
         features, timings = self.extract(rgb)
         too_few = self.too_few_features(features, timings)
         if too_few is not None:
@@ -97,28 +116,27 @@ class HierarchicalLocalizer(FeatureLocalizer):
         if retrieval.place_stage:
             ranking = self.place_ranking(signature.histograms)
             chosen = np.argsort(ranking, kind="stable")[: retrieval.places_considered]
-            keys = [place_artefact(self.place_names[k]) for k in chosen]
+            searched = [self._place_indexes[k] for k in chosen]
             details["places"] = [
                 {"place": self.place_names[k], "dissimilarity": float(ranking[k])} for k in chosen
             ]
         else:
-            keys = [GLOBAL]
+            searched = [self._global]
         timings["place_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         descriptors = descriptors_for_matching(features.descriptors, self._rootsift)
         ids, sims = [], []
-        for key in keys:
-            entry = self._indexes[key]
+        for entry in searched:
             sims.append(entry.index.cosine(entry.quantizer.assign(descriptors)))
             ids.append(entry.index.image_ids)
         image_ids, similarity = np.concatenate(ids), np.concatenate(sims)
         order = np.argsort(-similarity, kind="stable")[: decision.top_k]
         candidates = [
             Candidate(
-                score=float(similarity[k]),
                 image_id=int(image_ids[k]),
                 image=self._images[int(image_ids[k])].name,
-                place=self._place_of(int(image_ids[k])),
+                place=self._place_of_image[int(image_ids[k])],
+                score=float(similarity[k]),
             )
             for k in order
         ]
@@ -127,7 +145,7 @@ class HierarchicalLocalizer(FeatureLocalizer):
         return self.answer(
             features,
             candidates,
-            pose=self._images[best.image_id].pose,
+            view_pose=self._images[best.image_id].pose,
             uncertain_reason=(
                 f"insufficient information: best similarity {best.score:.3f} is below "
                 f"{decision.uncertain_below:g}"
@@ -135,6 +153,3 @@ class HierarchicalLocalizer(FeatureLocalizer):
             timings=timings,
             details=details,
         )
-
-    def _place_of(self, image_id: int) -> str:
-        return self._place_name_by_id[self._images[image_id].place_id]

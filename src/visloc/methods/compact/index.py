@@ -1,11 +1,9 @@
-"""Build-side of the compact topological map: outlier masks, entropy selection, codebooks.
+"""The compact topological map's index: outlier masks, entropy selection, codebooks.
 
-Artefacts (method ``compact-topological``):
-
-* ``masks``: per keypoint of every map image (in image order), whether it survives outlier
-  removal (``outlier_keep``) and entropy selection (``selected_keep``, a subset);
-* ``categories``: the Ψ category centres, their entropies H(O | f_i) and which are kept;
-* ``codebook``: codewords of the selected keypoints, per place, with image references.
+One artefact (key ``compact-topological``) holds, over every map keypoint (in image order),
+whether it survives outlier removal (``outlier_keep``) and entropy selection
+(``selected_keep``, a subset); the Ψ category centres, their entropies H(O | f_i) and which
+are kept; and the codewords of the selected keypoints, per place, with image references.
 """
 
 from __future__ import annotations
@@ -14,37 +12,72 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from visloc.config import bounded
 from visloc.index.codebook import place_codebook, stack_codebooks
-from visloc.index.selection import (
-    category_entropy,
-    outlier_mask,
-    select_categories,
-)
+from visloc.index.selection import category_entropy, outlier_mask, select_categories
 from visloc.index.vocabulary import Quantizer, train_vocabulary
-from visloc.io.datasets import Dataset
+from visloc.io.layouts import Dataset
+from visloc.methods.base import IndexInput, ProgressCallback
 
-METHOD = "compact-topological"
+KEY = "compact-topological"
 
 
 @dataclass(frozen=True)
-class CompactBuildOptions:
-    """How the compact map is built; stored with its artefacts."""
+class CompactIndexOptions:
+    """How the compact index is built; stored with it."""
 
-    small_cluster: int = 5
-    n_categories: int = 500
-    keep_fraction: float = 0.48
+    small_cluster: int = bounded(5, 0, 1_000_000)
+    n_categories: int = bounded(500, 1, 10_000_000)
+    keep_fraction: float = bounded(0.48, 0.0, 1.0)
     #: Categories and entropies are learnt from the first share of each place's images.
-    train_share: float = 1.0
-    features_per_codeword: float = 10.0
+    train_share: float = bounded(1.0, 0.0, 1.0)
+    features_per_codeword: float = bounded(10.0, 0.001, 1e9)
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
         return dataclasses.asdict(self)
+
+
+@dataclass
+class CompactIndex:
+    """The artefact (see the module docstring); rows of the masks follow the map's images."""
+
+    options: dict[str, Any]
+    image_ids: np.ndarray
+    counts: np.ndarray
+    outlier_keep: np.ndarray
+    selected_keep: np.ndarray
+    centres: np.ndarray
+    entropy: np.ndarray
+    category_counts: np.ndarray
+    kept: np.ndarray
+    codewords: np.ndarray
+    codeword_places: np.ndarray
+    refs_indptr: np.ndarray
+    refs_indices: np.ndarray
+    refs_data: np.ndarray
+
+    @property
+    def place_names(self) -> list[str]:
+        """The places the codewords are numbered by."""
+        return list(self.options["places"])
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Every array by its field name."""
+        return {
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "options"
+        }
+
+    @classmethod
+    def from_arrays(cls, options: dict[str, Any], arrays: dict[str, np.ndarray]) -> CompactIndex:
+        """The artefact stored by :meth:`to_arrays`."""
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "options"]
+        return cls(options, **{name: arrays[name] for name in names})
 
 
 @dataclass(frozen=True)
@@ -83,38 +116,42 @@ def learn_selection(
     return SelectionModel(centres, entropy, counts, quantizer)
 
 
-class CompactMapBuilder:
-    """build_map hooks: no per-image extra, the dataset's places, the three artefacts."""
+class CompactIndexer:
+    """Outlier removal, entropy selection and codebooks over the map's own places."""
 
-    method = METHOD
+    key = KEY
+    options = CompactIndexOptions()
+    artefact: ClassVar[type] = CompactIndex
 
-    def __init__(self, options: CompactBuildOptions | None = None) -> None:
-        self.options = options or CompactBuildOptions()
-
-    def per_image(self, rgb: np.ndarray) -> None:
+    def per_image(self, options: CompactIndexOptions) -> dict[str, Callable[[np.ndarray], Any]]:
         """Nothing beyond the SIFT features."""
+        return {}
+
+    def places(
+        self, dataset: Dataset, extras: list[dict[str, Any]], options: CompactIndexOptions
+    ) -> Dataset | None:
+        """The map's own places are the classes."""
         return None
 
-    def regroup(self, dataset: Dataset, extras: list[Any]) -> Dataset:
-        """The dataset's own places are the classes."""
-        return dataset
-
-    def artefacts(
+    def build(
         self,
-        image_ids: list[int],
-        places: list[str],
-        descriptors: list[np.ndarray],
-        extras: list[Any],
-        progress: Callable[[int, int], None] | None = None,
-    ) -> list[tuple[str, dict[str, Any], dict[str, np.ndarray]]]:
-        """Masks, categories and codebook of the written images."""
-        o = self.options
-        rows = MapRows.of(places, descriptors)
-        outlier_keep = remove_outliers(rows, o, progress)
-        model = learn_selection(
-            *rows.training(outlier_keep, o.train_share), len(rows.names), o.n_categories, o.seed
+        source: IndexInput,
+        options: CompactIndexOptions,
+        progress: ProgressCallback | None = None,
+    ) -> CompactIndex:
+        """Masks, categories and codebook of the map's images."""
+        rows = MapRows.of(
+            [i.place for i in source.images],
+            [source.features(i.id).descriptors for i in source.images],
         )
-        return compact_artefacts(rows, image_ids, outlier_keep, model, o)
+        outlier_keep = remove_outliers(rows, options, progress)
+        model = learn_selection(
+            *rows.training(outlier_keep, options.train_share),
+            len(rows.names),
+            options.n_categories,
+            options.seed,
+        )
+        return compact_index(rows, [i.id for i in source.images], outlier_keep, model, options)
 
 
 @dataclass(frozen=True)
@@ -151,7 +188,7 @@ class MapRows:
 
 
 def remove_outliers(
-    rows: MapRows, options: CompactBuildOptions, progress: Callable[[int, int], None] | None = None
+    rows: MapRows, options: CompactIndexOptions, progress: Callable[[int, int], None] | None = None
 ) -> np.ndarray:
     """Keep-mask over all rows: k-means outlier removal place by place."""
     keep = np.zeros(len(rows.descriptors), dtype=bool)
@@ -166,14 +203,14 @@ def remove_outliers(
     return keep
 
 
-def compact_artefacts(
+def compact_index(
     rows: MapRows,
     image_ids: list[int],
     outlier_keep: np.ndarray,
     model: SelectionModel,
-    options: CompactBuildOptions,
-) -> list[tuple[str, dict[str, Any], dict[str, np.ndarray]]]:
-    """The three artefacts for a selection model and keep fraction (codebook included)."""
+    options: CompactIndexOptions,
+) -> CompactIndex:
+    """The artefact for a selection model and keep fraction (codebook included)."""
     selected_keep = outlier_keep & model.keep_mask(rows.descriptors, options.keep_fraction)
     parts = []
     for p in range(len(rows.names)):
@@ -191,41 +228,19 @@ def compact_artefacts(
         )
     codebook = stack_codebooks(parts)
     refs = codebook.references.tocsr()
-    meta = options.to_dict() | {"places": rows.names}
-    ids = np.asarray(image_ids, np.int64)
-    return [
-        (
-            "masks",
-            meta,
-            {
-                "image_ids": ids,
-                "counts": rows.counts.astype(np.int64),
-                "outlier_keep": outlier_keep.astype(np.uint8),
-                "selected_keep": selected_keep.astype(np.uint8),
-            },
-        ),
-        (
-            "categories",
-            meta,
-            {
-                "centres": model.centres,
-                "entropy": model.entropy.astype(np.float32),
-                "counts": model.counts,
-                "kept": select_categories(
-                    model.entropy, model.counts, options.keep_fraction
-                ).astype(np.uint8),
-            },
-        ),
-        (
-            "codebook",
-            meta,
-            {
-                "codewords": codebook.codewords,
-                "places": codebook.places.astype(np.int64),
-                "refs_indptr": refs.indptr.astype(np.int64),
-                "refs_indices": refs.indices.astype(np.int64),
-                "refs_data": refs.data.astype(np.float32),
-                "image_ids": ids,
-            },
-        ),
-    ]
+    return CompactIndex(
+        options=options.to_dict() | {"places": rows.names},
+        image_ids=np.asarray(image_ids, np.int64),
+        counts=rows.counts.astype(np.int64),
+        outlier_keep=outlier_keep.astype(np.uint8),
+        selected_keep=selected_keep.astype(np.uint8),
+        centres=model.centres,
+        entropy=model.entropy.astype(np.float32),
+        category_counts=model.counts,
+        kept=select_categories(model.entropy, model.counts, options.keep_fraction).astype(np.uint8),
+        codewords=codebook.codewords,
+        codeword_places=codebook.places.astype(np.int64),
+        refs_indptr=refs.indptr.astype(np.int64),
+        refs_indices=refs.indices.astype(np.int64),
+        refs_data=refs.data.astype(np.float32),
+    )

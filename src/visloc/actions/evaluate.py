@@ -1,0 +1,280 @@
+"""Evaluation actions: each runs a study, writes its report and returns the tables to show."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from pathlib import Path
+from typing import Any
+
+from visloc.config import apply_overrides, config_assignments
+from visloc.engine import LocalExecutor
+from visloc.errors import DatasetError, OptionError
+from visloc.eval.report import Section, write_report
+from visloc.io.layouts import get_reader
+from visloc.methods import ConfiguredMethod, configure
+from visloc.results import Outcome, Table
+from visloc.store import MapData, MapStore
+
+Progress = Callable[[int, int], None]
+ProgressFactory = Callable[[str], AbstractContextManager[Progress]]
+
+
+def _finish(
+    metrics: dict[str, Any], sections: list[Section], report: Path, title: str, tables: list[Table]
+) -> Outcome:
+    page = write_report(report, title, sections, metrics)
+    return Outcome(metrics, tables=tables, report=str(page))
+
+
+def _load(db: str, map_name: str | None) -> MapData:
+    with MapStore.open(db) as store:
+        return store.load_map(map_name)
+
+
+def parse_numbers(text: str, kind: type, option: str) -> list:
+    """A comma-separated list of numbers (ints or floats), or an OptionError naming it."""
+    try:
+        return [kind(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise OptionError(f"{option} takes comma-separated numbers, got {text[:80]!r}") from None
+
+
+def query_options(layout: str, flags: dict[str, Any]) -> Any:
+    """A query layout's options from the flags it has (others must be left unset)."""
+    reader = get_reader(layout)
+    known = {f.name for f in dataclasses.fields(reader.options)}
+    assignments = []
+    for key, value in flags.items():
+        if value is None:
+            continue
+        if key not in known:
+            raise OptionError(f"--{key.replace('_', '-')} is not an option of --layout {layout}")
+        assignments.append(f"{key}={json.dumps(value)}")
+    return apply_overrides(reader.options, assignments)
+
+
+def loo(
+    db: str,
+    map_name: str | None,
+    method: ConfiguredMethod,
+    report: Path,
+    *,
+    max_images: int | None,
+    workers: int,
+    progress: ProgressFactory,
+) -> Outcome:
+    """Leave-one-out: every image held out in turn; sum, max and 2·min scores compared."""
+    from visloc.eval.studies import loo_study, node_matching_method
+
+    node_matching_method(method, "eval loo")
+    map_data = _load(db, map_name)
+    with LocalExecutor(workers) as executor, progress("leave-one-out") as bar:
+        metrics, section = loo_study(
+            map_data, method, executor, report, max_images=max_images, progress=bar
+        )
+    tables = [
+        Table(
+            ["score", "accuracy", "error %", "AUC"],
+            [[s, m["accuracy"], m["error_pct"], m["auc"]] for s, m in metrics["scores"].items()],
+        )
+    ]
+    tables += [
+        Table.of(m["per_place"], ["place", "images", "misclassified", "error_pct"], f"score {s}")
+        for s, m in metrics["scores"].items()
+    ]
+    return _finish(metrics, [section], report, "visloc leave-one-out", tables)
+
+
+def mapsize(
+    db: str,
+    map_name: str | None,
+    method: ConfiguredMethod,
+    report: Path,
+    *,
+    budgets: list[int],
+    max_images: int | None,
+    workers: int,
+    progress: ProgressFactory,
+) -> Outcome:
+    """Error rate and localization time against the number of features per place."""
+    from visloc.eval.studies import mapsize_study, node_matching_method
+
+    node_matching_method(method, "eval mapsize")
+    map_data = _load(db, map_name)
+    with LocalExecutor(workers) as executor, progress("feature budgets") as bar:
+        metrics, section = mapsize_study(
+            map_data, method, executor, report, budgets=budgets, max_images=max_images, progress=bar
+        )
+    columns = ["features_per_image", "mean_features_per_place", "error_pct", "ms_per_query"]
+    return _finish(
+        metrics, [section], report, "visloc map size", [Table.of(metrics["rows"], columns)]
+    )
+
+
+QUERY_COLUMNS = [
+    "recall_at_1",
+    "recall_at_5",
+    "uncertain_share",
+    "precision_when_localized",
+    "false_positive_rate",
+    "median_latency_ms",
+]
+
+
+def queries(
+    db: str,
+    map_name: str | None,
+    methods: list[str],
+    layout: str,
+    root: Path,
+    layout_options: Any,
+    truth: Path | None,
+    report: Path,
+    *,
+    overrides: list[str] | None,
+    config: dict[str, Any] | None,
+    progress: ProgressFactory,
+) -> Outcome:
+    """Locate a query set with ground truth: recall@k, precision/recall, latency, map bytes."""
+    from visloc.eval.queries import load_queries
+    from visloc.eval.studies import queries_section, run_methods
+
+    configured = [configure(name, overrides, config) for name in methods]
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name)
+        stored = store.stored_bytes(map_data.info.name)
+    query_list = load_queries(layout, root, layout_options, truth, map_data)
+    reports = run_methods(map_data, query_list, configured, progress)
+    for run, method in zip(reports, configured, strict=True):
+        run.metrics["map_bytes"] = method.spec.map_bytes(stored)
+    metrics = {
+        "map": map_data.info.name,
+        "queries": str(root),
+        "methods": {r.method: r.metrics for r in reports},
+    }
+    table = Table(
+        ["method", *QUERY_COLUMNS],
+        [[r.method, *(r.metrics.get(k) for k in QUERY_COLUMNS)] for r in reports],
+    )
+    section = queries_section(reports, report, root.name or "queries", map_data)
+    return _finish(metrics, [section], report, "visloc query evaluation", [table])
+
+
+def compact(
+    db: str,
+    map_name: str | None,
+    layout: str,
+    root: Path,
+    layout_options: Any,
+    truth: Path | None,
+    report: Path,
+    *,
+    psis: list[int],
+    eliminated: list[float],
+    overrides: list[str] | None,
+    config: dict[str, Any] | None,
+    progress: ProgressFactory,
+) -> Outcome:
+    """Compact map variants: precision at 60 % recall, accuracy, map size, time (Table 1)."""
+    from visloc.eval.compact import compact_study
+    from visloc.eval.queries import load_queries
+    from visloc.methods.compact.index import CompactIndexOptions
+
+    if not psis or any(not 0.0 <= s < 1.0 for s in eliminated):
+        raise OptionError("--psis needs a value; --eliminate shares must be in [0, 1)")
+    table = (config or {}).get("index", config or {})
+    options = apply_overrides(
+        CompactIndexOptions(), [*config_assignments(table), *(overrides or [])]
+    )
+    map_data = _load(db, map_name)
+    query_list = load_queries(layout, root, layout_options, truth, map_data)
+    with progress("compact variants") as bar:
+        metrics, section = compact_study(
+            map_data,
+            query_list,
+            report,
+            psis=psis,
+            eliminated=eliminated,
+            options=options,
+            progress=bar,
+        )
+    columns = [
+        "variant",
+        "kept_pct",
+        "precision_at_60_recall",
+        "place_accuracy",
+        "features",
+        "size_vs_plain_pct",
+        "matching_ms",
+    ]
+    return _finish(
+        metrics,
+        [section],
+        report,
+        "visloc compact topological map",
+        [Table.of(metrics["variants"], columns)],
+    )
+
+
+def map3d(
+    db: str,
+    map_name: str | None,
+    root: Path,
+    layout_options: Any,
+    report: Path,
+    *,
+    max_queries: int,
+    overrides: list[str] | None,
+    progress: ProgressFactory,
+) -> Outcome:
+    """3D feature map: hit rate of ASIFT, SIFT and a vocabulary, pose errors, pictures."""
+    from visloc.eval.map3d import comparison_methods, map3d_study
+    from visloc.eval.queries import load_queries
+
+    if max_queries < 1:
+        raise OptionError(f"--max-queries must be at least 1, got {max_queries}")
+    map_data = _load(db, map_name)
+    if not any(i.pose is not None for i in map_data.images):
+        raise DatasetError(f"map {map_data.info.name!r} has no poses: build it from RGB-D frames")
+    candidates = load_queries("7scenes", root, layout_options, None, map_data)
+    metrics, section = map3d_study(
+        map_data,
+        root,
+        candidates,
+        report,
+        max_queries=max_queries,
+        methods=comparison_methods(overrides),
+        progress=progress,
+    )
+    hit = ["hit_rate_overlap_0.25", "view_recall_at_1", "median_latency_ms"]
+    pose = [
+        "pose_position_error_mean_m",
+        "pose_position_error_std_m",
+        "pose_position_error_median_m",
+        "pose_rotation_error_median_deg",
+        "pose_within_0.25m_2deg",
+    ]
+    tables = [
+        Table.of(metrics["hit_rate"], ["method", *hit]),
+        Table.of(metrics["pose_errors"], ["method", "estimator", *pose]),
+    ]
+    return _finish(metrics, [section], report, "visloc 3D feature map", tables)
+
+
+def focal(data: Path, stride: int, gap: int) -> Outcome:
+    """The colour camera's focal length from posed RGB-D frames."""
+    from visloc.eval.calibration import focal_study
+
+    metrics = focal_study(data, stride, gap)
+    return Outcome(
+        metrics,
+        lines=[
+            f"{metrics['pairs']} frame pairs, {metrics['matches']} matches: focal "
+            f"{metrics['estimated_focal']:.1f} px (median reprojection "
+            f"{metrics['estimated_median_px']:.2f} px) against the shipped "
+            f"{metrics['shipped_focal']:.0f} px ({metrics['shipped_median_px']:.2f} px)"
+        ],
+    )

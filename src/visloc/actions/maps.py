@@ -1,0 +1,230 @@
+"""Map actions: build, index, describe and delete maps; the build's option tree.
+
+A build's options come from three trees, all set with ``--set section.field=value`` or from a
+``--config`` file: the build's own (:class:`BuildOptions`: ``image``, ``sift``, ``places``,
+``registration``), the layout's (``layout.<field>``) and the index options of the method being
+built (``index.<field>``, or the field alone, as before).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from contextlib import closing
+from pathlib import Path
+from typing import Any
+
+from visloc.config import apply_overrides, config_assignments, option_names
+from visloc.engine import create_executor
+from visloc.errors import OptionError
+from visloc.io.layouts import get_reader
+from visloc.mapping.build import BuildOptions, BuildSummary, IndexRequest, build_map
+from visloc.mapping.index import index_map
+from visloc.methods import DEFAULT_METHOD, get_method
+from visloc.methods.base import ProgressCallback
+from visloc.results import Outcome, Table
+from visloc.store import MapStore
+
+BUILD_SECTIONS = tuple(f.name for f in dataclasses.fields(BuildOptions))
+
+
+@dataclasses.dataclass(frozen=True)
+class BuildPlan:
+    """Everything a build was asked to do, checked before any image is read."""
+
+    layout: str
+    layout_options: Any
+    options: BuildOptions
+    indexes: list[IndexRequest]
+
+
+def index_request(method: str, assignments: list[str]) -> IndexRequest:
+    """The indexer of a method with its index options set (a method without one is refused)."""
+    spec = get_method(method)
+    if spec.indexer is None:
+        if assignments:
+            raise OptionError(
+                f"method {method!r} has no index, so no index options: {', '.join(assignments[:3])}"
+            )
+        raise OptionError(f"method {method!r} needs no index: it localizes from the features")
+    try:
+        options = apply_overrides(spec.indexer.options, assignments)
+    except OptionError as exc:
+        raise OptionError(f"index of {method}: {exc}") from None
+    return IndexRequest(spec.indexer, options, method)
+
+
+def plan_build(
+    layout: str,
+    *,
+    method: str | None = None,
+    flags: dict[str, Any] | None = None,
+    overrides: list[str] | None = None,
+    config: dict[str, Any] | None = None,
+    default_index: bool = True,
+) -> BuildPlan:
+    """The build's options from CLI flags (``section.field`` -> value, applied first), a
+    config mapping and ``--set`` assignments, each routed to the tree it names.
+
+    Every map gets the default method's index unless ``default_index`` is off; ``method``
+    adds its own index (its options: ``index.<field>``, or the field alone)."""
+    reader = get_reader(layout)
+    assignments = [
+        f"{key}={json.dumps(value)}" for key, value in (flags or {}).items() if value is not None
+    ]
+    assignments += config_assignments(config or {}) + list(overrides or [])
+    build, layout_part, index_part = [], [], []
+    for assignment in assignments:
+        key = assignment.partition("=")[0].strip()
+        head, _, _rest = key.partition(".")
+        if head in BUILD_SECTIONS:
+            build.append(assignment)
+        elif head == "layout":
+            layout_part.append(assignment.removeprefix("layout."))
+        elif head == "index":
+            index_part.append(assignment.removeprefix("index."))
+        elif method is not None and get_method(method).indexer is not None:
+            index_part.append(assignment)
+        else:
+            valid = [
+                *option_names(BuildOptions()),
+                *(f"layout.{n}" for n in option_names(reader.options)),
+            ]
+            raise OptionError(
+                f"unknown build option {key[:80]!r}; the build takes {', '.join(valid)} "
+                "(index options need a --method that has an index)"
+            )
+    try:
+        options = apply_overrides(BuildOptions(), build)
+        layout_options = apply_overrides(reader.options, layout_part)
+    except OptionError as exc:
+        raise OptionError(f"map build: {exc}") from None
+    indexes = []
+    if method is not None and (get_method(method).indexer is not None or index_part):
+        indexes = [index_request(method, index_part)]
+    elif method is None and index_part:
+        indexes = [index_request(DEFAULT_METHOD, index_part)]
+    built = {r.indexer.key for r in indexes}
+    default = get_method(DEFAULT_METHOD).indexer
+    if default_index and default is not None and default.key not in built:
+        indexes.insert(0, IndexRequest(default, default.options, DEFAULT_METHOD))
+    return BuildPlan(reader.name, layout_options, options, indexes)
+
+
+def build(
+    data: Path,
+    db: str,
+    plan: BuildPlan,
+    *,
+    name: str | None = None,
+    replace: bool = False,
+    skip_bad: bool = False,
+    executor: str = "local",
+    workers: int = 0,
+    ray_address: str | None = None,
+    progress: ProgressCallback | None = None,
+    index_progress: ProgressCallback | None = None,
+) -> Outcome:
+    """Read the dataset, build the map into the database, and say what was built."""
+    dataset = get_reader(plan.layout).read(data, plan.layout_options)
+    map_name = name or Path(data).resolve().name
+    with (
+        closing(create_executor(executor, workers, ray_address)) as pool,
+        MapStore.open(db, create=True) as store,
+    ):
+        summary = build_map(
+            dataset,
+            store,
+            pool,
+            name=map_name,
+            options=plan.options,
+            replace=replace,
+            skip_bad_images=skip_bad,
+            progress=progress,
+            indexes=plan.indexes,
+            index_progress=index_progress,
+        )
+    return Outcome(summary.to_dict(), lines=summary_lines(summary))
+
+
+def summary_lines(summary: BuildSummary) -> list[str]:
+    """A build summary in words."""
+    lines = [
+        f"map {summary.map_name}: {summary.places} places, {summary.edges} edges, "
+        f"{summary.images} images, {summary.features} features, {len(summary.skipped)} "
+        f"skipped, {summary.seconds:.1f} s"
+    ]
+    if summary.registration is not None:
+        reg = summary.registration
+        line = (
+            f"  registered {reg['scans']} scans: {reg['odometry_links']} links, "
+            f"{len(reg['failed_links'])} failed, {reg['loop_closures']} loop closures"
+        )
+        if "error" in reg:
+            line += (
+                f"; trajectory error against the recorded poses: RMSE "
+                f"{reg['odometry_error']['ate_rmse_m']:.3f} m without the pose graph, "
+                f"{reg['error']['ate_rmse_m']:.3f} m with it"
+            )
+        lines.append(line)
+    lines += [f"  skipped {item['image']}: {item['reason']}" for item in summary.skipped]
+    if summary.empty_places:
+        lines.append(f"  places left without images: {', '.join(summary.empty_places)}")
+    return lines
+
+
+def index(
+    db: str,
+    map_name: str | None,
+    method: str,
+    *,
+    overrides: list[str] | None = None,
+    config: dict[str, Any] | None = None,
+    replace: bool = False,
+    progress: ProgressCallback | None = None,
+) -> Outcome:
+    """Compute a method's index on a stored map and store it (one transaction)."""
+    table = (config or {}).get("index", config or {})
+    request = index_request(method, [*config_assignments(table), *(overrides or [])])
+    with MapStore.open(db) as store:
+        done = index_map(store, map_name, request, replace=replace, progress=progress)
+    return Outcome(
+        done,
+        lines=[
+            f"map {done['map']}: {done['index']} index for {method} over "
+            f"{done['images']} images, {done['bytes'] / 2**20:.1f} MiB, {done['seconds']:.1f} s"
+        ],
+    )
+
+
+def info(db: str, map_name: str | None) -> Outcome:
+    """The maps in a database."""
+    with MapStore.open(db) as store:
+        infos = [store.map_info(map_name)] if map_name else store.list_maps()
+    return Outcome(
+        [vars(i) for i in infos],
+        tables=[
+            Table(
+                ["map", "layout", "places", "edges", "images", "features", "created"],
+                [
+                    [
+                        i.name,
+                        i.layout,
+                        i.n_places,
+                        i.n_edges,
+                        i.n_images,
+                        i.n_features,
+                        i.created_at,
+                    ]
+                    for i in infos
+                ],
+            )
+        ],
+    )
+
+
+def delete(db: str, map_name: str) -> Outcome:
+    """Remove a map and everything it owns."""
+    with MapStore.open(db) as store:
+        store.delete_map(map_name)
+    return Outcome({"deleted": map_name}, lines=[f"deleted map {map_name}"])

@@ -1,0 +1,71 @@
+"""The visloc command line: map, locate, methods, eval, serve, demo (one module per group).
+
+Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
+4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
+7 unusable dataset; 8 query with too few features.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+from visloc.cli import demo, eval, locate, map, serve
+from visloc.cli.common import err_console
+from visloc.errors import VislocError
+
+app = typer.Typer(
+    help="visloc: indoor visual localization. Build a map from images, then locate photos in it.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(map.app, name="map")
+app.add_typer(eval.app, name="eval")
+app.command("locate")(locate.locate)
+app.command("methods")(locate.list_methods)
+app.command("serve")(serve.serve)
+app.command("demo")(demo.demo)
+
+
+def _is_usage_error(exc: Exception) -> bool:
+    # Usage errors are click's ClickException; recent Typer vendors its own click, so both are
+    # recognised by what they carry (Typer's are TyperExceptions) rather than by importing click.
+    usage_kinds: tuple[type, ...] = (typer.TyperException,)
+    try:
+        import click
+
+        usage_kinds += (click.ClickException,)
+    except ImportError:
+        pass
+    return isinstance(exc, usage_kinds) and hasattr(exc, "show") and hasattr(exc, "exit_code")
+
+
+def main() -> None:
+    """Console entry point: user errors become one line on stderr and a documented exit code."""
+    try:
+        code = app(standalone_mode=False)
+    except VislocError as exc:
+        err_console.print(f"error: {exc}", highlight=False, soft_wrap=True, markup=False)
+        sys.exit(exc.exit_code)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        err_console.print("aborted")
+        sys.exit(130)
+    except Exception as exc:
+        if _is_usage_error(exc):
+            exc.show()  # type: ignore[attr-defined]
+            sys.exit(exc.exit_code)  # type: ignore[attr-defined]
+        if os.environ.get("VISLOC_DEBUG"):
+            raise
+        err_console.print(
+            f"internal error: {type(exc).__name__}: {exc} (set VISLOC_DEBUG=1 for a traceback)",
+            highlight=False,
+            soft_wrap=True,
+            markup=False,
+        )
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -1,0 +1,107 @@
+"""What every command shares: option types, progress bars and rendering of outcomes."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table as RichTable
+
+from visloc.config import read_config_file
+from visloc.results import Outcome
+
+console = Console()
+err_console = Console(stderr=True)
+
+DbOption = Annotated[str, typer.Option("--db", help="SQLite file path or SQLAlchemy URL.")]
+MapOption = Annotated[str | None, typer.Option("--map", help="Map name (default: the only one).")]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override an option: section.field=value (JSON value)."),
+]
+ConfigOption = Annotated[
+    Path | None, typer.Option("--config", help="Options from a TOML or YAML file.")
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+WorkersOption = Annotated[int, typer.Option("--workers", help="Worker threads (0 = per CPU).")]
+ReportOption = Annotated[Path, typer.Option("--report", help="Folder for PNGs and report.html.")]
+
+
+def data_root() -> Path:
+    """Where the shared data lives: $VISLOC_DATA, default ../shared/data."""
+    return Path(os.environ.get("VISLOC_DATA", "../shared/data"))
+
+
+def config_of(path: Path | None) -> dict[str, Any]:
+    """The options in a ``--config`` file ({} without one)."""
+    return {} if path is None else read_config_file(path)
+
+
+@contextmanager
+def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
+    """A rich progress bar on stderr, as a (done, total) callback.
+
+    The bar appears on the first update, so work that fails before it starts prints only its
+    error line.
+    """
+    state: dict[str, Any] = {}
+
+    def update(done: int, total: int) -> None:
+        if not enabled:
+            return
+        if "progress" not in state:
+            progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=err_console,
+            )
+            progress.start()
+            state["progress"], state["task"] = progress, progress.add_task(escape(description))
+        state["progress"].update(state["task"], completed=done, total=total)
+
+    try:
+        yield update
+    finally:
+        if "progress" in state:
+            state["progress"].stop()
+
+
+def bars(enabled: bool) -> Callable[[str], Any]:
+    """A progress-bar factory (label -> bar) that is silent when ``enabled`` is false."""
+    return lambda label: progress_bar(label, enabled)
+
+
+def cell(value: Any) -> str:
+    """One table cell: floats to 3 decimals, None empty."""
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return "" if value is None else str(value)
+
+
+def emit(outcome: Outcome, as_json: bool) -> None:
+    """Print an outcome: its data as JSON, or its lines and tables for a person."""
+    if as_json:
+        sys.stdout.write(json.dumps(outcome.data, indent=2, default=str) + "\n")
+        return
+    for line in outcome.lines:
+        console.print(line, highlight=False, markup=False)
+    for table in outcome.tables:
+        rendered = RichTable(*table.columns, title=table.title)
+        for row in table.rows:
+            rendered.add_row(*(escape(cell(v)) for v in row))
+        console.print(rendered)
+    for line in outcome.notes:
+        console.print(line, highlight=False, markup=False)
+    if outcome.report:
+        err_console.print(f"report: {outcome.report}", highlight=False, markup=False)

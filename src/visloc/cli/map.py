@@ -1,0 +1,180 @@
+"""visloc map: build, index, add, remove, info, delete."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from visloc.actions import maps
+from visloc.cli.common import (
+    ConfigOption,
+    DbOption,
+    JsonOption,
+    MapOption,
+    SetOption,
+    WorkersOption,
+    config_of,
+    emit,
+    progress_bar,
+)
+from visloc.io.layouts import READERS
+
+app = typer.Typer(help="Build, index and inspect maps.", no_args_is_help=True)
+
+
+@app.command("build")
+def build(
+    data: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    db: DbOption = "visloc.db",
+    layout: Annotated[str, typer.Option(help=f"One of: {', '.join(READERS)}.")] = "folders",
+    name: Annotated[str | None, typer.Option(help="Map name (default: folder name).")] = None,
+    group: Annotated[
+        int | None, typer.Option(help="Consecutive images per place (places.group).")
+    ] = None,
+    stride: Annotated[int | None, typer.Option(help="7scenes: take every N-th frame.")] = None,
+    offset: Annotated[int | None, typer.Option(help="7scenes: first frame taken.")] = None,
+    until: Annotated[
+        int | None, typer.Option(help="7scenes: stop before this frame (default: the end).")
+    ] = None,
+    places: Annotated[
+        int | None, typer.Option(help="Places derived from poses (places.n_places).")
+    ] = None,
+    ignore_poses: Annotated[
+        bool | None, typer.Option(help="7scenes: estimate poses by registering the scans.")
+    ] = None,
+    focal: Annotated[
+        float | None, typer.Option(help="7scenes: focal length in pixels (visloc eval focal).")
+    ] = None,
+    heading_weight: Annotated[
+        float | None, typer.Option(help="Metres per unit of viewing direction (poses).")
+    ] = None,
+    index_file: Annotated[
+        str | None, typer.Option("--index", help="csv: the CSV file (layout.index).")
+    ] = None,
+    place_column: Annotated[
+        str | None, typer.Option(help="csv: the column that names the place.")
+    ] = None,
+    n_features: Annotated[
+        int | None, typer.Option(help="SIFT features per image (0 = all).")
+    ] = None,
+    contrast_threshold: Annotated[
+        float | None, typer.Option(help="SIFT contrast threshold.")
+    ] = None,
+    max_side: Annotated[
+        int | None, typer.Option(help="Scale images down to this longer side.")
+    ] = None,
+    min_features: Annotated[
+        int | None, typer.Option(help="Skip images with fewer features.")
+    ] = None,
+    method: Annotated[
+        str | None,
+        typer.Option("--method", help="Also build this method's index (e.g. hierarchical)."),
+    ] = None,
+    overrides: SetOption = None,
+    config: ConfigOption = None,
+    default_index: Annotated[
+        bool, typer.Option("--index/--no-index", help="Build the default method's image index.")
+    ] = True,
+    replace: Annotated[bool, typer.Option(help="Rebuild a map of the same name.")] = False,
+    skip_bad: Annotated[
+        bool, typer.Option(help="List unreadable images instead of failing.")
+    ] = False,
+    workers: WorkersOption = 0,
+    executor_kind: Annotated[
+        str, typer.Option("--executor", help="Where feature extraction runs: local or ray.")
+    ] = "local",
+    ray_address: Annotated[
+        str | None, typer.Option(help="--executor ray: the cluster (default: start one here).")
+    ] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Build a map from a dataset folder into the database (one transaction).
+
+    Every build option is also ``--set section.field=value`` (sections image, sift, places,
+    registration, layout, index) and can come from ``--config FILE``.
+    """
+    plan = maps.plan_build(
+        layout,
+        method=method,
+        flags={
+            "places.group": group,
+            "places.n_places": places,
+            "places.heading_weight": heading_weight,
+            "layout.stride": stride,
+            "layout.offset": offset,
+            "layout.until": until,
+            "layout.focal": focal,
+            "layout.ignore_poses": ignore_poses,
+            "layout.index": index_file,
+            "layout.place_column": place_column,
+            "sift.n_features": n_features,
+            "sift.contrast_threshold": contrast_threshold,
+            "sift.min_features": min_features,
+            "image.max_side": max_side,
+        },
+        overrides=overrides,
+        config=config_of(config),
+        default_index=default_index,
+    )
+    with (
+        progress_bar("features", not as_json) as progress,
+        progress_bar("method index", not as_json) as index_progress,
+    ):
+        outcome = maps.build(
+            data,
+            db,
+            plan,
+            name=name,
+            replace=replace,
+            skip_bad=skip_bad,
+            executor=executor_kind,
+            workers=workers,
+            ray_address=ray_address,
+            progress=progress,
+            index_progress=index_progress,
+        )
+    emit(outcome, as_json)
+
+
+@app.command("index")
+def index(
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    method: Annotated[str, typer.Option("--method", help="The method whose index to build.")] = (
+        "visloc"
+    ),
+    overrides: SetOption = None,
+    config: ConfigOption = None,
+    replace: Annotated[bool, typer.Option(help="Rebuild an index the map already has.")] = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Compute a method's index on a stored map and store it (one transaction)."""
+    with progress_bar("index", not as_json) as progress:
+        outcome = maps.index(
+            db,
+            map_name,
+            method,
+            overrides=overrides,
+            config=config_of(config),
+            replace=replace,
+            progress=progress,
+        )
+    emit(outcome, as_json)
+
+
+@app.command("info")
+def info(
+    db: DbOption = "visloc.db", map_name: MapOption = None, as_json: JsonOption = False
+) -> None:
+    """Describe the maps in a database."""
+    emit(maps.info(db, map_name), as_json)
+
+
+@app.command("delete")
+def delete(
+    map_name: Annotated[str, typer.Argument(help="Map to remove.")], db: DbOption = "visloc.db"
+) -> None:
+    """Remove a map and everything it owns."""
+    emit(maps.delete(db, map_name), False)

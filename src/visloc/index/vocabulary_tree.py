@@ -1,0 +1,127 @@
+"""A two-level vocabulary tree (Nistér & Stewénius): k-means of k-means.
+
+``branching`` top words split the descriptor space; each top word's descriptors are split
+again into up to ``branching`` leaf words, so a 256-branching tree has up to 65,536 words.
+Assigning a descriptor costs 2 x ``branching`` distance evaluations instead of one per word,
+which is what makes a large vocabulary affordable at build time (millions of descriptors) and
+at query time. The top level doubles as a coarse partition: descriptors whose nearest
+neighbour is another one are almost always in the same or a neighbouring top cell.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import faiss
+import numpy as np
+
+from visloc.index.vocabulary import train_vocabulary
+
+
+def tree_branching(n_descriptors: int, features_per_word: float, max_branching: int) -> int:
+    """Branching for a descriptor set: about one leaf word per ``features_per_word``
+    descriptors, at least 2 and at most ``max_branching``."""
+    words = n_descriptors / max(features_per_word, 1e-9)
+    return int(min(max_branching, max(2, math.ceil(math.sqrt(max(words, 1.0))))))
+
+
+def _flat_index(words: np.ndarray) -> faiss.IndexFlatL2:
+    index = faiss.IndexFlatL2(words.shape[1])
+    index.add(np.ascontiguousarray(words, dtype=np.float32))
+    return index
+
+
+@dataclass
+class VocabularyTree:
+    """Top words, and the leaf words of each top word (rows ``leaf_starts[c]`` to
+    ``leaf_starts[c + 1]`` of ``leaves``); a word's id is its leaf row."""
+
+    top: np.ndarray  # (B, D) float32
+    leaves: np.ndarray  # (W, D) float32
+    leaf_starts: np.ndarray  # (B + 1,) int64
+
+    def __post_init__(self) -> None:
+        self._top_index = _flat_index(self.top)
+        self._leaf_indexes = [
+            _flat_index(self.leaves[a:b])
+            for a, b in zip(self.leaf_starts[:-1], self.leaf_starts[1:], strict=True)
+        ]
+
+    @property
+    def n_words(self) -> int:
+        """Leaf words in the tree."""
+        return len(self.leaves)
+
+    def top_cells(self, descriptors: np.ndarray, count: int = 1) -> np.ndarray:
+        """The ``count`` nearest top words of each descriptor, nearest first: (N, count)."""
+        if len(descriptors) == 0:
+            return np.zeros((0, count), np.int64)
+        count = min(count, len(self.top))
+        _, cells = self._top_index.search(np.ascontiguousarray(descriptors, np.float32), count)
+        return cells.astype(np.int64)
+
+    def assign(self, descriptors: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
+        """The leaf word of each descriptor (int64), through its nearest top word (or the
+        given ``cells``)."""
+        data = np.ascontiguousarray(descriptors, np.float32)
+        if cells is None:
+            cells = self.top_cells(data)[:, 0]
+        words = np.zeros(len(data), np.int64)
+        order = np.argsort(cells, kind="stable")
+        present, starts = np.unique(cells[order], return_index=True)
+        bounds = np.append(starts, len(order))
+        # One small search per top cell in use (at most ``branching`` of them).
+        for cell, a, b in zip(present, bounds[:-1], bounds[1:], strict=True):
+            rows = order[a:b]
+            _, leaf = self._leaf_indexes[cell].search(data[rows], 1)
+            words[rows] = self.leaf_starts[cell] + leaf[:, 0]
+        return words
+
+    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The tree as raw arrays."""
+        return {
+            f"{prefix}top": self.top,
+            f"{prefix}leaves": self.leaves,
+            f"{prefix}leaf_starts": self.leaf_starts.astype(np.int64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], prefix: str = "") -> VocabularyTree:
+        """The tree stored by :meth:`to_arrays`."""
+        return cls(
+            arrays[f"{prefix}top"], arrays[f"{prefix}leaves"], arrays[f"{prefix}leaf_starts"]
+        )
+
+
+def train_tree(
+    descriptors: np.ndarray,
+    branching: int,
+    *,
+    sample: int = 300_000,
+    seed: int = 0,
+    iterations: int = 12,
+) -> VocabularyTree:
+    """A tree trained on (a random sample of) descriptors: k-means for the top words, then
+    k-means of each top word's share of the sample for its leaves."""
+    data = np.ascontiguousarray(descriptors, np.float32)
+    rng = np.random.default_rng(seed)
+    if len(data) > sample:
+        data = data[np.sort(rng.choice(len(data), sample, replace=False))]
+    top = train_vocabulary(data, min(branching, len(data)), seed, iterations)
+    _, cells = _flat_index(top).search(data, 1)
+    cells = cells[:, 0]
+    leaves, starts = [], [0]
+    for cell in range(len(top)):
+        members = data[cells == cell]
+        if len(members) == 0:  # an empty top word keeps itself as its one leaf
+            words = top[cell : cell + 1]
+        else:
+            words = train_vocabulary(members, min(branching, len(members)), seed + cell, iterations)
+        leaves.append(words)
+        starts.append(starts[-1] + len(words))
+    return VocabularyTree(
+        np.ascontiguousarray(top, np.float32),
+        np.ascontiguousarray(np.concatenate(leaves), np.float32),
+        np.asarray(starts, np.int64),
+    )

@@ -1,0 +1,52 @@
+"""Geometric verification of tentative matches between two images (OpenCV USAC MAGSAC++).
+
+A match survives when it agrees with one two-view model: a fundamental matrix (any rigid
+scene, any camera motion) or a homography (a plane, or a camera that only turned). Repetitive
+structure — the same door on every floor — gives many raw matches; only the ones that agree
+geometrically count.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+
+Model = Literal["fundamental", "homography", "none"]
+
+#: Fewer matches than this cannot support a model (8 for the fundamental matrix).
+MIN_MATCHES = {"fundamental": 8, "homography": 4, "none": 0}
+
+
+def geometric_inliers(
+    points_a: np.ndarray,
+    points_b: np.ndarray,
+    model: Model = "fundamental",
+    *,
+    threshold_px: float = 3.0,
+    iterations: int = 2000,
+    seed: int = 0,
+) -> np.ndarray:
+    """Boolean mask of the matches (rows of ``points_a`` <-> ``points_b``, pixels) that agree
+    with one model; all False when there are too few matches or no model is found."""
+    n = len(points_a)
+    if model == "none":
+        return np.ones(n, dtype=bool)
+    if n < MIN_MATCHES[model]:
+        return np.zeros(n, dtype=bool)
+    a = np.ascontiguousarray(points_a, np.float64).reshape(-1, 1, 2)
+    b = np.ascontiguousarray(points_b, np.float64).reshape(-1, 1, 2)
+    cv2.setRNGSeed(seed)
+    try:
+        if model == "fundamental":
+            _, mask = cv2.findFundamentalMat(a, b, cv2.USAC_MAGSAC, threshold_px, 0.999, iterations)
+        else:
+            _, mask = cv2.findHomography(
+                a, b, cv2.USAC_MAGSAC, threshold_px, maxIters=iterations, confidence=0.999
+            )
+    except cv2.error:  # degenerate samples (all points on a line, repeated points)
+        return np.zeros(n, dtype=bool)
+    if mask is None:
+        return np.zeros(n, dtype=bool)
+    return mask.ravel().astype(bool)

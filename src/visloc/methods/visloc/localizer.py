@@ -1,0 +1,459 @@
+"""visloc's default pipeline: retrieval -> place-level matching -> verification -> pose.
+
+1. RootSIFT query features (at most ``query.max_features``, strongest first).
+2. Retrieval: the query's words in the vocabulary tree, tf-idf over the inverted file, the
+   ``retrieval.shortlist`` best images (cost: the postings of the query's words, not the map).
+3. Place-level matching (``visloc.matching.places``): each query feature's nearest neighbour
+   in every shortlisted image; it votes for a place when its match there is clearly closer
+   than in any competing place. Places within ``voting.hops`` of each other in the map's
+   graph do not compete, and a place's score sums the votes of its neighbourhood.
+4. Verification of the best place's images: mutual matches, then a two-view model (MAGSAC++);
+   the view is the image with most inliers.
+5. Pose, where the map has 3-D points: the verified images' 2D-3D matches pooled, pycolmap's
+   LO-RANSAC and refinement with the query camera (given, EXIF, the view's, or estimated).
+6. Decision: ``not_found`` when the best place has fewer than ``decision.min_votes`` or its
+   best view fewer than ``decision.min_inliers`` inliers; ``ambiguous`` when a competing place
+   scores more than 1 / ``decision.place_ratio`` of the best; else ``localized``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from visloc.config import MatchOptions, bounded
+from visloc.errors import IncompatibleMapError
+from visloc.features.sift import rootsift
+from visloc.geometry.pose import estimate_pose_colmap
+from visloc.matching.nn import mutual_matches
+from visloc.matching.places import (
+    competitors,
+    nearest_in_images,
+    nearest_in_images_by_cells,
+    neighbourhoods,
+    place_votes,
+)
+from visloc.matching.verify import Model, geometric_inliers
+from visloc.methods.base import FeatureLocalizer, elapsed_ms, stored_artefact, view_of
+from visloc.methods.visloc.index import KEY, RetrievalIndex
+from visloc.store import MapData
+from visloc.types import (
+    Camera,
+    CameraPose,
+    CameraSource,
+    Candidate,
+    Features,
+    Localization,
+    PlaceScore,
+)
+
+
+@dataclass(frozen=True)
+class QueryOptions:
+    """Bounds on the query."""
+
+    #: The strongest features kept (bounds the cost a textured or noisy upload can cause).
+    max_features: int = bounded(4000, 25, 100_000)
+
+
+@dataclass(frozen=True)
+class RetrievalOptions:
+    """The shortlist."""
+
+    #: Map images scored by the inverted file that go on to place-level matching.
+    shortlist: int = bounded(50, 1, 1000)
+
+
+@dataclass(frozen=True)
+class VotingOptions:
+    """Place-level matching."""
+
+    #: A feature votes when its best match in a place is closer than this times (squared
+    #: distances) its best match in any competing place: 0.64 is a distance ratio of 0.8.
+    ratio_squared: float = bounded(0.64, 0.0, 1.0)
+    #: Each query feature is compared with the map features in its this many nearest top
+    #: words of the vocabulary tree (0: with every feature of the shortlisted images).
+    cells: int = bounded(3, 0, 1024)
+    #: Places within this many edges of each other do not compete; -1: at least 1 where the
+    #: map has edges, more until a neighbourhood holds about 5 images (a corridor of
+    #: one-image places).
+    hops: int = bounded(-1, -1, 20)
+
+
+@dataclass(frozen=True)
+class VerificationOptions:
+    """Geometric verification of the best place's images."""
+
+    model: Model = "fundamental"
+    #: The best place's images verified (by their votes).
+    images: int = bounded(3, 1, 100)
+    threshold_px: float = bounded(3.0, 0.1, 100.0)
+    #: Mutual matching before verification (squared ratio 0.64 = ratio 0.8).
+    ratio_squared: float = bounded(0.64, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class PoseOptions:
+    """The metric camera pose, where the map has 3-D points."""
+
+    enabled: bool = True
+    reprojection_px: float = bounded(4.0, 0.1, 100.0)
+    #: Fewer inliers: "pose unknown" (the chance level on images of other buildings).
+    min_inliers: int = bounded(30, 4, 100_000)
+    #: A query camera that is not known: "map" (the view's intrinsics, the same sensor) or
+    #: "estimate" (the focal length with the pose).
+    unknown_camera: Literal["map", "estimate"] = "map"
+
+
+@dataclass(frozen=True)
+class DecisionOptions:
+    """When an answer is confident."""
+
+    #: The best place's score (weighted votes) must reach this...
+    min_votes: float = bounded(5.0, 0.0, 1e9)
+    #: ...its best view this many verified inliers...
+    min_inliers: int = bounded(12, 0, 100_000)
+    #: ...and the best competing place score at most 1 / place_ratio of it.
+    place_ratio: float = bounded(2.0, 1.0, 1000.0)
+    top_k: int = bounded(5, 1, 1000)
+
+
+@dataclass(frozen=True)
+class MemoryOptions:
+    """What the localizer keeps in memory besides the index."""
+
+    #: Matchable (RootSIFT, float32) descriptors of recently shortlisted images, by LRU.
+    matchable_cache_mb: int = bounded(256, 0, 1_000_000)
+
+
+@dataclass(frozen=True)
+class VislocOptions:
+    """Options of the default pipeline."""
+
+    query: QueryOptions = field(default_factory=QueryOptions)
+    memory: MemoryOptions = field(default_factory=MemoryOptions)
+    retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
+    voting: VotingOptions = field(default_factory=VotingOptions)
+    verification: VerificationOptions = field(default_factory=VerificationOptions)
+    pose: PoseOptions = field(default_factory=PoseOptions)
+    decision: DecisionOptions = field(default_factory=DecisionOptions)
+
+
+def auto_hops(image_place: np.ndarray, edges: list[tuple[int, int]], n_places: int) -> int:
+    """The neighbourhood radius (see :attr:`VotingOptions.hops`)."""
+    if not edges:
+        return 0
+    sizes = np.bincount(image_place, minlength=n_places)
+    for hops in range(1, 6):
+        near = neighbourhoods(n_places, edges, hops)
+        if np.median([sizes[list(n)].sum() for n in near]) >= 5:
+            return hops
+    return 5
+
+
+@dataclass
+class _Verified:
+    position: int  # in the shortlist
+    query_rows: np.ndarray
+    map_rows: np.ndarray
+    inliers: np.ndarray  # bool over the mutual matches
+
+
+class VislocLocalizer(FeatureLocalizer):
+    """Retrieval-first localization with place-level matching (see the module docstring)."""
+
+    options: VislocOptions
+
+    def prepare(self, map_data: MapData) -> None:
+        """Load the index; features are read on demand (``map_data.features`` may be a
+        bounded cache over the store)."""
+        self.use_map_settings(map_data)
+        self._index = stored_artefact(map_data, KEY, RetrievalIndex, self.name)
+        self._map = map_data
+        self._images = {i.id: i for i in map_data.images}
+        indexed = set(self._index.inverted.image_ids.tolist())
+        if indexed - set(self._images):
+            raise IncompatibleMapError(
+                f"map {map_data.info.name!r}: its visloc index names images the map no longer "
+                "has: run 'visloc map index --replace'"
+            )
+        number = {p.id: k for k, p in enumerate(map_data.places)}
+        self._place_names = [p.name for p in map_data.places]
+        self._place_of = {i.id: number[i.place_id] for i in map_data.images}
+        edges = [(number[a], number[b]) for a, b, _ in map_data.edges]
+        image_place = np.array([self._place_of[i.id] for i in map_data.images], np.int64)
+        hops = self.options.voting.hops
+        self.hops = auto_hops(image_place, edges, len(number)) if hops < 0 else hops
+        self._near = neighbourhoods(len(number), edges, self.hops)
+        self._matchable_cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cache_bytes = 0
+        self._cache_lock = threading.Lock()
+        tree = self._index.tree
+        self._word_cell = np.repeat(np.arange(len(tree.top)), np.diff(tree.leaf_starts))
+        self._has_points = any(
+            self._map.features_of([i.id])[i.id].points3d is not None for i in map_data.images[:1]
+        )
+
+    def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
+        """Where was this image taken? (see the module docstring)."""
+        options = self.options
+        features, timings = self.extract(rgb)
+        features = features.subset(options.query.max_features)
+        too_few = self.too_few_features(features, timings)
+        if too_few is not None:
+            return too_few
+        started = time.perf_counter()
+        query = rootsift(features.descriptors)
+        tree = self._index.tree
+        query_cells = tree.top_cells(query, max(1, options.voting.cells))
+        ids, similarity = self._index.inverted.top(
+            tree.assign(query, query_cells[:, 0]), options.retrieval.shortlist
+        )
+        timings["retrieval_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        stored = self._map.features_of(ids.tolist())
+        images = [self._matchable(int(i), stored[int(i)]) for i in ids]
+        timings["load_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        if options.voting.cells > 0:
+            words = self._index.feature_words
+            image_cells = [self._word_cell[words[int(i)]] for i in ids]
+            best = nearest_in_images_by_cells(query, query_cells, images, image_cells)
+        else:
+            best, _ = nearest_in_images(query, images)
+        timings["matching_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
+        places, image_place = np.unique(map_places, return_inverse=True)
+        competes = competitors(places, self._near)
+        votes = place_votes(best, image_place, competes, options.voting.ratio_squared)
+        near = ~competes  # a place's neighbourhood among the candidates (itself included)
+        scores = near.astype(np.float64) @ votes.votes
+        ranked = np.argsort(-scores, kind="stable")
+        winner = int(ranked[0])
+        rivals = scores[competes[winner]]
+        rival = float(rivals.max()) if len(rivals) else 0.0
+        timings["voting_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        region = np.flatnonzero(near[winner][image_place])
+        image_votes = self._image_votes(votes.voter_place, best, image_place, region)
+        # The region's best-voted images, and the retrieval's two best wherever they are:
+        # when no feature tells places apart, these still show whether the scene is here.
+        by_votes = region[np.argsort(-image_votes[region], kind="stable")]
+        chosen = list(dict.fromkeys([*by_votes[: options.verification.images].tolist(), 0, 1]))
+        chosen = [k for k in chosen if k < len(ids)]
+        verified = self._verify(query, features, images, stored, ids, chosen)
+        timings["verification_ms"] = elapsed_ms(started)
+        inliers = {v.position: int(v.inliers.sum()) for v in verified}
+        decision = options.decision
+        in_region = [v for v in verified if near[winner][image_place[v.position]]]
+        strong_here = [v for v in in_region if inliers[v.position] >= decision.min_inliers]
+        view = max(
+            strong_here or verified, key=lambda v: (inliers[v.position], image_votes[v.position])
+        )
+        view_inliers = inliers[view.position]
+        camera_pose = None
+        if options.pose.enabled and self._has_points and view_inliers >= decision.min_inliers:
+            started = time.perf_counter()
+            camera_pose = self._pose(features, rgb.shape, camera, verified, stored, ids, view)
+            timings["pose_ms"] = elapsed_ms(started)
+        candidates = self._candidates(ids, image_votes, verified)
+        place_scores = [
+            PlaceScore(self._place_names[int(places[k])], float(scores[k])) for k in ranked[:5]
+        ]
+        view_id = int(ids[view.position])
+        view_candidate = next(c for c in candidates if c.image_id == view_id)
+        answer = Localization(
+            status="localized",
+            method=self.name,
+            n_features=len(features),
+            place=self._place_names[self._place_of[view_id]],
+            score=float(scores[winner]),
+            view=view_of(view_candidate, self._images[view_id].pose),
+            camera_pose=camera_pose,
+            candidates=candidates[: decision.top_k],
+            places=place_scores,
+            timings=timings,
+            details={
+                "shortlist": len(ids),
+                "hops": self.hops,
+                "voters": int((votes.voter_place >= 0).sum()),
+                "view_inliers": view_inliers,
+                "rival_score": rival,
+                "retrieval_top_similarity": float(similarity[0]) if len(similarity) else 0.0,
+            },
+        )
+        if view_inliers < decision.min_inliers:
+            answer.status = "not_found"
+            answer.reason = (
+                f"nothing in this map agrees with the image: the best view has {view_inliers} "
+                f"verified matches (needs {decision.min_inliers})"
+            )
+            answer.camera_pose = answer.place = answer.view = None
+        elif scores[winner] < decision.min_votes or rival * decision.place_ratio > scores[winner]:
+            answer.status = "ambiguous"
+            close = [p for p in place_scores if p.score * decision.place_ratio >= scores[winner]]
+            # Places whose images verify strongly although no feature told them apart.
+            seen = {p.place for p in close}
+            for v in sorted(verified, key=lambda v: -inliers[v.position]):
+                name = self._place_names[self._place_of[int(ids[v.position])]]
+                if inliers[v.position] >= decision.min_inliers and name not in seen:
+                    close.append(PlaceScore(name, float(scores[image_place[v.position]])))
+                    seen.add(name)
+            answer.places = close
+            answer.reason = "ambiguous between " + ", ".join(
+                f"{p.place} ({p.score:.1f})" for p in close
+            )
+        return answer
+
+    def _matchable(self, image_id: int, features: Features) -> np.ndarray:
+        """A map image's RootSIFT descriptors, from the LRU cache or computed now."""
+        cache = self._matchable_cache
+        with self._cache_lock:
+            found = cache.get(image_id)
+            if found is not None:
+                cache.move_to_end(image_id)
+                return found
+        descriptors = rootsift(features.descriptors)
+        limit = self.options.memory.matchable_cache_mb * 2**20
+        with self._cache_lock:
+            if image_id not in cache and descriptors.nbytes <= limit:
+                cache[image_id] = descriptors
+                self._cache_bytes += descriptors.nbytes
+                while self._cache_bytes > limit:
+                    _, dropped = cache.popitem(last=False)
+                    self._cache_bytes -= dropped.nbytes
+        return descriptors
+
+    def _image_votes(
+        self, voter_place: np.ndarray, best: np.ndarray, image_place: np.ndarray, region: np.ndarray
+    ) -> np.ndarray:
+        """Per shortlisted image: the voting features whose nearest image (within the place
+        they voted for) is this one."""
+        counts = np.zeros(best.shape[1])
+        voting = np.flatnonzero(voter_place >= 0)
+        if len(voting) == 0:
+            return counts
+        masked = np.where(image_place[None, :] == voter_place[voting, None], best[voting], np.inf)
+        np.add.at(counts, masked.argmin(axis=1), 1.0)
+        counts[np.setdiff1d(np.arange(len(counts)), region)] *= 0.0
+        return counts
+
+    def _verify(
+        self,
+        query: np.ndarray,
+        features: Features,
+        images: list[np.ndarray],
+        stored: dict[int, Features],
+        ids: np.ndarray,
+        order: list[int],
+    ) -> list[_Verified]:
+        """Mutual matches and a two-view model for some shortlisted images."""
+        options = self.options.verification
+        matching = MatchOptions(ratio_squared=options.ratio_squared, matcher="brute")
+        verified = []
+        for position in order:
+            rows, columns = mutual_matches(query, images[position], matching)
+            map_keypoints = stored[int(ids[position])].keypoints
+            inliers = geometric_inliers(
+                features.keypoints[rows, :2],
+                map_keypoints[columns, :2],
+                options.model,
+                threshold_px=options.threshold_px,
+            )
+            verified.append(_Verified(int(position), rows, columns, inliers))
+        return verified
+
+    def _pose(
+        self,
+        features: Features,
+        shape: tuple[int, ...],
+        camera: Camera | None,
+        verified: list[_Verified],
+        stored: dict[int, Features],
+        ids: np.ndarray,
+        view: _Verified,
+    ) -> CameraPose | None:
+        """The camera pose from the verified images' 2D-3D matches (one 3-D point per query
+        feature: its match in the image with most inliers)."""
+        options = self.options.pose
+        height, width = shape[:2]
+        taken: dict[int, np.ndarray] = {}
+        for entry in sorted(verified, key=lambda v: -int(v.inliers.sum())):
+            points = stored[int(ids[entry.position])].points3d
+            if points is None:
+                continue
+            for row, column in zip(
+                entry.query_rows[entry.inliers], entry.map_rows[entry.inliers], strict=True
+            ):
+                if int(row) not in taken and np.isfinite(points[column]).all():
+                    taken[int(row)] = points[column]
+        if len(taken) < options.min_inliers:
+            return None
+        rows = np.array(list(taken), np.int64)
+        world = np.stack(list(taken.values())).astype(np.float64)
+        pixels = features.keypoints[rows, :2].astype(np.float64)
+        source: CameraSource
+        if camera is not None:
+            K, source = camera.matrix(), camera.source
+        else:
+            view_K = self._images[int(ids[view.position])].intrinsics
+            if options.unknown_camera == "map" and view_K is not None:
+                K, source = view_K, "map"
+            else:
+                K, source = None, "estimated"
+        found = estimate_pose_colmap(
+            world,
+            pixels,
+            (width, height),
+            K=K,
+            initial_focal=1.2 * max(width, height),
+            reprojection_px=options.reprojection_px,
+            min_inliers=options.min_inliers,
+        )
+        if found is None:
+            return None
+        estimate, used = found
+        inliers = int(estimate.inliers.sum())
+        return CameraPose.of(
+            estimate.camera_to_world,
+            estimator="pnp",
+            inliers=inliers,
+            K=used,
+            camera=source,
+            confidence=float(min(1.0, inliers / (3.0 * options.min_inliers))),
+        )
+
+    def _candidates(
+        self, ids: np.ndarray, image_votes: np.ndarray, verified: list[_Verified]
+    ) -> list[Candidate]:
+        """The shortlist ranked: verified images by inliers, then by votes."""
+        checked = {v.position: v for v in verified}
+        order = sorted(
+            range(len(ids)),
+            key=lambda k: (
+                -(int(checked[k].inliers.sum()) if k in checked else -1),
+                -image_votes[k],
+                k,
+            ),
+        )
+        out = []
+        for k in order:
+            image_id = int(ids[k])
+            entry = checked.get(k)
+            out.append(
+                Candidate(
+                    image_id=image_id,
+                    image=self._images[image_id].name,
+                    place=self._place_names[self._place_of[image_id]],
+                    score=float(image_votes[k]),
+                    mutual=None if entry is None else len(entry.query_rows),
+                    inliers=None if entry is None else int(entry.inliers.sum()),
+                )
+            )
+        return out

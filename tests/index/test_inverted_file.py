@@ -1,0 +1,34 @@
+import numpy as np
+
+from visloc.index.inverted_file import InvertedFile
+
+
+def test_scores_are_tf_idf_cosines():
+    words = [np.array([0, 1, 1]), np.array([1, 2]), np.array([3])]
+    index = InvertedFile.build(words, np.array([10, 11, 12]), n_words=4)
+    idf = np.log(3 / np.array([1, 2, 1, 1]))
+    np.testing.assert_allclose(index.idf, idf, rtol=1e-6)
+    # Image 10 as a vector: sqrt(counts) * idf, unit length; the query [0] hits word 0 only.
+    v10 = np.array([1.0, np.sqrt(2), 0, 0]) * idf
+    expected = v10[0] / np.linalg.norm(v10)
+    np.testing.assert_allclose(index.scores(np.array([0])), [expected, 0, 0], rtol=1e-6)
+    ids, scores = index.top(np.array([3, 3]), 2)
+    assert ids[0] == 12 and scores[0] > 0.999
+
+
+def test_adding_and_removing_images_equals_building_from_scratch():
+    rng = np.random.default_rng(1)
+    words = [rng.integers(0, 50, rng.integers(5, 30)) for _ in range(8)]
+    ids = np.arange(100, 108)
+    whole = InvertedFile.build(words, ids, 50)
+    grown = InvertedFile.build(words[:5], ids[:5], 50)
+    grown.add(words[5:], ids[5:])
+    query = rng.integers(0, 50, 20)
+    np.testing.assert_allclose(grown.scores(query), whole.scores(query), rtol=1e-5)
+    grown.remove(np.array([101, 106]))
+    keep = [k for k in range(8) if ids[k] not in (101, 106)]
+    rebuilt = InvertedFile.build([words[k] for k in keep], ids[keep], 50)
+    np.testing.assert_allclose(grown.scores(query), rebuilt.scores(query), rtol=1e-5)
+    again = InvertedFile.from_arrays(grown.to_arrays("x."), "x.")
+    np.testing.assert_array_equal(again.image_ids, rebuilt.image_ids)
+    np.testing.assert_allclose(again.scores(query), rebuilt.scores(query), rtol=1e-6)

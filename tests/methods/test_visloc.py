@@ -1,0 +1,129 @@
+"""The default pipeline on generated scenes: places, views, refusals, metric poses."""
+
+import numpy as np
+import pytest
+
+from tests.synthetic import (
+    RGBD_K,
+    look_pose,
+    random_homography,
+    render_wall,
+    textured_scene,
+    wall_texture,
+    warped_view,
+    write_places,
+    write_rgbd_frames,
+)
+from visloc.engine import LocalExecutor
+from visloc.errors import IncompatibleMapError
+from visloc.geometry.places import rotation_angle_deg
+from visloc.io.images import centred_camera
+from visloc.io.layouts import read_dataset
+from visloc.mapping.build import IndexRequest, build_map
+from visloc.methods import configure, get_method
+from visloc.store import MapStore
+
+INDEX = [IndexRequest(get_method("visloc").indexer, get_method("visloc").indexer.options)]
+
+
+def _query(room: int, seed: int = 77) -> np.ndarray:
+    scene = textured_scene(100 + room)
+    return warped_view(scene, random_homography(seed + room, scene.shape[:2], 1.5))
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rooms")
+    write_places(root / "data", n_places=4, views=3)
+    with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        summary = build_map(
+            read_dataset("folders", root / "data"), store, ex, name="rooms", indexes=INDEX
+        )
+        return summary, store.load_map(features="lazy")
+
+
+def test_the_index_is_built_with_the_map(rooms):
+    summary, map_data = rooms
+    assert summary.steps[-1] == "index:visloc" and summary.artefacts == 1
+    assert ("visloc", "index") in map_data.artefacts
+
+
+def test_new_views_are_placed_and_verified(rooms):
+    _, map_data = rooms
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    for room in range(4):
+        result = localizer.locate(_query(room))
+        assert result.status == "localized", result.reason
+        assert result.place == f"room-{room}" == result.view.place
+        assert result.places[0].place == result.place
+        best = result.candidates[0]
+        assert best.image_id == result.view.image_id and best.inliers >= 30
+        assert result.camera_pose is None  # no 3-D points in this map
+        assert {"features_ms", "retrieval_ms", "matching_ms", "voting_ms"} <= set(result.timings)
+    # Features came from the store through the bounded cache, not all at once.
+    assert 0 < map_data.features.stats()["images"] <= 12
+
+
+def test_an_unrelated_image_is_not_found(rooms):
+    _, map_data = rooms
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    for seed in (999, 4242):
+        result = localizer.locate(textured_scene(seed))
+        assert result.status == "not_found", result.details
+        assert result.place is None and result.view is None and result.camera_pose is None
+        assert "nothing in this map agrees" in result.reason
+
+
+def test_one_scene_in_two_places_is_ambiguous(tmp_path):
+    write_places(tmp_path / "data", n_places=3, views=2)
+    # room-3 holds the very views of room-0: nothing tells the two apart.
+    for view in (0, 1):
+        source = tmp_path / "data" / "room-0" / f"view-{view}.png"
+        target = tmp_path / "data" / "room-3" / f"view-{view}.png"
+        target.parent.mkdir(exist_ok=True)
+        target.write_bytes(source.read_bytes())
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        build_map(
+            read_dataset("folders", tmp_path / "data"), store, ex, name="twins", indexes=INDEX
+        )
+        map_data = store.load_map()
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    result = localizer.locate(_query(0))
+    assert result.status == "ambiguous", result.reason
+    assert {"room-0", "room-3"} <= {p.place for p in result.places}
+    assert "room-1" not in {p.place for p in result.places}
+    assert result.reason.startswith("ambiguous between")
+    assert localizer.locate(_query(1)).status == "localized"
+
+
+def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
+    poses = [look_pose((0.15 * k - 0.3, 0.0, 0.0), 3.0 * k - 6) for k in range(5)]
+    root = write_rgbd_frames(tmp_path / "scene", poses)
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        build_map(read_dataset("7scenes", root), store, ex, name="wall", indexes=INDEX)
+        map_data = store.load_map(features="lazy")
+    truth = look_pose((0.05, 0.05, 0.2), -1.0)
+    rgb, _ = render_wall(wall_texture(), truth)
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    for camera, source in ((centred_camera(RGBD_K[0, 0], 640, 480), "given"), (None, "map")):
+        result = localizer.locate(rgb, camera)
+        pose = result.camera_pose
+        assert pose is not None and pose.camera == source and pose.inliers >= 30
+        estimate = np.array(pose.camera_to_world)
+        assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.02
+        assert rotation_angle_deg(estimate, truth) < 0.5
+        assert 0 < pose.confidence <= 1
+
+
+def test_a_map_without_the_index_is_refused(tmp_path):
+    write_places(tmp_path / "data", n_places=1, views=2)
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        dataset = read_dataset("folders", tmp_path / "data")
+        build_map(dataset, store, ex, name="bare", indexes=[])
+        data = store.load_map()
+    with pytest.raises(IncompatibleMapError, match="map index --map bare --method visloc"):
+        configure("visloc").create().prepare(data)
