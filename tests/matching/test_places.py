@@ -18,14 +18,13 @@ def test_nearest_in_images_is_exact_per_image():
     rng = np.random.default_rng(0)
     query = _unit(rng.random((7, 16)))
     images = [_unit(rng.random((m, 16))) for m in (5, 0, 9, 3)]
-    best, index = nearest_in_images(query, images, block=10)  # blocks split the images
+    best = nearest_in_images(query, images, block=10)  # blocks split the images
     for j, rows in enumerate(images):
         if len(rows) == 0:
-            assert (best[:, j] == MAX_SQDIST).all() and (index[:, j] == -1).all()
+            assert (best[:, j] == MAX_SQDIST).all()
             continue
         d = ((query[:, None, :] - rows[None, :, :]) ** 2).sum(-1)
         np.testing.assert_allclose(best[:, j], d.min(1), atol=1e-5)
-        np.testing.assert_array_equal(index[:, j], d.argmin(1))
 
 
 def test_repeated_structure_votes_for_no_place():
@@ -58,7 +57,7 @@ def test_cell_restricted_search_agrees_where_the_cells_hold_the_neighbours():
     rng = np.random.default_rng(3)
     query = _unit(rng.random((20, 8)))
     images = [_unit(rng.random((m, 8))) for m in (6, 9, 4)]
-    exact, _ = nearest_in_images(query, images)
+    exact = nearest_in_images(query, images)
     # Every row in one cell: the search is exact.
     one_cell = [np.zeros(len(i), np.int64) for i in images]
     same = nearest_in_images_by_cells(query, np.zeros((20, 1), np.int64), images, one_cell)

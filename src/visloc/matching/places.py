@@ -24,36 +24,30 @@ MAX_SQDIST = 2.0
 
 def nearest_in_images(
     query: np.ndarray, images: list[np.ndarray], *, block: int = 40_000
-) -> tuple[np.ndarray, np.ndarray]:
-    """Each query row's smallest squared distance to every image's rows, and that row's index:
-    two (N, K) arrays (``MAX_SQDIST`` and -1 for an empty image).
+) -> np.ndarray:
+    """Each query row's smallest squared distance to every image's rows: (N, K), with
+    ``MAX_SQDIST`` for an empty image.
 
     Unit descriptors (RootSIFT): ``|a - b|² = 2 - 2 a·b``, so one matrix product per block of
-    images gives every distance.
+    images gives every distance, and one segmented maximum gives each image's nearest.
     """
     n, k = len(query), len(images)
-    best = np.full((n, k), MAX_SQDIST, np.float32)
-    index = np.full((n, k), -1, np.int64)
+    similarity = np.full((n, k), -1.0, np.float32)
     q = np.ascontiguousarray(query, np.float32)
+    sizes = np.array([len(i) for i in images], np.int64)
     start = 0
     while start < k:
         stop, columns = start, 0
-        while stop < k and (stop == start or columns + len(images[stop]) <= block):
-            columns += len(images[stop])
+        while stop < k and (stop == start or columns + sizes[stop] <= block):
+            columns += sizes[stop]
             stop += 1
-        chunk = [images[j] for j in range(start, stop)]
-        if columns:
-            similarity = q @ np.concatenate(chunk).T
-            offset = 0
-            for j, rows in enumerate(chunk, start=start):
-                if len(rows):
-                    part = similarity[:, offset : offset + len(rows)]
-                    top = part.argmax(axis=1)
-                    index[:, j] = top
-                    best[:, j] = np.maximum(2.0 - 2.0 * part[np.arange(n), top], 0.0)
-                offset += len(rows)
+        present = [j for j in range(start, stop) if sizes[j]]
+        if present and n:
+            products = q @ np.concatenate([images[j] for j in present]).T
+            offsets = np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
+            similarity[:, present] = np.maximum.reduceat(products, offsets, axis=1)
         start = stop
-    return best, index
+    return np.where(similarity < -0.5, MAX_SQDIST, np.maximum(2.0 - 2.0 * similarity, 0.0))
 
 
 def nearest_in_images_by_cells(

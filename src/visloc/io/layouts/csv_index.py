@@ -131,9 +131,7 @@ class CsvReader:
         if not rows:
             raise DatasetError(f"no row of the CSV is in a map split ({options.map_splits})")
         names = list(dict.fromkeys(r.place for r in rows))
-        images = [
-            ImageRecord(r.image, r.path, r.place, k, pose=r.pose) for k, r in enumerate(rows)
-        ]
+        images = [ImageRecord(r.image, r.path, r.place, k, pose=r.pose) for k, r in enumerate(rows)]
         csv_path = self._csv(root, options)
         return Dataset(csv_path.parent, self.name, images, [PlaceSpec(n) for n in names], [])
 

@@ -65,8 +65,11 @@ class QueryOptions:
 class RetrievalOptions:
     """The shortlist."""
 
-    #: Map images scored by the inverted file that go on to place-level matching.
-    shortlist: int = bounded(50, 1, 1000)
+    #: Map images scored by the inverted file that go on to place-level matching...
+    shortlist: int = bounded(100, 1, 1000)
+    #: ...but at most this share of the map: a shortlist holding nearly the whole map keeps
+    #: the distant look-alikes the retrieval would have dropped (measured on the corridor).
+    max_share: float = bounded(0.5, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -74,11 +77,11 @@ class VotingOptions:
     """Place-level matching."""
 
     #: A feature votes when its best match in a place is closer than this times (squared
-    #: distances) its best match in any competing place: 0.64 is a distance ratio of 0.8.
-    ratio_squared: float = bounded(0.64, 0.0, 1.0)
+    #: distances) its best match in any competing place: 0.8 is a distance ratio of 0.89.
+    ratio_squared: float = bounded(0.8, 0.0, 1.0)
     #: Each query feature is compared with the map features in its this many nearest top
     #: words of the vocabulary tree (0: with every feature of the shortlisted images).
-    cells: int = bounded(3, 0, 1024)
+    cells: int = bounded(0, 0, 1024)
     #: Places within this many edges of each other do not compete; -1: at least 1 where the
     #: map has edges, more until a neighbourhood holds about 5 images (a corridor of
     #: one-image places).
@@ -103,6 +106,9 @@ class PoseOptions:
 
     enabled: bool = True
     reprojection_px: float = bounded(4.0, 0.1, 100.0)
+    #: The 2D-3D matches pooled: the verified images' geometric "inliers", or all their
+    #: "mutual" matches (the pose's own RANSAC sorts them).
+    matches: Literal["inliers", "mutual"] = "inliers"
     #: Fewer inliers: "pose unknown" (the chance level on images of other buildings).
     min_inliers: int = bounded(30, 4, 100_000)
     #: A query camera that is not known: "map" (the view's intrinsics, the same sensor) or
@@ -211,9 +217,12 @@ class VislocLocalizer(FeatureLocalizer):
         query = rootsift(features.descriptors)
         tree = self._index.tree
         query_cells = tree.top_cells(query, max(1, options.voting.cells))
-        ids, similarity = self._index.inverted.top(
-            tree.assign(query, query_cells[:, 0]), options.retrieval.shortlist
+        n_indexed = len(self._index.inverted.image_ids)
+        shortlist = min(
+            options.retrieval.shortlist,
+            max(1, int(options.retrieval.max_share * n_indexed)),
         )
+        ids, similarity = self._index.inverted.top(tree.assign(query, query_cells[:, 0]), shortlist)
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         stored = self._map.features_of(ids.tolist())
@@ -225,7 +234,7 @@ class VislocLocalizer(FeatureLocalizer):
             image_cells = [self._word_cell[words[int(i)]] for i in ids]
             best = nearest_in_images_by_cells(query, query_cells, images, image_cells)
         else:
-            best, _ = nearest_in_images(query, images)
+            best = nearest_in_images(query, images)
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
@@ -236,7 +245,10 @@ class VislocLocalizer(FeatureLocalizer):
         scores = near.astype(np.float64) @ votes.votes
         ranked = np.argsort(-scores, kind="stable")
         winner = int(ranked[0])
-        rivals = scores[competes[winner]]
+        # A rival place gets only the votes the winner's neighbourhood cannot claim.
+        own = near[winner].astype(np.float64)
+        rival_scores = near.astype(np.float64) @ (votes.votes * (1.0 - own))
+        rivals = rival_scores[competes[winner]]
         rival = float(rivals.max()) if len(rivals) else 0.0
         timings["voting_ms"] = elapsed_ms(started)
         started = time.perf_counter()
@@ -245,24 +257,29 @@ class VislocLocalizer(FeatureLocalizer):
         # The region's best-voted images, and the retrieval's two best wherever they are:
         # when no feature tells places apart, these still show whether the scene is here.
         by_votes = region[np.argsort(-image_votes[region], kind="stable")]
-        chosen = list(dict.fromkeys([*by_votes[: options.verification.images].tolist(), 0, 1]))
+        home = [k for k in by_votes.tolist() if image_place[k] == winner][:1]
+        first = [*home, *by_votes[: options.verification.images].tolist(), 0, 1]
+        chosen = list(dict.fromkeys(first))
         chosen = [k for k in chosen if k < len(ids)]
         verified = self._verify(query, features, images, stored, ids, chosen)
         timings["verification_ms"] = elapsed_ms(started)
         inliers = {v.position: int(v.inliers.sum()) for v in verified}
         decision = options.decision
         in_region = [v for v in verified if near[winner][image_place[v.position]]]
-        strong_here = [v for v in in_region if inliers[v.position] >= decision.min_inliers]
+        at_home = [v for v in in_region if image_place[v.position] == winner]
         view = max(
-            strong_here or verified, key=lambda v: (inliers[v.position], image_votes[v.position])
+            at_home or in_region or verified,
+            key=lambda v: (inliers[v.position], image_votes[v.position]),
         )
+        # Evidence that the scene is in the map at all: the best verified image anywhere.
+        evidence = max(inliers.values())
         view_inliers = inliers[view.position]
         camera_pose = None
-        if options.pose.enabled and self._has_points and view_inliers >= decision.min_inliers:
+        if options.pose.enabled and self._has_points and evidence >= decision.min_inliers:
             started = time.perf_counter()
             camera_pose = self._pose(features, rgb.shape, camera, verified, stored, ids, view)
             timings["pose_ms"] = elapsed_ms(started)
-        candidates = self._candidates(ids, image_votes, verified)
+        candidates = self._candidates(ids, image_votes, verified, view.position)
         place_scores = [
             PlaceScore(self._place_names[int(places[k])], float(scores[k])) for k in ranked[:5]
         ]
@@ -284,20 +301,39 @@ class VislocLocalizer(FeatureLocalizer):
                 "hops": self.hops,
                 "voters": int((votes.voter_place >= 0).sum()),
                 "view_inliers": view_inliers,
+                "evidence_inliers": evidence,
+                "verified": [
+                    {
+                        "image": self._images[int(ids[v.position])].name,
+                        "place": self._place_names[self._place_of[int(ids[v.position])]],
+                        "inliers": inliers[v.position],
+                        "place_score": float(scores[image_place[v.position]]),
+                    }
+                    for v in verified
+                ],
                 "rival_score": rival,
                 "retrieval_top_similarity": float(similarity[0]) if len(similarity) else 0.0,
             },
         )
-        if view_inliers < decision.min_inliers:
+        if evidence < decision.min_inliers:
             answer.status = "not_found"
             answer.reason = (
-                f"nothing in this map agrees with the image: the best view has {view_inliers} "
+                f"nothing in this map agrees with the image: the best view has {evidence} "
                 f"verified matches (needs {decision.min_inliers})"
             )
             answer.camera_pose = answer.place = answer.view = None
-        elif scores[winner] < decision.min_votes or rival * decision.place_ratio > scores[winner]:
+        elif (
+            scores[winner] < decision.min_votes
+            or view_inliers < decision.min_inliers
+            or rival * decision.place_ratio > scores[winner]
+        ):
             answer.status = "ambiguous"
-            close = [p for p in place_scores if p.score * decision.place_ratio >= scores[winner]]
+            close = [PlaceScore(self._place_names[int(places[winner])], float(scores[winner]))]
+            close += [
+                PlaceScore(self._place_names[int(places[k])], float(rival_scores[k]))
+                for k in np.argsort(-rival_scores, kind="stable")
+                if competes[winner][k] and rival_scores[k] * decision.place_ratio > scores[winner]
+            ]
             # Places whose images verify strongly although no feature told them apart.
             seen = {p.place for p in close}
             for v in sorted(verified, key=lambda v: -inliers[v.position]):
@@ -388,9 +424,8 @@ class VislocLocalizer(FeatureLocalizer):
             points = stored[int(ids[entry.position])].points3d
             if points is None:
                 continue
-            for row, column in zip(
-                entry.query_rows[entry.inliers], entry.map_rows[entry.inliers], strict=True
-            ):
+            keep = entry.inliers if options.matches == "inliers" else slice(None)
+            for row, column in zip(entry.query_rows[keep], entry.map_rows[keep], strict=True):
                 if int(row) not in taken and np.isfinite(points[column]).all():
                     taken[int(row)] = points[column]
         if len(taken) < options.min_inliers:
@@ -430,17 +465,14 @@ class VislocLocalizer(FeatureLocalizer):
         )
 
     def _candidates(
-        self, ids: np.ndarray, image_votes: np.ndarray, verified: list[_Verified]
+        self, ids: np.ndarray, image_votes: np.ndarray, verified: list[_Verified], view: int
     ) -> list[Candidate]:
-        """The shortlist ranked: verified images by inliers, then by votes."""
+        """The shortlist ranked: the view, then by votes (the best place's images have them),
+        verified images before the others."""
         checked = {v.position: v for v in verified}
         order = sorted(
             range(len(ids)),
-            key=lambda k: (
-                -(int(checked[k].inliers.sum()) if k in checked else -1),
-                -image_votes[k],
-                k,
-            ),
+            key=lambda k: (k != view, -image_votes[k], k not in checked, k),
         )
         out = []
         for k in order:
