@@ -54,12 +54,13 @@ def test_locate_json(built):
     root, db = built
     scene = textured_scene(101)
     query = write_image(root / "q.jpg", warped_view(scene, random_homography(5, scene.shape[:2])))
-    for method in ("thesis-sift", "visloc"):
+    for method, ranked in (("thesis-sift", 5), ("visloc", 4)):  # visloc: half of 9 images
         run = visloc("locate", str(query), "--db", str(db), "--method", method, "--json")
         assert run.returncode == 0, run.stderr
         result = json.loads(run.stdout)
         assert result["status"] == "localized" and result["place"] == "room-1"
-        assert result["method"] == method and len(result["candidates"]) == 5
+        assert result["method"] == method and len(result["candidates"]) == ranked
+        assert result["view"]["place"] == "room-1" and result["schema"].startswith("visloc.")
     readable = visloc("locate", str(query), "--db", str(db))
     assert readable.returncode == 0 and "room-1" in readable.stdout
 

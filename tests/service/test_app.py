@@ -91,7 +91,10 @@ def test_an_uploaded_view_is_located(server):
         assert answer.status_code == 200, answer.text
         body = answer.json()
         assert body["status"] == "localized" and body["place"] == "room-1"
-        assert body["method"] == method and len(body["candidates"]) == 5
+        assert body["method"] == method and body["schema"] == "visloc.localization/2"
+        # visloc ranks its shortlist (at most half of this 9-image map); thesis-sift all images.
+        assert len(body["candidates"]) == (4 if method == "visloc" else 5)
+        assert body["view"]["place"] == "room-1"
 
 
 @pytest.mark.parametrize(
