@@ -98,3 +98,20 @@ def test_a_map_without_depth_is_refused(tmp_path):
         data = store.load_map()
     with pytest.raises(IncompatibleMapError, match="no 3-D points"):
         configure("asift-3d").create().prepare(data)
+
+
+def test_a_shortlist_from_the_image_index_gives_the_same_pose(wall_map):
+    truth = look_pose((0.1, 0.05, 0.15), 1.5)
+    rgb, _ = render_wall(wall_texture(), truth)
+    poses = {}
+    for shortlist in (0, 2):
+        localizer = configure("sift-3d", [f"retrieval.shortlist={shortlist}"]).create()
+        localizer.prepare(wall_map)
+        try:
+            result = localizer.locate(rgb)
+        finally:
+            localizer.close()
+        assert result.status == "localized"
+        assert len(result.candidates) == (5 if shortlist == 0 else 2)
+        poses[shortlist] = np.array(result.camera_pose.camera_to_world)
+    np.testing.assert_allclose(poses[2][:3, 3], poses[0][:3, 3], atol=0.01)

@@ -197,6 +197,60 @@ def index(
     )
 
 
+def add(
+    data: Path,
+    db: str,
+    map_name: str | None,
+    plan: BuildPlan,
+    *,
+    place: str | None = None,
+    skip_bad: bool = False,
+    workers: int = 0,
+    progress: ProgressCallback | None = None,
+) -> Outcome:
+    """Add a dataset's images to a stored map (its own feature settings), updating its index."""
+    from visloc.mapping.update import add_images
+
+    dataset = get_reader(plan.layout).read(data, plan.layout_options)
+    with closing(create_executor("local", workers)) as pool, MapStore.open(db) as store:
+        done = add_images(
+            store,
+            map_name,
+            dataset,
+            pool,
+            place=place,
+            places=plan.options.places,
+            skip_bad_images=skip_bad,
+            progress=progress,
+        )
+    return Outcome(done, lines=_update_lines(done, f"added {done['added_images']} images"))
+
+
+def remove(db: str, map_name: str | None, images: list[str], places: list[str]) -> Outcome:
+    """Remove images or places from a stored map, updating its index."""
+    from visloc.mapping.update import remove_images
+
+    if not images and not places:
+        raise OptionError("say what to remove: --image NAME or --place NAME")
+    with MapStore.open(db) as store:
+        done = remove_images(store, map_name, images=images, places=places)
+    return Outcome(done, lines=_update_lines(done, f"removed {done['removed_images']} images"))
+
+
+def _update_lines(done: dict[str, Any], what: str) -> list[str]:
+    lines = [f"map {done['map']}: {what}"]
+    if done.get("added_places"):
+        lines.append("  new places: " + ", ".join(done["added_places"]))
+    if done["indexes_updated"]:
+        lines.append("  indexes updated: " + ", ".join(done["indexes_updated"]))
+    if done["indexes_dropped"]:
+        lines.append(
+            "  indexes dropped (they cannot follow changes; rebuild with 'visloc map index'): "
+            + ", ".join(done["indexes_dropped"])
+        )
+    return lines
+
+
 def info(db: str, map_name: str | None) -> Outcome:
     """The maps in a database."""
     with MapStore.open(db) as store:

@@ -148,9 +148,13 @@ def index(
     overrides: SetOption = None,
     config: ConfigOption = None,
     replace: Annotated[bool, typer.Option(help="Rebuild an index the map already has.")] = False,
+    retrain: Annotated[
+        bool, typer.Option(help="Retrain the vocabulary (implies --replace).")
+    ] = False,
     as_json: JsonOption = False,
 ) -> None:
     """Compute a method's index on a stored map and store it (one transaction)."""
+    replace = replace or retrain
     with progress_bar("index", not as_json) as progress:
         outcome = maps.index(
             db,
@@ -162,6 +166,72 @@ def index(
             progress=progress,
         )
     emit(outcome, as_json)
+
+
+@app.command("add")
+def add(
+    data: Annotated[Path, typer.Argument(help="Dataset folder (or CSV) of the new images.")],
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    layout: Annotated[str, typer.Option(help=f"One of: {', '.join(READERS)}.")] = "folders",
+    place: Annotated[
+        str | None, typer.Option(help="Put every new image in this place (new or existing).")
+    ] = None,
+    group: Annotated[
+        int | None, typer.Option(help="Consecutive images per place (places.group).")
+    ] = None,
+    index_file: Annotated[
+        str | None, typer.Option("--index", help="csv: the CSV file (layout.index).")
+    ] = None,
+    place_column: Annotated[
+        str | None, typer.Option(help="csv: the column that names the place.")
+    ] = None,
+    overrides: SetOption = None,
+    skip_bad: Annotated[
+        bool, typer.Option(help="List unreadable images instead of failing.")
+    ] = False,
+    workers: WorkersOption = 0,
+    as_json: JsonOption = False,
+) -> None:
+    """Add images (and places) to a stored map; its index follows without retraining."""
+    plan = maps.plan_build(
+        layout,
+        flags={
+            "places.group": group,
+            "layout.index": index_file,
+            "layout.place_column": place_column,
+        },
+        overrides=overrides,
+        default_index=False,
+    )
+    with progress_bar("features", not as_json) as progress:
+        outcome = maps.add(
+            data,
+            db,
+            map_name,
+            plan,
+            place=place,
+            skip_bad=skip_bad,
+            workers=workers,
+            progress=progress,
+        )
+    emit(outcome, as_json)
+
+
+@app.command("remove")
+def remove(
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    image: Annotated[
+        list[str] | None, typer.Option("--image", help="An image to remove (its name).")
+    ] = None,
+    place: Annotated[
+        list[str] | None, typer.Option("--place", help="A place to remove, with its images.")
+    ] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Remove images or places from a stored map; its index follows."""
+    emit(maps.remove(db, map_name, image or [], place or []), as_json)
 
 
 @app.command("info")

@@ -23,6 +23,7 @@ from visloc.mapping.places import PlaceOptions, assign_places
 from visloc.mapping.register import RegistrationOptions, register_images
 from visloc.methods.base import ARTEFACT_NAME, Indexer, IndexImage, IndexInput
 from visloc.store import MapStore
+from visloc.store.writer import MapWriter
 from visloc.types import Features
 
 ProgressCallback = Callable[[int, int], None]
@@ -74,6 +75,81 @@ class BuildSummary:
         return dataclasses.asdict(self)
 
 
+def extract_dataset(
+    dataset: Dataset,
+    settings: FeatureSettings,
+    executor: Executor,
+    skip_bad_images: bool = False,
+    per_image: dict[str, Callable[[Any], Any]] | None = None,
+    progress: ProgressCallback | None = None,
+) -> tuple[list[ExtractedImage], list[dict[str, str]]]:
+    """Every image's features on the executor: the kept images, and the skipped ones with
+    their reasons (an error when no image is usable)."""
+    extracted: list[ExtractedImage] = []
+    results = executor.map(
+        lambda r: extract_image(r, settings, skip_bad_images, per_image), dataset.images
+    )
+    for done, result in enumerate(results, start=1):
+        extracted.append(result)
+        if progress is not None:
+            progress(done, len(dataset.images))
+    kept = [e for e in extracted if e.features is not None]
+    skipped = [
+        {"image": e.record.name, "reason": e.skipped or ""} for e in extracted if e.features is None
+    ]
+    if not kept:
+        raise DatasetError(
+            f"no image of {dataset.root} has {settings.sift.min_features} or more features; "
+            "nothing to build"
+        )
+    return kept, skipped
+
+
+def write_images(
+    writer: MapWriter,
+    kept: list[ExtractedImage],
+    place_ids: dict[str, int],
+    settings: FeatureSettings,
+    first_index: int = 0,
+) -> list[int]:
+    """Insert the images and their features; their ids, in order."""
+    return [
+        writer.add_image(
+            place_id=place_ids[e.record.place],
+            name=e.record.name,
+            path=str(e.record.path),
+            content_hash=e.content_hash,
+            sequence_index=first_index + e.record.sequence_index,
+            width=e.width,
+            height=e.height,
+            extractor=settings.extractor,
+            features=e.features,  # type: ignore[arg-type]
+            pose=e.record.pose,
+            intrinsics=e.record.intrinsics,
+        )
+        for e in kept
+    ]
+
+
+def index_input_of(
+    name: str, image_ids: list[int], kept: list[ExtractedImage], settings: FeatureSettings
+) -> IndexInput:
+    """What an indexer builds from, for images just extracted."""
+    features: dict[int, Features] = {
+        i: e.features for i, e in zip(image_ids, kept, strict=True) if e.features is not None
+    }
+    return IndexInput(
+        map_name=name,
+        images=[
+            IndexImage(i, e.record.name, str(e.record.path), e.record.place)
+            for i, e in zip(image_ids, kept, strict=True)
+        ],
+        features=features.__getitem__,
+        settings=settings,
+        extras={i: e.extras for i, e in zip(image_ids, kept, strict=True)},
+    )
+
+
 def default_indexes() -> list[IndexRequest]:
     """The default method's index with its default options (every map has one)."""
     from visloc.methods import DEFAULT_METHOD, get_method
@@ -115,23 +191,9 @@ def build_map(
         for stage, fn in request.indexer.per_image(request.options).items()
     }
     steps = ["extract"]
-    extracted: list[ExtractedImage] = []
-    results = executor.map(
-        lambda r: extract_image(r, settings, skip_bad_images, per_image), dataset.images
+    kept, skipped = extract_dataset(
+        dataset, settings, executor, skip_bad_images, per_image, progress
     )
-    for done, result in enumerate(results, start=1):
-        extracted.append(result)
-        if progress is not None:
-            progress(done, len(dataset.images))
-    kept = [e for e in extracted if e.features is not None]
-    skipped = [
-        {"image": e.record.name, "reason": e.skipped or ""} for e in extracted if e.features is None
-    ]
-    if not kept:
-        raise DatasetError(
-            f"no image of {dataset.root} has {settings.sift.min_features} or more features; "
-            "nothing to build"
-        )
     registration: dict[str, Any] | None = None
     if dataset.needs_registration:
         steps.append("register")
@@ -162,35 +224,9 @@ def build_map(
         }
         for source, target, weight in dataset.edges:
             writer.add_edge(place_ids[source], place_ids[target], weight)
-        image_ids = [
-            writer.add_image(
-                place_id=place_ids[e.record.place],
-                name=e.record.name,
-                path=str(e.record.path),
-                content_hash=e.content_hash,
-                sequence_index=e.record.sequence_index,
-                width=e.width,
-                height=e.height,
-                extractor=settings.extractor,
-                features=e.features,  # type: ignore[arg-type]
-                pose=e.record.pose,
-                intrinsics=e.record.intrinsics,
-            )
-            for e in kept
-        ]
-        features: dict[int, Features] = {
-            i: e.features for i, e in zip(image_ids, kept, strict=True) if e.features is not None
-        }
-        source = IndexInput(
-            map_name=name,
-            images=[
-                IndexImage(i, e.record.name, str(e.record.path), e.record.place)
-                for i, e in zip(image_ids, kept, strict=True)
-            ],
-            features=features.__getitem__,
-            settings=settings,
-            extras={i: e.extras for i, e in zip(image_ids, kept, strict=True)},
-        )
+        image_ids = write_images(writer, kept, place_ids, settings)
+        source = index_input_of(name, image_ids, kept, settings)
+        features = {i.id: source.features(i.id) for i in source.images}
         for request in indexes:
             steps.append(f"index:{request.indexer.key}")
             artefact = request.indexer.build(source, request.options, index_progress)

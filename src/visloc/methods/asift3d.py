@@ -26,7 +26,7 @@ from visloc.config import AsiftOptions, MatchOptions, bounded
 from visloc.engine.executor import create_executor
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
-from visloc.features.sift import descriptors_for_matching
+from visloc.features.sift import descriptors_for_matching, rootsift
 from visloc.geometry.pose import (
     PoseEstimate,
     estimate_pose_pnp,
@@ -57,9 +57,19 @@ class Asift3dDecision:
 
 
 @dataclass(frozen=True)
+class ScanShortlist:
+    """Which scans the query is matched against."""
+
+    #: 0: every scan (the paper's way); K: the K scans the default method's image index
+    #: (tf-idf over its vocabulary tree) ranks first.
+    shortlist: int = bounded(0, 0, 100_000)
+
+
+@dataclass(frozen=True)
 class Asift3dOptions:
     """Options of the 3D-feature-map method."""
 
+    retrieval: ScanShortlist = field(default_factory=ScanShortlist)
     # Exact matching: as fast as k-d trees at ASIFT's ~15,000 query features per scan, and
     # deterministic (FLANN trees built in parallel tasks differ from run to run).
     matching: MatchOptions = field(
@@ -126,6 +136,13 @@ class Asift3dLocalizer(FeatureLocalizer):
                 f"map {map_data.info.name!r} has no 3-D points: build it from RGB-D frames "
                 "(--layout 7scenes)"
             )
+        self._index = None
+        if self.options.retrieval.shortlist > 0:
+            from visloc.methods.base import stored_artefact
+            from visloc.methods.visloc.index import KEY, RetrievalIndex
+
+            self._index = stored_artefact(map_data, KEY, RetrievalIndex, "visloc")
+        self._scan_position = {scan.id: k for k, scan in enumerate(self._scans)}
         decision = self.options.decision
         self._executor = create_executor(
             decision.executor, decision.workers, decision.ray_address or None
@@ -152,7 +169,18 @@ class Asift3dLocalizer(FeatureLocalizer):
         started = time.perf_counter()
         query = descriptors_for_matching(features.descriptors, matching.rootsift)
         pixels = features.keypoints[:, :2].astype(np.float64)
-        matches = list(self._executor.map(_match_scan, self._scans, query, matching))
+        scans = self._scans
+        if self._index is not None:
+            words = self._index.tree.assign(rootsift(features.descriptors))
+            ids, _ = self._index.inverted.top(words, self.options.retrieval.shortlist)
+            scans = [
+                self._scans[self._scan_position[int(i)]]
+                for i in ids
+                if int(i) in self._scan_position
+            ]
+            timings["retrieval_ms"] = elapsed_ms(started)
+            started = time.perf_counter()
+        matches = list(self._executor.map(_match_scan, scans, query, matching))
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         counts = np.array([len(q) for q, _ in matches])
@@ -162,7 +190,7 @@ class Asift3dLocalizer(FeatureLocalizer):
 
         def pose_from_scan(k: int) -> tuple[PoseEstimate, np.ndarray, CameraSource] | None:
             """The pose from one scan's matches, the K it used, and where K came from."""
-            scan, (qi, si) = self._scans[k], matches[k]
+            scan, (qi, si) = scans[k], matches[k]
             source: CameraSource
             if camera is not None:
                 K, source = camera.matrix(), camera.source
@@ -203,9 +231,9 @@ class Asift3dLocalizer(FeatureLocalizer):
         timings["pose_ms"] = elapsed_ms(started)
         candidates = [
             Candidate(
-                image_id=self._scans[k].id,
-                image=self._scans[k].name,
-                place=self._scans[k].place,
+                image_id=scans[k].id,
+                image=scans[k].name,
+                place=scans[k].place,
                 score=float(inliers[int(k)]),
                 forward=int(counts[k]),
                 inliers=inliers[int(k)],
@@ -213,7 +241,7 @@ class Asift3dLocalizer(FeatureLocalizer):
             for k in sorted(ranked, key=lambda k: (-inliers[int(k)], -counts[k]))
         ]
         found = estimates[int(winner)]
-        scan = self._scans[winner]
+        scan = scans[winner]
         details: dict[str, object] = {
             "matches": int(counts[winner]),
             "inliers": inliers[int(winner)],

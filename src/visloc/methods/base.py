@@ -102,6 +102,13 @@ class Indexer(Protocol):
         """The artefact of a map."""
 
 
+class IncrementalIndexer(Indexer, Protocol):
+    """An indexer whose artefact follows images being added and removed, untrained."""
+
+    def update(self, artefact: Any, added: IndexInput | None, removed: list[int]) -> Any:
+        """The artefact with images added (their features in ``added``) and removed."""
+
+
 ARTEFACT_NAME = "index"
 
 A = TypeVar("A")

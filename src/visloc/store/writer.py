@@ -102,12 +102,7 @@ class MapWriter:
         self, method: str, name: str, options: dict[str, Any], arrays: dict[str, np.ndarray]
     ) -> int:
         """Store an artefact in place of the one of that method and name, if any."""
-        old = select(schema.artefacts.c.id).where(
-            (schema.artefacts.c.map_id == self.map_id)
-            & (schema.artefacts.c.method == method)
-            & (schema.artefacts.c.name == name)
-        )
-        delete_artefacts(self.conn, [int(i) for i in self.conn.execute(old).scalars()])
+        self.remove_artefact(method, name)
         return self.add_artefact(method, name, options, arrays)
 
     def add_artefact(
@@ -137,6 +132,30 @@ class MapWriter:
                 )
             )
         return artefact_id
+
+    def remove_images(self, image_ids: list[int]) -> None:
+        """Delete images (of this map) and their features."""
+        delete_images(self.conn, [int(i) for i in image_ids])
+
+    def remove_place(self, place_id: int) -> None:
+        """Delete a place, its images and the edges that touch it."""
+        images = select(schema.images.c.id).where(schema.images.c.place_id == place_id)
+        delete_images(self.conn, [int(i) for i in self.conn.execute(images).scalars()])
+        self.conn.execute(
+            schema.edges.delete().where(
+                (schema.edges.c.source_id == place_id) | (schema.edges.c.target_id == place_id)
+            )
+        )
+        self.conn.execute(schema.places.delete().where(schema.places.c.id == place_id))
+
+    def remove_artefact(self, method: str, name: str) -> None:
+        """Delete an artefact of this map, if it has one."""
+        found = select(schema.artefacts.c.id).where(
+            (schema.artefacts.c.map_id == self.map_id)
+            & (schema.artefacts.c.method == method)
+            & (schema.artefacts.c.name == name)
+        )
+        delete_artefacts(self.conn, [int(i) for i in self.conn.execute(found).scalars()])
 
     def set_summary(self, summary: dict[str, Any]) -> None:
         """Record the build summary on the map row."""

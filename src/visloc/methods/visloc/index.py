@@ -104,6 +104,17 @@ class RetrievalIndexer:
         """The build's place policy decides."""
         return None
 
+    def update(
+        self, artefact: RetrievalIndex, added: IndexInput | None, removed: list[int]
+    ) -> RetrievalIndex:
+        """Images added with the trained vocabulary (no retraining), and removed."""
+        if removed:
+            artefact.remove_images(removed)
+        if added is not None and added.images:
+            ids = [i.id for i in added.images]
+            artefact.add_images(ids, [added.features(i).descriptors for i in ids])
+        return artefact
+
     def build(
         self,
         source: IndexInput,
