@@ -19,7 +19,6 @@ from typing import Literal
 import faiss
 import numpy as np
 from scipy import sparse
-from sklearn.cluster import kmeans_plusplus
 
 Weighting = Literal["paper", "idf"]
 
@@ -36,13 +35,48 @@ def vocabulary_size(
 SEEDING_SAMPLE = 50_000
 
 
+def kmeans_plusplus_seeds(data: np.ndarray, n_seeds: int, seed: int = 0) -> np.ndarray:
+    """k-means++ seeds (Arthur & Vassilvitskii) with one candidate per seed.
+
+    The same draws and arithmetic as scikit-learn's ``kmeans_plusplus(..., random_state=seed,
+    n_local_trials=1)`` — squared distances computed in float64 and kept in float32, the
+    next seed drawn from their running sum — so it picks the same seeds, without its
+    per-seed validation and re-upcasting of the whole sample (which dominated the build of
+    maps with many small Places).
+    """
+    rng = np.random.RandomState(seed)
+    values = np.asarray(data, dtype=np.float64)
+    norms = np.einsum("ij,ij->i", values, values)
+    n = len(values)
+    chosen = np.empty(n_seeds, dtype=np.int64)
+    chosen[0] = rng.choice(n, p=np.full(n, 1.0 / n, dtype=np.float32) / np.float32(1.0))
+
+    ones = np.ones(n, dtype=np.float32)
+
+    def squared_distances(index: int) -> np.ndarray:
+        row = -2.0 * (values[index][None, :] @ values.T)[0]
+        row += norms[index]
+        row += norms
+        return np.maximum(row.astype(np.float32), np.float32(0.0))
+
+    closest = squared_distances(int(chosen[0]))
+    potential = closest @ ones
+    for k in range(1, n_seeds):
+        target = rng.uniform(size=1) * potential
+        candidate = int(min(np.searchsorted(np.cumsum(closest), target)[0], n - 1))
+        closest = np.minimum(closest, squared_distances(candidate))
+        potential = closest @ ones
+        chosen[k] = candidate
+    return np.ascontiguousarray(data[chosen], dtype=np.float32)
+
+
 def train_vocabulary(
     descriptors: np.ndarray, n_words: int, seed: int = 0, iterations: int = 20
 ) -> np.ndarray:
     """(n_words, D) float32 word centres: k-means++ seeding, then Lloyd's iterations (faiss).
 
     faiss alone seeds with random points, which can leave two true clusters under one word;
-    k-means++ (scikit-learn) spreads the seeds first.
+    k-means++ spreads the seeds first.
     """
     data = np.ascontiguousarray(descriptors, dtype=np.float32)
     if n_words >= len(data):
@@ -54,7 +88,7 @@ def train_vocabulary(
         else data[rng.choice(len(data), SEEDING_SAMPLE, replace=False)]
     )
     # One candidate per seed (no greedy trials): k-means++ spread at O(sample x words) cost.
-    seeds, _ = kmeans_plusplus(sample, n_words, random_state=seed, n_local_trials=1)
+    seeds = kmeans_plusplus_seeds(sample, n_words, seed)
     kmeans = faiss.Kmeans(
         data.shape[1],
         n_words,
