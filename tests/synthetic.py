@@ -130,3 +130,12 @@ def write_rgbd_frames(root: Path, poses: list[np.ndarray], seed: int = 3) -> Pat
 def wall_texture(seed: int = 3) -> np.ndarray:
     """The texture :func:`write_rgbd_frames` paints on the wall."""
     return cv2.resize(textured_scene(seed, (480, 640)), (1280, 960))
+
+
+def seed_build_options():
+    """The feature settings the seed methods were measured with: one SIFT pass at OpenCV's
+    contrast threshold, every feature (no feature budget)."""
+    from visloc.config import SiftOptions
+    from visloc.mapping.build import BuildOptions
+
+    return BuildOptions(sift=SiftOptions(target_features=0, n_features=0))

@@ -374,3 +374,38 @@ def test_map_build_refuses_an_unknown_executor(built, tmp_path):
     )
     assert_clean_failure(run, 2, "--executor must be 'local' or 'ray'")
     assert not (tmp_path / "x.db").exists()  # refused before the database is touched
+
+
+def test_writing_to_a_read_only_database_exits_5(built, tmp_path):
+    root, db = built
+    copy = tmp_path / "copy.db"
+    copy.write_bytes(db.read_bytes())
+    url = f"sqlite:///file:{copy}?mode=ro&uri=true"
+    run = visloc("map", "build", str(root / "data"), "--db", url, "--name", "other")
+    assert run.returncode == 5, run.stderr
+    assert "Traceback" not in run.stderr
+    assert run.stderr.strip().splitlines()[-1].startswith("error: cannot write to")
+    assert "readonly" in run.stderr
+    # Nothing landed: the copy still holds the one map.
+    listed = visloc("map", "info", "--db", str(copy), "--json")
+    assert [m["name"] for m in json.loads(listed.stdout)] == ["rooms"]
+
+
+def test_serve_on_a_port_in_use_exits_9(built):
+    import socket
+
+    _, db = built
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        run = visloc("serve", "--db", str(db), "--port", str(port))
+    assert run.returncode == 9, run.stderr
+    assert "cannot listen on" in run.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in run.stderr
+
+
+def test_a_huge_file_is_refused_before_it_is_read(built, tmp_path):
+    _, db = built
+    sparse = tmp_path / "huge.jpg"
+    with sparse.open("wb") as handle:
+        handle.truncate(2**30)  # 1 GiB of nothing on disk
+    assert_clean_failure(visloc("locate", str(sparse), "--db", str(db)), 3, "exceeds the limit")

@@ -36,17 +36,27 @@ class ImageOptions:
     """Decoding limits and the working resolution."""
 
     max_pixels: int = bounded(DEFAULT_MAX_PIXELS, 1, 500_000_000)
+    #: Pixels actually decoded, at most (after a JPEG's in-decoder reduction; other formats
+    #: decode whole): bounds a query's decoding memory to ~4 bytes a pixel.
+    max_decoded_pixels: int = bounded(25_000_000, 1, 500_000_000)
     #: The longer side is scaled down to this many pixels before feature extraction (0 = never).
     max_side: int = bounded(1024, 0, 16384)
 
 
 @dataclass(frozen=True)
 class SiftOptions:
-    """OpenCV SIFT parameters (``cv2.SIFT_create``) and the thesis' training rule."""
+    """OpenCV SIFT parameters (``cv2.SIFT_create``), the feature budget, and the thesis'
+    training rule."""
 
-    n_features: int = bounded(0, 0, 1_000_000)
+    #: Keep at most this many features, strongest first (0: all; bounds every later cost).
+    n_features: int = bounded(2000, 0, 1_000_000)
     n_octave_layers: int = bounded(3, 1, 10)
     contrast_threshold: float = bounded(0.04, 0.0, 1.0)
+    #: An image with fewer features is described again at half the contrast threshold, down
+    #: to ``min_contrast_threshold`` (small or low-texture images: 160x120 corridor frames
+    #: give 114 features at 0.04, 197 at 0.005). 0: one pass at ``contrast_threshold``.
+    target_features: int = bounded(800, 0, 1_000_000)
+    min_contrast_threshold: float = bounded(0.005, 0.0, 1.0)
     edge_threshold: float = bounded(10.0, 0.0, 1000.0)
     sigma: float = bounded(1.6, 0.1, 10.0)
     #: Images with fewer features are uninformative: skipped at build time, refused at query time.
@@ -69,9 +79,11 @@ class FeatureSettings:
     def from_dict(cls, data: dict[str, Any]) -> FeatureSettings:
         """The settings stored by :meth:`to_dict`; unknown ones mean another visloc built it."""
         try:
+            # Maps from before the feature budget: one pass, every feature.
+            sift = {"target_features": 0, "n_features": 0} | dict(data["sift"])
             return cls(
                 image=ImageOptions(**data["image"]),
-                sift=SiftOptions(**data["sift"]),
+                sift=SiftOptions(**sift),
                 extractor=data.get("extractor", EXTRACTOR),
             )
         except (KeyError, TypeError) as exc:
@@ -143,6 +155,11 @@ class AsiftOptions:
     min_tilt: int = bounded(0, 0, 12)
     tilt_step: float = bounded(1.4142135623730951, 1.0001, 10.0)
     rotate_step_base: float = bounded(72.0, 1.0, 360.0)
+    #: Feature budget, so that one noisy image cannot cost unbounded memory and time: at
+    #: most this many per simulated view (OpenCV's own cap) and in all (strongest first;
+    #: 0: no cap). A 640x480 7-Scenes frame gives ~1,000 per view and ~25,000 in all.
+    max_features_per_view: int = bounded(2000, 0, 1_000_000)
+    max_features: int = bounded(40000, 0, 10_000_000)
     #: Simulated views per executor task (0: one cv2.AffineFeature call runs them all).
     views_per_task: int = bounded(1, 0, 10_000)
     #: PnP is run on this many scans with most ratio-test matches; most inliers wins.

@@ -61,3 +61,10 @@ class OptionError(VislocError):
 
     exit_code = 2
     http_status = 422
+
+
+class ServiceError(VislocError):
+    """The service cannot start: its port is taken, or its workers cannot serve the map."""
+
+    exit_code = 9
+    http_status = 503

@@ -56,3 +56,19 @@ def test_rotation_angle_ignores_a_slightly_scaled_recorded_rotation():
     turned[:3, :3] = pose[:3, :3] @ Rotation.from_rotvec([0, np.radians(10), 0]).as_matrix()
     assert rotation_angle_deg(turned, recorded) == pytest.approx(10.0, abs=1e-6)
     assert viewing_angle_deg(pose, recorded[None])[0] < 1e-6
+
+
+def test_top_view_looks_down_the_cameras_up():
+    from tests.synthetic import look_pose
+    from visloc.geometry.places import top_view_basis
+
+    # Upright cameras (image y along world +y, so "up" is -y) walking mostly along x.
+    poses = np.stack([look_pose((x, 0.1 * x, 0.3 * np.sin(x)), 10 * x) for x in range(6)])
+    origin, axes = top_view_basis(poses[:, :3, 3], poses[:, :3, :3])
+    np.testing.assert_allclose(axes @ axes.T, np.eye(2), atol=1e-9)
+    np.testing.assert_allclose(np.cross(axes[0], axes[1]), [0, -1, 0], atol=1e-9)
+    assert abs(axes[0] @ [1, 0, 0]) > 0.9  # the main direction of the walk
+    np.testing.assert_allclose(origin, poses[:, :3, 3].mean(axis=0))
+    # Without rotations: the plane of the two main directions.
+    _, pca = top_view_basis(poses[:, :3, 3])
+    assert abs(pca[0] @ [1, 0, 0]) > 0.9

@@ -108,3 +108,35 @@ def test_exif_focal_length_gives_the_query_camera():
     assert exif_camera(_jpeg_with_exif(focal_plane), 400, 300).fx == pytest.approx(400.0)
     assert exif_camera(_jpeg_with_exif({}), 400, 300) is None
     assert exif_camera(b"not an image", 400, 300) is None
+
+
+def test_a_large_jpeg_is_decoded_small_and_its_camera_scaled():
+    import io
+
+    from PIL import Image
+
+    from visloc.io.images import decode_query, decode_reduced
+
+    big = Image.fromarray(np.random.default_rng(0).integers(0, 255, (3000, 4000, 3), np.uint8))
+    data = io.BytesIO()
+    big.save(data, "JPEG", quality=80)
+    rgb, scale = decode_reduced(data.getvalue(), reduce_to=1024)
+    # Scaled in the JPEG decoder by 1/2: 1/4 would fall below the working 1024 pixels.
+    assert rgb.shape == (1500, 2000, 3) and scale == 0.5
+    whole, one = decode_reduced(data.getvalue())
+    assert whole.shape == (3000, 4000, 3) and one == 1.0
+    rgb, camera = decode_query(
+        data.getvalue(), name="q", max_pixels=50_000_000, focal=3200.0, reduce_to=1024
+    )
+    assert camera.fx == 1600.0 and (camera.width, camera.height) == (2000, 1500)
+    png = io.BytesIO()
+    big.save(png, "PNG")
+    rgb, scale = decode_reduced(png.getvalue(), reduce_to=1000)  # whole factors: 1/4
+    assert rgb.shape == (750, 1000, 3) and scale == 0.25
+
+
+def test_a_thin_image_keeps_one_pixel():
+    from visloc.io.images import limit_size
+
+    thin, scale = limit_size(np.zeros((1, 4096), np.uint8), 1024)
+    assert thin.shape == (1, 1024) and scale == 0.25

@@ -3,7 +3,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.synthetic import random_homography, textured_scene, warped_view, write_image
+from tests.synthetic import (
+    random_homography,
+    seed_build_options,
+    textured_scene,
+    warped_view,
+    write_image,
+)
 from visloc.config import ColourClusterOptions, VocabularyOptions
 from visloc.engine import LocalExecutor
 from visloc.errors import IncompatibleMapError
@@ -37,7 +43,9 @@ def sequence_map(tmp_path_factory):
     request = IndexRequest(INDEXER, HierarchicalIndexOptions(vocabulary=SMALL_VOCABULARY))
     with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
         dataset = read_dataset("sequence", root / "data")
-        summary = build_map(dataset, store, ex, name="seq", indexes=[request])
+        summary = build_map(
+            dataset, store, ex, name="seq", options=seed_build_options(), indexes=[request]
+        )
         return summary, store.load_map()
 
 
@@ -141,7 +149,7 @@ def test_an_index_added_later_equals_one_built_with_the_map(tmp_path, sequence_m
     db = str(tmp_path / "m.db")
     with MapStore.open(db, create=True) as store, LocalExecutor(2) as ex:
         dataset = read_dataset("sequence", root)
-        build_map(dataset, store, ex, name="later")
+        build_map(dataset, store, ex, name="later", options=seed_build_options())
         done = index_map(store, "later", request)
         assert done["index"] == "hierarchical" and done["images"] == 9
         with pytest.raises(IncompatibleMapError, match="--replace"):

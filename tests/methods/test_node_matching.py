@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from tests.synthetic import random_homography, textured_scene, warped_view, write_places
+from tests.synthetic import (
+    random_homography,
+    seed_build_options,
+    textured_scene,
+    warped_view,
+    write_places,
+)
 from visloc.engine import LocalExecutor
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import build_map
@@ -14,7 +20,13 @@ def rooms_map(tmp_path_factory):
     root = tmp_path_factory.mktemp("rooms")
     write_places(root / "data", n_places=4, views=3)
     with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        build_map(read_dataset("folders", root / "data"), store, ex, name="rooms")
+        build_map(
+            read_dataset("folders", root / "data"),
+            store,
+            ex,
+            name="rooms",
+            options=seed_build_options(),
+        )
         return store.load_map()
 
 

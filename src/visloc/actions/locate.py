@@ -43,7 +43,7 @@ def locate(
     try:
         localizer.prepare(map_data)
         rgb, camera = decode_query(
-            data, name=str(image), max_pixels=localizer.settings.image.max_pixels, focal=focal
+            data, name=str(image), options=localizer.settings.image, focal=focal
         )
         return localizer.locate(rgb, camera)
     finally:

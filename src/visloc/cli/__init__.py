@@ -2,7 +2,7 @@
 
 Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
 4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
-7 unusable dataset; 8 query with too few features.
+7 unusable dataset; 8 query with too few features; 9 the service cannot start.
 """
 
 from __future__ import annotations

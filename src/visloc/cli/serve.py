@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -18,17 +19,77 @@ def serve(
     overrides: SetOption = None,
     host: Annotated[str, typer.Option(help="Interface to listen on.")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="TCP port.")] = 8000,
+    workers: Annotated[
+        int, typer.Option(help="Worker processes answering queries (0: one per core).")
+    ] = 0,
+    queue: Annotated[
+        int, typer.Option(help="Queries that may wait for a worker (0: 4 per worker).")
+    ] = 0,
+    deadline: Annotated[
+        float, typer.Option(help="Seconds a query may run before a 504 (its worker restarts).")
+    ] = 30.0,
+    max_upload_mb: Annotated[float, typer.Option(help="Largest upload accepted (MiB).")] = 16.0,
+    read_timeout: Annotated[
+        float, typer.Option(help="Seconds a client may take to send headers, or stall a body.")
+    ] = 10.0,
+    worker_memory_mb: Annotated[
+        int, typer.Option(help="Address-space limit of each worker in MiB (0: none).")
+    ] = 0,
+    api_keys: Annotated[
+        Path | None,
+        typer.Option(help="File of API keys, one per line: every route but /health needs one."),
+    ] = None,
+    rate_limit: Annotated[
+        float, typer.Option(help="Requests a second per key or client (0: unlimited).")
+    ] = 0.0,
+    burst: Annotated[int, typer.Option(help="Requests a key or client may send at once.")] = 20,
+    cors_origin: Annotated[
+        str | None, typer.Option(help="One other origin allowed to call the API (CORS).")
+    ] = None,
+    docs: Annotated[bool, typer.Option(help="Serve /docs and /openapi.json.")] = True,
 ) -> None:
-    """Serve localization over HTTP: POST /locate (multipart 'image'), GET /health, GET /."""
-    import uvicorn
+    """Serve localization over HTTP: POST /locate (multipart 'image'), GET / (a page),
+    /health, /metrics, /docs."""
+    from visloc.service.app import LocalizationService, ServiceOptions
+    from visloc.service.security import ApiKeys
+    from visloc.service.server import run
 
-    from visloc.service.app import LocalizationService, create_app
-
-    if not 0 < port < 65536:
-        raise OptionError(f"--port must be in 1-65535, got {port}")
-    service = LocalizationService(db, map_name, method, overrides)
+    checks = [
+        (0 < port < 65536, f"--port must be in 1-65535, got {port}"),
+        (0 <= workers <= 256, f"--workers must be in 0-256, got {workers}"),
+        (0 <= queue <= 100_000, f"--queue must be in 0-100000, got {queue}"),
+        (0.1 <= deadline <= 3600, f"--deadline must be 0.1-3600 s, got {deadline}"),
+        (0.01 <= max_upload_mb <= 1024, f"--max-upload-mb must be 0.01-1024, got {max_upload_mb}"),
+        (0 <= worker_memory_mb <= 1_000_000, "--worker-memory-mb must be 0-1000000"),
+        (0 <= rate_limit <= 100_000, f"--rate-limit must be 0-100000, got {rate_limit}"),
+        (1 <= burst <= 100_000, f"--burst must be 1-100000, got {burst}"),
+        (0.1 <= read_timeout <= 600, f"--read-timeout must be 0.1-600 s, got {read_timeout}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise OptionError(message)
+    if cors_origin is not None and not cors_origin.startswith(("http://", "https://")):
+        raise OptionError(
+            f"--cors-origin must be an origin like https://app.example, not {cors_origin[:80]}"
+        )
+    options = ServiceOptions(
+        workers=workers,
+        max_waiting=queue,
+        deadline_s=deadline,
+        max_upload_bytes=int(max_upload_mb * 2**20),
+        header_timeout_s=read_timeout,
+        body_timeout_s=read_timeout,
+        worker_memory_mb=worker_memory_mb,
+        rate_limit=rate_limit,
+        burst=burst,
+        cors_origin=cors_origin,
+        docs=docs,
+        api_keys=ApiKeys.from_file(api_keys) if api_keys is not None else None,
+    )
+    service = LocalizationService(db, map_name, method, overrides, options)
     err_console.print(
-        f"serving map {service.map_data.info.name!r} ({method}) on http://{host}:{port}",
+        f"serving map {service.map_data.info.name!r} ({method}, {options.pool_size} workers) "
+        f"on http://{host}:{port}",
         markup=False,
     )
-    uvicorn.run(create_app(service), host=host, port=port, log_level="warning")
+    run(service, host, port)

@@ -7,6 +7,8 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
+from visloc.geometry.places import top_view_basis
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
@@ -83,14 +85,6 @@ def line_plot(
         ax.legend()
     ax.grid(alpha=0.3)
     return _save(fig, path)
-
-
-def top_view_basis(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The origin and (2, 3) axes of a top view: the plane of the trajectory's two main
-    directions (PCA), so that other points and directions can share the projection."""
-    origin = positions.mean(axis=0)
-    _, _, axes = np.linalg.svd(positions - origin, full_matrices=False)
-    return origin, axes[:2]
 
 
 def top_view(positions: np.ndarray) -> np.ndarray:

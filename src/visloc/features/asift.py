@@ -44,16 +44,17 @@ def affine_views(options: AsiftOptions) -> list[tuple[float, float]]:
 
 
 def detect_views(
-    gray: np.ndarray, sift: SiftOptions, views: list[tuple[float, float]]
+    gray: np.ndarray, sift: SiftOptions, views: list[tuple[float, float]], per_view: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
     """SIFT in the given simulated views: a (N, 5) keypoint table (x, y, size, angle,
     response, in image pixels) and (N, 128) float32 descriptors, in OpenCV's order.
 
     Plain arrays in and out, so the task can run in a thread, a process or a cluster worker.
     The views are set explicitly (``setViewParams``): OpenCV's constructor refuses
-    ``max_tilt = 0``, which is plain SIFT, the baseline ASIFT is compared with.
+    ``max_tilt = 0``, which is plain SIFT, the baseline ASIFT is compared with. At most
+    ``per_view`` features per view, strongest first (0: all).
     """
-    detector = cv2.AffineFeature_create(sift_detector(sift))
+    detector = cv2.AffineFeature_create(sift_detector(sift, per_view))
     detector.setViewParams([t for t, _ in views], [r for _, r in views])
     keypoints, descriptors = detector.detectAndCompute(gray, None)
     if descriptors is None:
@@ -62,9 +63,9 @@ def detect_views(
 
 
 def _detect_group(
-    views: list[tuple[float, float]], gray: np.ndarray, sift: SiftOptions
+    views: list[tuple[float, float]], gray: np.ndarray, sift: SiftOptions, per_view: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    return detect_views(gray, sift, views)
+    return detect_views(gray, sift, views, per_view)
 
 
 def extract_asift(
@@ -80,12 +81,15 @@ def extract_asift(
     ``views_per_task`` views is a task on the executor.
     """
     views = affine_views(options)
+    per_view = options.max_features_per_view
     if executor is None or options.views_per_task <= 0:
-        return features_from_table(*detect_views(gray, sift, views))
-    size = options.views_per_task
-    groups = [views[k : k + size] for k in range(0, len(views), size)]
-    parts = list(executor.map(_detect_group, groups, gray, sift))
-    return features_from_table(
-        np.concatenate([table for table, _ in parts]),
-        np.concatenate([descriptors for _, descriptors in parts]),
-    )
+        features = features_from_table(*detect_views(gray, sift, views, per_view))
+    else:
+        size = options.views_per_task
+        groups = [views[k : k + size] for k in range(0, len(views), size)]
+        parts = list(executor.map(_detect_group, groups, gray, sift, per_view))
+        features = features_from_table(
+            np.concatenate([table for table, _ in parts]),
+            np.concatenate([descriptors for _, descriptors in parts]),
+        )
+    return features.subset(options.max_features or None)

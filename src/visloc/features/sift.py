@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -9,10 +11,11 @@ from visloc.config import SiftOptions
 from visloc.types import Features
 
 
-def sift_detector(options: SiftOptions) -> cv2.SIFT:
-    """OpenCV's SIFT with the given parameters (also ASIFT's backend)."""
+def sift_detector(options: SiftOptions, n_features: int = 0) -> cv2.SIFT:
+    """OpenCV's SIFT with the given parameters (also ASIFT's backend, where ``n_features``
+    caps each simulated view; plain SIFT applies its budget after sorting by response)."""
     return cv2.SIFT_create(
-        nfeatures=options.n_features,
+        nfeatures=n_features,
         nOctaveLayers=options.n_octave_layers,
         contrastThreshold=options.contrast_threshold,
         edgeThreshold=options.edge_threshold,
@@ -20,16 +23,32 @@ def sift_detector(options: SiftOptions) -> cv2.SIFT:
     )
 
 
+def contrast_thresholds(options: SiftOptions) -> list[float]:
+    """The contrast thresholds tried in turn: the configured one, then halved down to the
+    floor while an image has fewer than ``target_features`` (just the first when off)."""
+    thresholds = [options.contrast_threshold]
+    if options.target_features > 0:
+        while thresholds[-1] / 2.0 >= options.min_contrast_threshold - 1e-12:
+            thresholds.append(thresholds[-1] / 2.0)
+    return thresholds
+
+
 def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
-    """Detect and describe SIFT features in a grey image, strongest response first.
+    """Detect and describe SIFT features in a grey image, strongest response first, at most
+    ``n_features`` of them (lower contrast thresholds tried while too few are found).
 
     Descriptors come back from OpenCV as whole numbers in [0, 255] held in float32, so the
     uint8 conversion loses nothing.
     """
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"extract_sift needs a uint8 grey image, got {gray.dtype} {gray.shape}")
-    keypoints, descriptors = sift_detector(options).detectAndCompute(gray, None)
-    return keypoints_to_features(keypoints, descriptors)
+    for threshold in contrast_thresholds(options):
+        tried = dataclasses.replace(options, contrast_threshold=threshold)
+        keypoints, descriptors = sift_detector(tried).detectAndCompute(gray, None)
+        features = keypoints_to_features(keypoints, descriptors)
+        if len(features) >= options.target_features:
+            break
+    return features.subset(options.n_features or None)
 
 
 def keypoint_table(keypoints) -> np.ndarray:

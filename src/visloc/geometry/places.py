@@ -77,3 +77,35 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
     cos = (np.trace(relative, axis1=-2, axis2=-1) - 1.0) / 2.0
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def top_view_basis(
+    positions: np.ndarray, rotations: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The origin and (2, 3) axes of a top view, so that other points and directions can
+    share the projection.
+
+    With the cameras' rotations (N, 3, 3, camera-to-world) the view looks down the cameras'
+    mean "up" (their image y axis points down: phones and robots hold cameras upright), the
+    first axis the trajectory's main direction in that floor plane. Without them, or when the
+    cameras agree on no up, the plane of the trajectory's two main directions (PCA).
+    """
+    origin = positions.mean(axis=0)
+    if rotations is not None and len(rotations):
+        up = -np.asarray(rotations)[:, :, 1].mean(axis=0)
+        if np.linalg.norm(up) > 0.5:
+            up = up / np.linalg.norm(up)
+            flat = (positions - origin) - np.outer((positions - origin) @ up, up)
+            _, _, main = np.linalg.svd(flat, full_matrices=False)
+            first = main[0] - (main[0] @ up) * up
+            if np.linalg.norm(first) < 1e-9:  # one position: any floor direction
+                first = np.cross(up, np.eye(3)[np.argmin(np.abs(up))])
+            first = first / np.linalg.norm(first)
+            # Seen from above: (first, second, up) right-handed.
+            return origin, np.stack([first, np.cross(up, first)])
+    if len(positions) < 2:
+        return origin, np.eye(3)[[0, 2]]
+    _, _, axes = np.linalg.svd(positions - origin, full_matrices=False)
+    if len(axes) < 2:
+        return origin, np.eye(3)[[0, 2]]
+    return origin, axes[:2]

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from visloc.config import DEFAULT_MAX_PIXELS
+from visloc.config import DEFAULT_MAX_PIXELS, ImageOptions
 from visloc.errors import ImageError, NotFoundError, OptionError
 from visloc.types import Camera, CameraSource
 
@@ -53,6 +53,25 @@ def decode_image(
     Raises :class:`ImageError` for empty, truncated, corrupt or unknown data, and for images
     with more than ``max_pixels`` pixels (checked from the header, before decoding).
     """
+    return decode_reduced(data, name=name, max_pixels=max_pixels)[0]
+
+
+def decode_reduced(
+    data: bytes,
+    *,
+    name: str = "image",
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    reduce_to: int = 0,
+    max_decoded: int = 0,
+) -> tuple[np.ndarray, float]:
+    """Like :func:`decode_image`, but an image at least twice ``reduce_to`` on its longer side
+    is decoded smaller by a whole factor (JPEG: in the decoder itself, at 1/2, 1/4 or 1/8),
+    never below ``reduce_to``; returns the array and its scale to the original pixels.
+
+    That bounds the memory a huge upload costs: a 7071x7071 JPEG decodes at 884x884. An image
+    that would still decode to more than ``max_decoded`` pixels (0: no such cap) is refused
+    before decoding (a 7071x7071 PNG cannot be decoded smaller).
+    """
     if not data:
         raise ImageError(f"{name}: empty file (0 bytes)")
     try:
@@ -66,7 +85,22 @@ def decode_image(
                 raise ImageError(
                     f"{name}: {width}x{height} image exceeds the limit of {max_pixels} pixels"
                 )
+            longer = max(width, height)
+            if reduce_to > 0 and longer >= 2 * reduce_to and image.format == "JPEG":
+                factor = longer // reduce_to
+                image.draft("RGB", (max(1, width // factor), max(1, height // factor)))
+            decoded = image.size[0] * image.size[1]
+            if max_decoded and decoded > max_decoded:
+                raise ImageError(
+                    f"{name}: a {image.format or ''} image of {width}x{height} would decode to "
+                    f"{decoded} pixels, over the limit of {max_decoded} (send a JPEG, or a "
+                    "smaller image)"
+                )
             image.load()
+            longer_now = max(image.size)
+            if reduce_to > 0 and longer_now >= 2 * reduce_to:
+                image = image.reduce(longer_now // reduce_to)
+            scale = image.size[0] / width
             image = ImageOps.exif_transpose(image)
             rgb = np.asarray(image.convert("RGB"))
     except ImageError:
@@ -75,9 +109,9 @@ def decode_image(
         raise ImageError(f"{name}: not an image, or a format visloc cannot read") from exc
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
         raise ImageError(f"{name}: image exceeds the limit of {max_pixels} pixels ({exc})") from exc
-    except (OSError, ValueError, SyntaxError) as exc:
+    except (OSError, ValueError, SyntaxError, MemoryError) as exc:
         raise ImageError(f"{name}: corrupt or truncated image ({exc})") from exc
-    return np.ascontiguousarray(rgb)
+    return np.ascontiguousarray(rgb), scale
 
 
 def load_image(path: str | Path, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
@@ -101,7 +135,8 @@ def limit_size(image: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
     if max_side <= 0 or longer <= max_side:
         return image, 1.0
     scale = max_side / longer
-    size = (round(image.shape[1] * scale), round(image.shape[0] * scale))
+    # A side never rounds to nothing (a 2048x1 image stays one pixel high).
+    size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA), scale
 
 
@@ -162,10 +197,18 @@ def _positive(value: object) -> float | None:
     return number if np.isfinite(number) and number > 0 else None
 
 
+#: Focal lengths (pixels) a camera can have: from a fish-eye on a thumbnail to a telephoto.
+FOCAL_RANGE = (1.0, 1_000_000.0)
+
+
 def check_focal(focal: float | None, label: str = "focal length") -> float | None:
-    """A user-given focal length (pixels), refused unless finite and positive."""
-    if focal is not None and not (np.isfinite(focal) and focal > 0):
-        raise OptionError(f"{label} must be a positive number of pixels, got {focal}")
+    """A user-given focal length (pixels), refused unless finite and within FOCAL_RANGE."""
+    low, high = FOCAL_RANGE
+    if focal is not None and not (np.isfinite(focal) and low <= focal <= high):
+        shown = f"{focal:.6g}" if isinstance(focal, float) else str(focal)[:40]
+        raise OptionError(
+            f"{label} must be a positive number of pixels ({low:g}-{high:g}), got {shown}"
+        )
     return focal
 
 
@@ -175,13 +218,21 @@ def centred_camera(focal: float, width: int, height: int, source: CameraSource =
 
 
 def decode_query(
-    data: bytes, *, name: str, max_pixels: int, focal: float | None = None
+    data: bytes, *, name: str, options: ImageOptions, focal: float | None = None
 ) -> tuple[np.ndarray, Camera | None]:
-    """A query image and its camera: ``focal`` pixels when given, else what its EXIF
-    implies, else None (unknown: the method decides)."""
+    """A query image and its camera: ``focal`` pixels (of the image as sent) when given,
+    else what its EXIF implies, else None (unknown: the method decides). Decoded within the
+    options' pixel limits; a large image is decoded nearer the working resolution
+    (``max_side``) and the camera scaled with it."""
     check_focal(focal)
-    rgb = decode_image(data, name=name, max_pixels=max_pixels)
+    rgb, scale = decode_reduced(
+        data,
+        name=name,
+        max_pixels=options.max_pixels,
+        reduce_to=options.max_side,
+        max_decoded=options.max_decoded_pixels,
+    )
     height, width = rgb.shape[:2]
     if focal is None:
         return rgb, exif_camera(data, width, height)
-    return rgb, centred_camera(focal, width, height)
+    return rgb, centred_camera(focal * scale, width, height)

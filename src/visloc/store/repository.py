@@ -84,7 +84,8 @@ class MapStore:
             parsed = make_url(url)
         except (sa_exc.ArgumentError, ValueError) as exc:
             raise DatabaseError(f"not a database URL: {shown}") from exc
-        if parsed.get_backend_name() == "sqlite":
+        # A SQLite URI ("file:...?mode=ro&uri=true") names its file in SQLite's own syntax.
+        if parsed.get_backend_name() == "sqlite" and not parsed.query.get("uri"):
             path = Path(parsed.database or "")
             if not create and not path.is_file():
                 raise NotFoundError(
@@ -112,6 +113,17 @@ class MapStore:
             engine.dispose()
             raise
         return store
+
+    @contextmanager
+    def _transaction(self) -> Iterator[Connection]:
+        """One write transaction; the database refusing it (read-only, disk full, the server
+        gone) is a :class:`DatabaseError`, and nothing of it lands."""
+        try:
+            with self.engine.connect() as conn, conn.begin():
+                yield conn
+        except sa_exc.DBAPIError as exc:
+            reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+            raise DatabaseError(f"cannot write to {self.description}: {reason}") from exc
 
     def _initialise(self, create: bool) -> None:
         with self.engine.begin() as conn:
@@ -161,7 +173,7 @@ class MapStore:
         An existing map of that name is an error unless ``replace``; then the old map is removed
         in the same transaction, so readers see the old map or the new one, never a mixture.
         """
-        with self.engine.connect() as conn, conn.begin():
+        with self._transaction() as conn:
             existing = refuse_existing(conn, name, replace, self.description)
             if existing is not None:
                 delete_map(conn, existing)
@@ -181,7 +193,7 @@ class MapStore:
     @contextmanager
     def extend_map(self, name: str | None) -> Iterator[MapWriter]:
         """Add rows to an existing map (and replace its artefacts) in one transaction."""
-        with self.engine.connect() as conn, conn.begin():
+        with self._transaction() as conn:
             yield MapWriter(conn, self._map_id(conn, name))
 
     def check_new_map(self, name: str, *, replace: bool = False) -> None:
@@ -201,7 +213,7 @@ class MapStore:
     ) -> None:
         """Store one artefact on an existing map in one transaction (an old one of that key and
         name is an error unless ``replace``; then it goes in the same transaction)."""
-        with self.engine.connect() as conn, conn.begin():
+        with self._transaction() as conn:
             map_id = self._map_id(conn, map_name)
             existing = conn.execute(
                 select(schema.artefacts.c.id).where(
@@ -220,7 +232,7 @@ class MapStore:
 
     def delete_map(self, name: str) -> None:
         """Remove a map and everything it owns."""
-        with self.engine.begin() as conn:
+        with self._transaction() as conn:
             map_id = self._map_id(conn, name)
             delete_map(conn, map_id)
 

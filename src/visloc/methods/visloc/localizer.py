@@ -29,6 +29,7 @@ import numpy as np
 from visloc.config import MatchOptions, bounded
 from visloc.errors import IncompatibleMapError
 from visloc.features.sift import rootsift
+from visloc.geometry.places import assign_to_places
 from visloc.geometry.pose import estimate_pose_colmap
 from visloc.matching.nn import mutual_matches
 from visloc.matching.places import (
@@ -201,6 +202,12 @@ class VislocLocalizer(FeatureLocalizer):
         self._cache_lock = threading.Lock()
         tree = self._index.tree
         self._word_cell = np.repeat(np.arange(len(tree.top)), np.diff(tree.leaf_starts))
+        centres = [p.attributes.get("centre") for p in map_data.places]
+        # Places clustered from poses: a metric answer names the place by the same rule.
+        self._centres = np.array(centres, np.float64) if centres and None not in centres else None
+        self._heading_weight = (
+            float(map_data.places[0].attributes.get("heading_weight", 1.0)) if centres else 1.0
+        )
         self._has_points = any(
             self._map.features_of([i.id])[i.id].points3d is not None for i in map_data.images[:1]
         )
@@ -289,7 +296,7 @@ class VislocLocalizer(FeatureLocalizer):
             status="localized",
             method=self.name,
             n_features=len(features),
-            place=self._place_names[self._place_of[view_id]],
+            place=self._place_names[self._answer_place(view_id, camera_pose)],
             score=float(scores[winner]),
             view=view_of(view_candidate, self._images[view_id].pose),
             camera_pose=camera_pose,
@@ -346,6 +353,14 @@ class VislocLocalizer(FeatureLocalizer):
                 f"{p.place} ({p.score:.1f})" for p in close
             )
         return answer
+
+    def _answer_place(self, view_id: int, camera_pose: CameraPose | None) -> int:
+        """The view's place; for places made from poses, the place whose centre is nearest
+        the estimated camera pose (the view can sit just across a place boundary)."""
+        if camera_pose is None or self._centres is None:
+            return self._place_of[view_id]
+        pose = np.asarray(camera_pose.camera_to_world, np.float64)[None]
+        return int(assign_to_places(pose, self._centres, self._heading_weight)[0])
 
     def _matchable(self, image_id: int, features: Features) -> np.ndarray:
         """A map image's RootSIFT descriptors, from the LRU cache or computed now."""

@@ -1,0 +1,174 @@
+# ruff: noqa: E501 - the page is HTML and JavaScript, kept readable as it is
+"""The page ``GET /`` serves: take or pick a photo, see where you are on the map's top view.
+
+Self-contained (no external assets). Everything the server sends is shown with
+``textContent`` or drawn on the canvas, never inserted as HTML; the only server-side value,
+the title, is escaped by the caller. With API keys the page is opened as ``/?key=KEY`` and
+sends the key with every request. ``window.visloc`` keeps what was drawn (canvas pixels), so a
+browser test can check the drawing.
+"""
+
+PAGE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{title}</title>
+<style>
+body{font-family:system-ui,sans-serif;max-width:48rem;margin:1rem auto;padding:0 1rem;color:#222}
+h1{font-size:1.4rem;margin:.2rem 0}
+#status{font-size:1.2rem;font-weight:600;margin:.6rem 0}
+#status.localized{color:#1a7f37}#status.ambiguous{color:#9a6700}
+#status.not_found,#status.insufficient_features,#status.error{color:#cf222e}
+canvas{width:100%;border:1px solid #ccc;border-radius:6px;background:#fafafa;touch-action:none}
+.row{display:flex;gap:1rem;flex-wrap:wrap;align-items:flex-start;margin-top:.6rem}
+#view{max-width:240px;border-radius:6px;display:none}
+table{border-collapse:collapse;font-size:.9rem}td{padding:.1rem .6rem;border-bottom:1px solid #eee}
+button,input{font-size:1rem}
+</style></head>
+<body>
+<h1 id="title">visloc: where am I?</h1>
+<p id="summary">Loading the map...</p>
+<form id="form"><input id="file" type="file" name="image" accept="image/*" capture="environment"
+required> <button id="go">Locate</button></form>
+<div id="status" role="status"></div>
+<canvas id="map" width="900" height="600" aria-label="top view of the map"></canvas>
+<div class="row"><figure style="margin:0"><img id="view" alt="the matched map view">
+<figcaption id="viewname"></figcaption></figure>
+<table id="timings" aria-label="stage timings"></table></div>
+<script>
+"use strict";
+const key = new URLSearchParams(location.search).get("key");
+const headers = key ? {"X-API-Key": key} : {};
+const withKey = (url) => key ? url + (url.includes("?") ? "&" : "?") + "key=" + encodeURIComponent(key) : url;
+const canvas = document.getElementById("map"), ctx = canvas.getContext("2d");
+const palette = ["#4e79a7","#f28e2b","#59a14f","#e15759","#76b7b2","#edc948","#b07aa1","#ff9da7","#9c755f","#bab0ac"];
+window.visloc = {state: "loading", drawn: {}};
+let map = null, frame = null;
+
+function setText(id, text) { document.getElementById(id).textContent = text; }
+
+function fit() {
+  const xs = map.images.map(i => i.x).concat(map.places.map(p => p.x));
+  const ys = map.images.map(i => i.y).concat(map.places.map(p => p.y));
+  const minX = Math.min(...xs, 0), maxX = Math.max(...xs, 0);
+  const minY = Math.min(...ys, 0), maxY = Math.max(...ys, 0);
+  const margin = 40, w = canvas.width - 2 * margin, h = canvas.height - 2 * margin;
+  const scale = Math.min(w / Math.max(maxX - minX, 1e-6), h / Math.max(maxY - minY, 1e-6));
+  const cx = (minX + maxX) / 2, cy = (minY + maxY) / 2;
+  return {scale, px: (x, y) => [canvas.width / 2 + (x - cx) * scale, canvas.height / 2 - (y - cy) * scale]};
+}
+
+function drawMap() {
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  frame = fit();
+  ctx.lineWidth = 1;
+  if (map.trajectory.length > 1) {
+    ctx.strokeStyle = "#bbb"; ctx.beginPath();
+    map.trajectory.forEach(([x, y], k) => { const [u, v] = frame.px(x, y); k ? ctx.lineTo(u, v) : ctx.moveTo(u, v); });
+    ctx.stroke();
+  } else {
+    ctx.strokeStyle = "#ddd";
+    for (const [a, b] of map.edges) {
+      const [u1, v1] = frame.px(map.places[a].x, map.places[a].y), [u2, v2] = frame.px(map.places[b].x, map.places[b].y);
+      ctx.beginPath(); ctx.moveTo(u1, v1); ctx.lineTo(u2, v2); ctx.stroke();
+    }
+  }
+  for (const image of map.images) {
+    const [u, v] = frame.px(image.x, image.y);
+    ctx.fillStyle = palette[image.place % palette.length];
+    ctx.beginPath(); ctx.arc(u, v, 3, 0, 2 * Math.PI); ctx.fill();
+  }
+  ctx.fillStyle = "#333"; ctx.font = "13px system-ui";
+  const step = Math.max(1, Math.ceil(map.places.length / 30));
+  map.places.forEach((p, k) => { if (k % step === 0) { const [u, v] = frame.px(p.x, p.y); ctx.fillText(p.name, u + 5, v - 5); } });
+}
+
+function project(point) {
+  const d = [0, 1, 2].map(k => point[k] - map.origin[k]);
+  return map.axes.map(a => a[0] * d[0] + a[1] * d[1] + a[2] * d[2]);
+}
+
+function drawAnswer(answer) {
+  drawMap();
+  window.visloc.drawn = {};
+  if (answer.view) {
+    const image = map.images.find(i => i.id === answer.view.image_id);
+    if (image) {
+      const [u, v] = frame.px(image.x, image.y);
+      ctx.strokeStyle = "#000"; ctx.lineWidth = 2;
+      ctx.beginPath(); ctx.arc(u, v, 9, 0, 2 * Math.PI); ctx.stroke();
+      window.visloc.drawn.view = [u, v];
+    }
+  }
+  const pose = answer.camera_pose;
+  if (pose && map.metric) {
+    const [x, y] = project(pose.position);
+    const [u, v] = frame.px(x, y);
+    const forward = pose.camera_to_world.map(row => row[2]);
+    const ahead = project(pose.position.map((p, k) => p + forward[k]));
+    let du = ahead[0] - x, dv = -(ahead[1] - y);
+    const norm = Math.hypot(du, dv) || 1; du /= norm; dv /= norm;
+    ctx.fillStyle = "#d00"; ctx.strokeStyle = "#d00"; ctx.lineWidth = 3;
+    ctx.beginPath(); ctx.arc(u, v, 7, 0, 2 * Math.PI); ctx.fill();
+    ctx.beginPath(); ctx.moveTo(u, v); ctx.lineTo(u + 30 * du, v + 30 * dv); ctx.stroke();
+    window.visloc.drawn.camera = [u, v];
+    window.visloc.drawn.heading = [du, dv];
+  }
+}
+
+function describe(answer) {
+  if (answer.status === "localized") return "You are in " + answer.place + (answer.camera_pose ? " (camera pose estimated)" : "");
+  if (answer.status === "ambiguous") return answer.reason || "ambiguous";
+  if (answer.status === "not_found") return "Not found in this map";
+  return answer.reason || answer.status;
+}
+
+function showTimings(timings) {
+  const table = document.getElementById("timings");
+  table.replaceChildren();
+  for (const [stage, ms] of Object.entries(timings || {})) {
+    const row = table.insertRow();
+    row.insertCell().textContent = stage.replace(/_ms$/, "");
+    row.insertCell().textContent = Number(ms).toFixed(1) + " ms";
+  }
+}
+
+async function loadMap() {
+  const response = await fetch("/map.json", {headers});
+  if (!response.ok) { setText("summary", "The map could not be loaded (" + response.status + ")."); return; }
+  map = await response.json();
+  setText("title", "visloc: " + map.name);
+  setText("summary", map.images.length + " views in " + map.places.length + " places" +
+    (map.metric ? " (top view from the recorded poses)" : " (places laid out as a graph)") + ". Take or choose a photo.");
+  drawMap();
+  window.visloc.state = "ready";
+}
+
+document.getElementById("form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  const status = document.getElementById("status");
+  status.className = ""; status.textContent = "Locating...";
+  window.visloc.state = "locating";
+  const body = new FormData();
+  body.append("image", document.getElementById("file").files[0]);
+  let answer;
+  try {
+    const response = await fetch("/locate", {method: "POST", body, headers});
+    answer = await response.json();
+    if (!response.ok) answer = {status: "error", reason: (answer.error || "error") + ": " + (answer.detail || response.status)};
+  } catch (problem) {
+    answer = {status: "error", reason: "the service did not answer: " + problem};
+  }
+  status.className = answer.status; status.textContent = describe(answer);
+  const view = document.getElementById("view");
+  if (answer.view) {
+    view.src = withKey("/views/" + answer.view.image_id); view.style.display = "block";
+    setText("viewname", "matched view: " + answer.view.image + " (" + answer.view.place + ")");
+  } else { view.style.display = "none"; setText("viewname", ""); }
+  showTimings(answer.timings);
+  if (map) drawAnswer(answer);
+  window.visloc.answer = answer;
+  window.visloc.state = "answered";
+});
+loadMap();
+</script></body></html>
+"""

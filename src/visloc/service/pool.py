@@ -1,0 +1,206 @@
+"""The front end's pool of worker processes: a bounded queue, a deadline per query, and a
+replacement for every worker that dies or runs past its deadline."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import struct
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from visloc.service.worker import MAX_FRAME
+
+_LENGTH = struct.Struct("<Q")
+
+
+class PoolBusyError(Exception):
+    """Every worker is busy and the queue is full."""
+
+
+class QueryTimeoutError(Exception):
+    """A query ran past its deadline (its worker was replaced)."""
+
+
+class WorkerError(Exception):
+    """A worker died, or could not start."""
+
+
+@dataclass(eq=False)  # held in a set: identity, not value
+class _Process:
+    process: asyncio.subprocess.Process
+    served: int = 0
+
+    async def send(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
+        stdin, stdout = self.process.stdin, self.process.stdout
+        assert stdin is not None and stdout is not None
+        payload = json.dumps(header).encode()
+        stdin.write(_LENGTH.pack(len(payload)) + payload + _LENGTH.pack(len(image)) + image)
+        await stdin.drain()
+        return await _read_reply(stdout)
+
+
+async def _reap(process: asyncio.subprocess.Process) -> None:
+    """Kill a worker process and wait for it (its pipes are closed with it)."""
+    with contextlib.suppress(ProcessLookupError):
+        process.kill()
+    await process.wait()
+
+
+async def _read_reply(stdout: asyncio.StreamReader) -> dict[str, Any]:
+    try:
+        head = await stdout.readexactly(_LENGTH.size)
+        (length,) = _LENGTH.unpack(head)
+        if length > MAX_FRAME:
+            raise WorkerError("the worker sent an oversized answer")
+        return json.loads(await stdout.readexactly(length))
+    except asyncio.IncompleteReadError as exc:
+        raise WorkerError("the worker stopped") from exc
+
+
+@dataclass
+class PoolStats:
+    """What the pool has done."""
+
+    workers: int = 0
+    idle: int = 0
+    waiting: int = 0
+    served: int = 0
+    restarts: int = 0
+    timeouts: int = 0
+    refused: int = 0
+    started_at: float = field(default_factory=time.time)
+
+
+class WorkerPool:
+    """``size`` worker processes; at most ``max_waiting`` queries wait for one."""
+
+    def __init__(
+        self,
+        command: list[str],
+        *,
+        size: int,
+        max_waiting: int,
+        deadline_s: float,
+        start_timeout_s: float = 600.0,
+    ) -> None:
+        self.command = command
+        self.size = size
+        self.max_waiting = max_waiting
+        self.deadline_s = deadline_s
+        self.start_timeout_s = start_timeout_s
+        self._idle: asyncio.Queue[_Process] = asyncio.Queue()
+        self._all: set[_Process] = set()
+        self.stats = PoolStats(workers=size)
+        self._closing = False
+
+    async def _spawn(self) -> _Process:
+        # One BLAS/OpenMP thread per worker: the pool, not each worker, uses the cores.
+        env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        process = await asyncio.create_subprocess_exec(
+            *self.command,
+            stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=None,
+            env=env,
+            limit=MAX_FRAME,
+        )
+        assert process.stdout is not None
+        try:
+            ready = await asyncio.wait_for(_read_reply(process.stdout), self.start_timeout_s)
+        except (TimeoutError, WorkerError) as exc:
+            await _reap(process)
+            raise WorkerError("a localization worker did not start") from exc
+        if not ready.get("ready"):
+            await _reap(process)
+            raise WorkerError(ready.get("error") or "a localization worker did not start")
+        worker = _Process(process)
+        self._all.add(worker)
+        return worker
+
+    async def start(self) -> None:
+        """Start every worker (and wait until each has loaded the map); if one cannot
+        start, none is left running."""
+        started = await asyncio.gather(
+            *(self._spawn() for _ in range(self.size)), return_exceptions=True
+        )
+        failed = [s for s in started if isinstance(s, BaseException)]
+        if failed:
+            await self.close()
+            raise failed[0]
+        for worker in started:
+            self._idle.put_nowait(worker)
+        self.stats.idle = self._idle.qsize()
+
+    async def _replace(self, worker: _Process) -> None:
+        self._all.discard(worker)
+        await _reap(worker.process)
+        if self._closing:
+            return
+        self.stats.restarts += 1
+        try:
+            fresh = await self._spawn()
+        except WorkerError:
+            print("visloc: a worker could not be restarted", file=sys.stderr)
+            return
+        self._idle.put_nowait(fresh)
+
+    async def locate(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
+        """One query on the next free worker: {"status", "body"}. Raises PoolBusyError when the
+        queue is full, QueryTimeoutError past the deadline, WorkerError if the worker died."""
+        if self._idle.empty() and self.stats.waiting >= self.max_waiting:
+            self.stats.refused += 1
+            raise PoolBusyError()
+        self.stats.waiting += 1
+        try:
+            worker = await asyncio.wait_for(self._idle.get(), self.deadline_s)
+        except TimeoutError as exc:
+            self.stats.refused += 1
+            raise PoolBusyError() from exc
+        finally:
+            self.stats.waiting -= 1
+        try:
+            reply = await asyncio.wait_for(worker.send(header, image), self.deadline_s)
+        except TimeoutError as exc:
+            self.stats.timeouts += 1
+            asyncio.get_running_loop().create_task(self._replace(worker))
+            raise QueryTimeoutError() from exc
+        except (WorkerError, ConnectionError, BrokenPipeError) as exc:
+            asyncio.get_running_loop().create_task(self._replace(worker))
+            raise WorkerError("the worker stopped while answering") from exc
+        worker.served += 1
+        self.stats.served += 1
+        if reply.pop("restart", False):
+            asyncio.get_running_loop().create_task(self._replace(worker))
+        else:
+            self._idle.put_nowait(worker)
+        return reply
+
+    def snapshot(self) -> dict[str, Any]:
+        """The pool's state as JSON types."""
+        return {
+            "workers": self.size,
+            "idle": self._idle.qsize(),
+            "waiting": self.stats.waiting,
+            "served": self.stats.served,
+            "restarts": self.stats.restarts,
+            "timeouts": self.stats.timeouts,
+            "refused": self.stats.refused,
+        }
+
+    async def close(self) -> None:
+        """Stop every worker."""
+        self._closing = True
+        for worker in list(self._all):
+            if worker.process.stdin is not None:
+                worker.process.stdin.close()
+        for worker in list(self._all):
+            try:
+                await asyncio.wait_for(worker.process.wait(), 10)
+            except TimeoutError:
+                await _reap(worker.process)
+        self._all.clear()

@@ -1,0 +1,61 @@
+"""Running the service: the socket bound first (a port in use is a clear error), the workers
+started, then uvicorn with the wire limits of :mod:`visloc.service.limits`."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+from visloc.errors import ServiceError
+from visloc.service.app import LocalizationService, create_app
+from visloc.service.limits import RequestGuard, guarded_protocol
+
+#: Room for the multipart framing and the text fields around the image.
+FORM_OVERHEAD_BYTES = 64 * 1024
+#: Request line plus headers, at most (h11's limit on an incomplete event).
+MAX_HEADER_BYTES = 16 * 1024
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening socket, or a ServiceError naming why there cannot be one."""
+    try:
+        return socket.create_server((host, port), backlog=2048)
+    except OSError as exc:
+        raise ServiceError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+
+
+def guarded_app(service: LocalizationService) -> RequestGuard:
+    """The application with request ids, body limits and the access log around it."""
+    options = service.options
+    return RequestGuard(
+        create_app(service, started=True),
+        max_body=options.max_upload_bytes + FORM_OVERHEAD_BYTES,
+        body_timeout_s=options.body_timeout_s,
+        on_done=service.metrics.request_done,
+    )
+
+
+async def serve_async(service: LocalizationService, sock: socket.socket) -> None:
+    """Start the workers, then serve on ``sock`` until interrupted."""
+    import uvicorn
+
+    await service.start()
+    config = uvicorn.Config(
+        guarded_app(service),
+        http=guarded_protocol(service.options.header_timeout_s),
+        log_level="warning",
+        access_log=False,
+        timeout_keep_alive=5,
+        h11_max_incomplete_event_size=MAX_HEADER_BYTES,
+        lifespan="on",
+    )
+    await uvicorn.Server(config).serve(sockets=[sock])
+
+
+def run(service: LocalizationService, host: str, port: int) -> None:
+    """Serve until interrupted (Ctrl-C stops the workers too)."""
+    sock = bind(host, port)
+    try:
+        asyncio.run(serve_async(service, sock))
+    finally:
+        sock.close()

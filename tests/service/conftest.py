@@ -1,0 +1,91 @@
+"""A real visloc server (``python -m visloc serve`` in a subprocess) for the service tests."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.synthetic import write_places
+from visloc.engine import LocalExecutor
+from visloc.io.layouts import read_dataset
+from visloc.mapping.build import build_map
+from visloc.store import MapStore
+
+
+def free_port() -> int:
+    """A TCP port nobody listens on (now)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Server:
+    url: str
+    port: int
+    process: subprocess.Popen
+    log: Path
+
+    def log_lines(self) -> list[str]:
+        """What the server wrote on stderr so far (the JSON access log among it)."""
+        return self.log.read_text().splitlines()
+
+
+@contextlib.contextmanager
+def running_server(db: Path, *options: str, log: Path) -> Iterator[Server]:
+    """Start ``visloc serve`` on a free port and wait for /health; stop it afterwards."""
+    port = free_port()
+    with log.open("w") as stderr:
+        process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "visloc",
+                "serve",
+                "--db",
+                str(db),
+                "--port",
+                str(port),
+                *options,
+            ],
+            stderr=stderr,
+            stdout=subprocess.DEVNULL,
+        )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            if httpx.get(f"{url}/health", timeout=1).status_code == 200:
+                break
+        except httpx.TransportError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()
+            pytest.fail(f"server did not start: {log.read_text()[-2000:]}")
+        time.sleep(0.2)
+    try:
+        yield Server(url, port, process, log)
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+
+
+def build_rooms(root: Path, name: str = "rooms") -> Path:
+    """Three generated places of three views each, as a map in a SQLite file."""
+    write_places(root / "data", n_places=3, views=3)
+    db = root / "map.db"
+    with MapStore.open(str(db), create=True) as store, LocalExecutor() as executor:
+        build_map(read_dataset("folders", root / "data"), store, executor, name=name)
+    return db

@@ -1,0 +1,86 @@
+"""The worker pool with real subprocesses: a bounded queue, the deadline, replacement of a
+worker that runs late or dies. The worker here speaks the real frame protocol and sleeps as
+told, so every case is exact."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+
+import pytest
+
+from visloc.service.pool import PoolBusyError, QueryTimeoutError, WorkerError, WorkerPool
+
+SLEEPER = """
+import json, os, sys, time
+from visloc.service.worker import read_frame, write_frame
+out = sys.stdout.buffer
+write_frame(out, json.dumps({"ready": True}).encode())
+while True:
+    header = read_frame(sys.stdin.buffer)
+    image = read_frame(sys.stdin.buffer) if header is not None else None
+    if image is None:
+        break
+    request = json.loads(header)
+    if request.get("die"):
+        os._exit(3)
+    time.sleep(request.get("sleep", 0))
+    body = {"pid": os.getpid(), "bytes": len(image)}
+    write_frame(out, json.dumps({"status": 200, "body": body}).encode())
+"""
+
+
+def _pool(**options) -> WorkerPool:
+    return WorkerPool([sys.executable, "-c", SLEEPER], **options)
+
+
+def test_queries_run_in_parallel_and_the_queue_is_bounded():
+    async def scenario():
+        pool = _pool(size=2, max_waiting=1, deadline_s=10)
+        await pool.start()
+        try:
+            slow = [asyncio.create_task(pool.locate({"sleep": 1.0}, b"abc")) for _ in range(3)]
+            await asyncio.sleep(0.3)  # two run, one waits: the queue is full
+            with pytest.raises(PoolBusyError):
+                await pool.locate({}, b"")
+            replies = await asyncio.gather(*slow)
+            assert len({r["body"]["pid"] for r in replies}) == 2  # both workers answered
+            assert [r["body"]["bytes"] for r in replies] == [3, 3, 3]
+            assert pool.snapshot()["refused"] == 1 and pool.snapshot()["served"] == 3
+        finally:
+            await pool.close()
+
+    asyncio.run(scenario())
+
+
+def test_a_late_or_dead_worker_is_replaced():
+    async def scenario():
+        pool = _pool(size=1, max_waiting=4, deadline_s=0.5)
+        await pool.start()
+        try:
+            first = (await pool.locate({}, b""))["body"]["pid"]
+            with pytest.raises(QueryTimeoutError):
+                await pool.locate({"sleep": 5}, b"")
+            second = (await pool.locate({}, b""))["body"]["pid"]
+            assert second != first  # the late worker was killed and replaced
+            with pytest.raises(WorkerError):
+                await pool.locate({"die": True}, b"")
+            third = (await pool.locate({}, b""))["body"]["pid"]
+            assert third not in (first, second)
+            stats = pool.snapshot()
+            assert (stats["timeouts"], stats["restarts"]) == (1, 2)
+        finally:
+            await pool.close()
+
+    asyncio.run(scenario())
+
+
+def test_a_worker_that_cannot_start_is_an_error():
+    async def scenario():
+        pool = WorkerPool(
+            [sys.executable, "-c", "import sys; sys.exit(1)"], size=1, max_waiting=1, deadline_s=1
+        )
+        with pytest.raises(WorkerError):
+            await pool.start()
+
+    asyncio.run(scenario())
