@@ -18,9 +18,10 @@ install: $(BIN)/visloc
 demo: install
 	$(BIN)/visloc demo --db out/demo.db --report out/demo
 
-## Install, start a throw-away PostgreSQL on loopback, lint, run every test
+## Install (chromium too), start a throw-away PostgreSQL on loopback, lint, run every test
 test: install
 	$(BIN)/ruff check src tests bench scripts
+	scripts/chromium.sh
 	url="$$(scripts/postgres.sh start)" && VISLOC_TEST_POSTGRES_URL="$$url" $(BIN)/python -m pytest -ra
 
 lint: install
@@ -28,6 +29,7 @@ lint: install
 	$(BIN)/ruff format --check src tests bench
 
 bench: install
+	$(BIN)/pip install --quiet -e ".[test,bench]"
 	cd bench && ../$(BIN)/python matching.py && ../$(BIN)/python scaling.py
 
 clean:

@@ -54,3 +54,23 @@ def test_asift_finds_more_than_sift_and_keeps_the_image_frame():
     height, width = gray.shape
     assert (affine.keypoints[:, 0] >= -1).all() and (affine.keypoints[:, 0] <= width).all()
     assert (affine.keypoints[:, 1] >= -1).all() and (affine.keypoints[:, 1] <= height).all()
+
+
+def test_asift_feature_budget_per_view_and_in_all():
+    gray = to_gray(textured_scene(5, (480, 640)))
+    sift = SiftOptions()
+    free = extract_asift(
+        gray, sift, AsiftOptions(max_tilt=2, max_features_per_view=0, max_features=0)
+    )
+    views = len(affine_views(AsiftOptions(max_tilt=2)))
+    per_view = extract_asift(
+        gray, sift, AsiftOptions(max_tilt=2, max_features_per_view=50, max_features=0)
+    )
+    # OpenCV's per-view cap keeps ties and extra orientations of the last kept point.
+    assert len(free) > 2 * views * 50 and views * 40 < len(per_view) <= views * 55
+    capped = extract_asift(
+        gray, sift, AsiftOptions(max_tilt=2, max_features_per_view=0, max_features=300)
+    )
+    # The 300 strongest of the uncapped detection.
+    np.testing.assert_array_equal(capped.keypoints, free.subset(300).keypoints)
+    np.testing.assert_array_equal(capped.descriptors, free.subset(300).descriptors)

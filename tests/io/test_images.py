@@ -115,6 +115,7 @@ def test_a_large_jpeg_is_decoded_small_and_its_camera_scaled():
 
     from PIL import Image
 
+    from visloc.config import ImageOptions
     from visloc.io.images import decode_query, decode_reduced
 
     big = Image.fromarray(np.random.default_rng(0).integers(0, 255, (3000, 4000, 3), np.uint8))
@@ -125,9 +126,7 @@ def test_a_large_jpeg_is_decoded_small_and_its_camera_scaled():
     assert rgb.shape == (1500, 2000, 3) and scale == 0.5
     whole, one = decode_reduced(data.getvalue())
     assert whole.shape == (3000, 4000, 3) and one == 1.0
-    rgb, camera = decode_query(
-        data.getvalue(), name="q", max_pixels=50_000_000, focal=3200.0, reduce_to=1024
-    )
+    rgb, camera = decode_query(data.getvalue(), name="q", options=ImageOptions(), focal=3200.0)
     assert camera.fx == 1600.0 and (camera.width, camera.height) == (2000, 1500)
     png = io.BytesIO()
     big.save(png, "PNG")
@@ -140,3 +139,20 @@ def test_a_thin_image_keeps_one_pixel():
 
     thin, scale = limit_size(np.zeros((1, 4096), np.uint8), 1024)
     assert thin.shape == (1, 1024) and scale == 0.25
+
+
+def test_an_image_that_would_decode_too_large_is_refused_before_decoding():
+    from PIL import Image
+
+    from visloc.errors import ImageError
+    from visloc.io.images import decode_reduced
+
+    png = io.BytesIO()
+    Image.fromarray(np.zeros((3000, 3000), np.uint8)).save(png, "PNG")
+    with pytest.raises(ImageError, match="would decode to 9000000 pixels"):
+        decode_reduced(png.getvalue(), max_decoded=4_000_000)
+    jpeg = io.BytesIO()
+    Image.fromarray(np.zeros((3000, 3000, 3), np.uint8)).save(jpeg, "JPEG")
+    # A JPEG is reduced in the decoder first (1/2: 1500x1500), then it fits.
+    rgb, scale = decode_reduced(jpeg.getvalue(), reduce_to=1024, max_decoded=4_000_000)
+    assert rgb.shape == (1500, 1500, 3) and scale == 0.5

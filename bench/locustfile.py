@@ -1,0 +1,34 @@
+"""The load test's client (run by bench/service_load.py through locust): each simulated user
+posts held-out 7-Scenes frames to /locate in turn, and now and then asks /health."""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+from locust import HttpUser, between, task
+
+_QUERIES = sorted(Path(os.environ["VISLOC_LOAD_QUERIES"]).glob("*.color.jpg"))
+if not _QUERIES:
+    raise SystemExit("VISLOC_LOAD_QUERIES names a folder without *.color.jpg frames")
+_IMAGES = [path.read_bytes() for path in _QUERIES]
+_NEXT = itertools.cycle(range(len(_IMAGES)))
+
+
+class PhoneUser(HttpUser):
+    wait_time = between(0.0, 0.05)
+
+    @task(10)
+    def locate(self) -> None:
+        image = _IMAGES[next(_NEXT)]
+        with self.client.post(
+            "/locate", files={"image": ("q.jpg", image, "image/jpeg")}, catch_response=True
+        ) as response:
+            # 503 with Retry-After is the pool saying "full": counted, not a failure of ours.
+            if response.status_code == 503:
+                response.success()
+
+    @task(1)
+    def health(self) -> None:
+        self.client.get("/health", name="/health")
