@@ -1,11 +1,13 @@
 """The page ``GET /`` in a real headless browser (Debian's chromium driven by Playwright): a
-photo is picked, the answer comes back, the map's top view shows the estimated camera."""
+photo is picked, the answer comes back, the map's top view shows the estimated camera — on a
+generated RGB-D wall (exact geometry) and on a real 7-Scenes frame."""
 
 from __future__ import annotations
 
 import shutil
 
 import cv2
+import numpy as np
 import pytest
 
 from tests.methods.test_asift3d import MAP_POSES
@@ -13,69 +15,118 @@ from tests.service.conftest import running_server
 from tests.synthetic import look_pose, render_wall, wall_texture, write_rgbd_frames
 from visloc.engine import LocalExecutor
 from visloc.io.layouts import read_dataset
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import build_map
 from visloc.store import MapStore
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+def _serve_map(root, dataset, name):
+    db = root / "map.db"
+    with MapStore.open(str(db), create=True) as store, LocalExecutor(2) as executor:
+        build_map(dataset, store, executor, name=name)
+    return running_server(db, "--workers", "1", log=root / "server.log")
+
+
 @pytest.fixture(scope="module")
 def wall_server(tmp_path_factory):
     root = tmp_path_factory.mktemp("page")
     scene = write_rgbd_frames(root / "scene", MAP_POSES)
-    db = root / "map.db"
-    with MapStore.open(str(db), create=True) as store, LocalExecutor(2) as executor:
-        build_map(read_dataset("7scenes", scene), store, executor, name="wall")
-    with running_server(db, "--workers", "1", log=root / "server.log") as running:
+    with _serve_map(root, read_dataset("7scenes", scene), "wall") as running:
         yield running
 
 
-def test_the_page_shows_where_the_photo_was_taken(wall_server, tmp_path):
+@pytest.fixture(scope="module")
+def kitchen_server(shared_data, tmp_path_factory):
+    root = tmp_path_factory.mktemp("page-kitchen")
+    options = SevenScenesOptions(stride=20, until=400, focal=518.2)
+    dataset = read_dataset("7scenes", shared_data / "7scenes-redkitchen", options)
+    with _serve_map(root, dataset, "kitchen") as running:
+        yield running
+
+
+def _locate_in_browser(url: str, photo, screenshot) -> dict:
+    """Open the page, pick the photo, wait for the answer; what the page shows and drew."""
     # The page test needs the browser: `make test` installs Debian's chromium.
     assert CHROMIUM, "chromium is not installed (make test installs it with apt-get)"
     from playwright.sync_api import sync_playwright
 
-    rgb, _ = render_wall(wall_texture(), look_pose((0.1, 0.05, 0.15), 1.5))
-    photo = tmp_path / "photo.png"
-    cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     with sync_playwright() as playwright:
         browser = playwright.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
         try:
             page = browser.new_page(viewport={"width": 800, "height": 1000})
             errors: list[str] = []
             page.on("pageerror", lambda exc: errors.append(str(exc)))
-            page.goto(wall_server.url)
+            page.goto(url)
             page.wait_for_function("window.visloc.state === 'ready'", timeout=30_000)
-            assert "5 views" in page.text_content("#summary")
+            summary = page.text_content("#summary")
             page.set_input_files("#file", str(photo))
             page.click("#go")
             page.wait_for_function("window.visloc.state === 'answered'", timeout=60_000)
-            status = page.text_content("#status")
-            assert status.startswith("You are in"), status
             drawn = page.evaluate("window.visloc.drawn")
-            assert "camera" in drawn and "view" in drawn
-            # The estimated camera is drawn in red where the page says it is.
-            u, v = drawn["camera"]
-            pixel = page.evaluate(
-                f"Array.from(document.getElementById('map').getContext('2d')"
-                f".getImageData({round(u)}, {round(v)}, 1, 1).data)"
-            )
-            assert pixel[0] > 180 and pixel[1] < 60 and pixel[2] < 60, pixel
-            # The map cameras stand on a line at z = 0 looking along +z; the photo was taken
-            # 0.15 m in front of it, looking the same way: on the top view the camera is off
-            # the line on the side its heading arrow points to.
-            du, dv = drawn["heading"]
-            line_v = drawn["view"][1]
-            assert abs(du * du + dv * dv - 1.0) < 1e-6 and abs(dv) > 0.95
-            assert (v - line_v) * dv > 0 and abs(v - line_v) > 20
+            pixel = None
+            if "camera" in drawn:
+                u, v = (round(c) for c in drawn["camera"])
+                pixel = page.evaluate(
+                    "Array.from(document.getElementById('map').getContext('2d')"
+                    f".getImageData({u}, {v}, 1, 1).data)"
+                )
             page.wait_for_function(
                 "document.getElementById('view').complete && "
                 "document.getElementById('view').naturalWidth > 0",
                 timeout=30_000,
             )
-            assert page.locator("#timings tr").count() >= 3
-            page.screenshot(path=str(tmp_path / "page.png"), full_page=True)
-            assert (tmp_path / "page.png").stat().st_size > 10_000
-            assert errors == []
+            shown = {
+                "summary": summary,
+                "status": page.text_content("#status"),
+                "view": page.text_content("#viewname"),
+                "timings": page.locator("#timings tr").count(),
+                "drawn": drawn,
+                "pixel": pixel,
+                "errors": errors,
+            }
+            page.screenshot(path=str(screenshot), full_page=True)
+            return shown
         finally:
             browser.close()
+
+
+def test_the_page_shows_where_the_photo_was_taken(wall_server, tmp_path):
+    rgb, _ = render_wall(wall_texture(), look_pose((0.1, 0.05, 0.15), 1.5))
+    photo = tmp_path / "photo.png"
+    cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    shown = _locate_in_browser(wall_server.url, photo, tmp_path / "page.png")
+    assert "5 views" in shown["summary"] and "recorded poses" in shown["summary"]
+    assert shown["status"].startswith("You are in"), shown["status"]
+    drawn = shown["drawn"]
+    assert "camera" in drawn and "view" in drawn
+    # The estimated camera is drawn in red where the page says it is.
+    red, green, blue, _ = shown["pixel"]
+    assert red > 180 and green < 60 and blue < 60, shown["pixel"]
+    # The map cameras stand on a line at z = 0 looking along +z; the photo was taken 0.15 m in
+    # front of it, looking the same way: on the top view the camera is off the line on the
+    # side its heading arrow points to.
+    du, dv = drawn["heading"]
+    v, line_v = drawn["camera"][1], drawn["view"][1]
+    assert abs(du * du + dv * dv - 1.0) < 1e-6 and abs(dv) > 0.95
+    assert (v - line_v) * dv > 0 and abs(v - line_v) > 20
+    assert shown["timings"] >= 3 and "matched view: frames/" in shown["view"]
+    assert (tmp_path / "page.png").stat().st_size > 10_000
+    assert shown["errors"] == []
+
+
+@pytest.mark.data
+def test_the_page_locates_a_real_frame(kitchen_server, shared_data, tmp_path):
+    # Frame 110: between the map's frames 100 and 120, in the mapped first pass.
+    photo = shared_data / "7scenes-redkitchen" / "frames" / "frame-000110.color.jpg"
+    shown = _locate_in_browser(kitchen_server.url, photo, tmp_path / "page.png")
+    assert "20 views" in shown["summary"]
+    assert shown["status"].startswith("You are in") and "camera pose" in shown["status"]
+    assert "frame-000100" in shown["view"] or "frame-000120" in shown["view"], shown["view"]
+    red, green, blue, _ = shown["pixel"]
+    assert red > 180 and green < 60 and blue < 60
+    # Drawn between the two map frames either side of it on the top view.
+    camera = np.array(shown["drawn"]["camera"])
+    assert np.linalg.norm(camera - np.array(shown["drawn"]["view"])) < 60
+    assert shown["errors"] == []

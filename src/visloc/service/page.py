@@ -79,7 +79,11 @@ function drawMap() {
   }
   ctx.fillStyle = "#333"; ctx.font = "13px system-ui";
   const step = Math.max(1, Math.ceil(map.places.length / 30));
-  map.places.forEach((p, k) => { if (k % step === 0) { const [u, v] = frame.px(p.x, p.y); ctx.fillText(p.name, u + 5, v - 5); } });
+  map.places.forEach((p, k) => {
+    if (k % step !== 0) return;
+    const [u, v] = frame.px(p.x, p.y);
+    ctx.fillText(p.name, Math.min(u + 5, canvas.width - ctx.measureText(p.name).width - 2), Math.max(v - 5, 12));
+  });
 }
 
 function project(point) {
