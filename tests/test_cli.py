@@ -365,6 +365,15 @@ def test_eval_queries_with_a_truth_csv(built, tmp_path):
     metrics = json.loads(run.stdout)["methods"]["visloc"]
     assert metrics["queries"] == 3 and metrics["recall_at_5"] == 1.0
     assert (tmp_path / "r" / "report.html").is_file()
+    # One row per query for other tools (no poses on a folders map: empty pose files).
+    lines = (tmp_path / "r" / "visloc" / "queries.jsonl").read_text().splitlines()
+    assert sorted(json.loads(line)["query"] for line in lines) == ["q0.png", "q1.png", "q2.png"]
+    assert (tmp_path / "r" / "visloc" / "poses.tum").is_file()
+    located = visloc(
+        "locate", str(queries / "q1.png"), "--db", str(db), "--poses-out", str(tmp_path / "one")
+    )
+    assert located.returncode == 0, located.stderr
+    assert json.loads((tmp_path / "one" / "queries.jsonl").read_text())["place"] == "room-1"
 
 
 def test_map_build_refuses_an_unknown_executor(built, tmp_path):

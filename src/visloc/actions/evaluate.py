@@ -160,6 +160,11 @@ def queries(
         [[r.method, *(r.metrics.get(k) for k in QUERY_COLUMNS)] for r in reports],
     )
     section = queries_section(reports, report, root.name or "queries", map_data)
+    from visloc.eval.poses_out import write_poses
+
+    for run in reports:
+        # Per query, and the estimated poses as TUM and COLMAP files, in <report>/<method>/.
+        write_poses(run.outcomes, report / run.method)
     return _finish(metrics, [section], report, "visloc query evaluation", [table])
 
 

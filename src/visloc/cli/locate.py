@@ -37,6 +37,10 @@ def locate(
         float | None,
         typer.Option(help="Query camera's focal length in pixels (default: EXIF, if any)."),
     ] = None,
+    poses_out: Annotated[
+        Path | None,
+        typer.Option(help="Folder to write the answer to as queries.csv/.jsonl, TUM, COLMAP."),
+    ] = None,
     as_json: JsonOption = False,
 ) -> None:
     """Locate one image in a map. Exits 8 when the image has too few features.
@@ -48,6 +52,10 @@ def locate(
     result = actions.locate(
         image, db, map_name, method, overrides=assignments, config=config_of(config), focal=focal
     )
+    if poses_out is not None:
+        from visloc.eval.poses_out import outcome_of, write_poses
+
+        write_poses([outcome_of(image.name, result)], poses_out)
     emit(actions.describe(result), as_json)
     if result.status == "insufficient_features":
         raise InsufficientFeaturesError(result.reason or "too few features")

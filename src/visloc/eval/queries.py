@@ -104,8 +104,10 @@ class QueryOutcome:
     pose: np.ndarray | None = None
     other_poses: dict[str, np.ndarray] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
-    #: The query camera's focal length the method used or estimated (metric methods).
+    #: The query camera's focal length the method used or estimated (metric methods), and
+    #: the matches the estimated pose explains.
     focal_px: float | None = None
+    inliers: int | None = None
 
 
 @dataclass
@@ -151,6 +153,7 @@ def run_queries(
             other_poses={a.estimator: np.array(a.camera_to_world) for a in result.alternatives},
             timings=dict(result.timings),
             focal_px=None if result.camera_pose is None else result.camera_pose.focal_px,
+            inliers=None if result.camera_pose is None else result.camera_pose.inliers,
         )
         if query.pose is not None and outcome.pose is not None:
             outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(
