@@ -23,13 +23,21 @@ from visloc.io.layouts.base import (
 )
 from visloc.io.layouts.csv_index import CsvReader
 from visloc.io.layouts.folders import FoldersReader
+from visloc.io.layouts.rosbag import RosbagReader
 from visloc.io.layouts.sequence import SequenceReader
 from visloc.io.layouts.sevenscenes import SevenScenesReader
 from visloc.io.layouts.tum import TumReader
 
 READERS: dict[str, DatasetReader] = {
     reader.name: reader
-    for reader in (FoldersReader(), SequenceReader(), SevenScenesReader(), CsvReader(), TumReader())
+    for reader in (
+        FoldersReader(),
+        SequenceReader(),
+        SevenScenesReader(),
+        CsvReader(),
+        TumReader(),
+        RosbagReader(),
+    )
 }
 
 #: Older names kept working: ``eval --layout folder`` was a flat folder with a truth CSV.
