@@ -418,3 +418,9 @@ def test_a_huge_file_is_refused_before_it_is_read(built, tmp_path):
     with sparse.open("wb") as handle:
         handle.truncate(2**30)  # 1 GiB of nothing on disk
     assert_clean_failure(visloc("locate", str(sparse), "--db", str(db)), 3, "exceeds the limit")
+
+
+def test_export_needs_poses(built, tmp_path):
+    _, db = built
+    run = visloc("map", "export", "--db", str(db), "--colmap", str(tmp_path / "model"))
+    assert_clean_failure(run, 7, "no poses to export")

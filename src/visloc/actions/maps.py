@@ -282,3 +282,20 @@ def delete(db: str, map_name: str) -> Outcome:
     with MapStore.open(db) as store:
         store.delete_map(map_name)
     return Outcome({"deleted": map_name}, lines=[f"deleted map {map_name}"])
+
+
+def export_colmap(db: str, map_name: str | None, folder: Path) -> Outcome:
+    """Write a map's poses, cameras and 3-D points as a COLMAP text model."""
+    from visloc.io.colmap import export_model
+
+    with MapStore.open(db) as store:
+        map_data = store.load_map(map_name, features="lazy")
+        written = export_model(map_data, folder)
+    done = {"map": map_data.info.name, "folder": str(folder), **written}
+    return Outcome(
+        done,
+        lines=[
+            f"map {done['map']}: {written['images']} images, {written['cameras']} cameras, "
+            f"{written['points3D']} 3-D points as a COLMAP model in {folder}"
+        ],
+    )

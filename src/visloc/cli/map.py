@@ -248,3 +248,14 @@ def delete(
 ) -> None:
     """Remove a map and everything it owns."""
     emit(maps.delete(db, map_name), False)
+
+
+@app.command("export")
+def export(
+    colmap: Annotated[Path, typer.Option(help="Folder for the COLMAP text model.")],
+    db: DbOption = "visloc.db",
+    map_name: MapOption = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Export a map with poses as a COLMAP model (cameras, images, points3D)."""
+    emit(maps.export_colmap(db, map_name, colmap), as_json)

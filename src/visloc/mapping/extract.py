@@ -68,8 +68,41 @@ def extract_image(
             depth_K=record.depth_intrinsics,
             depth_scale=record.depth_scale,
         )
+    elif record.model_points is not None and record.pose is not None:
+        features = with_model_points(features, rgb, record.model_points, record.pose)
     extras = {name: stage(rgb) for name, stage in (per_image or {}).items()}
     return ExtractedImage(record, features, width, height, digest, extras=extras)
+
+
+#: A keypoint takes a reconstruction's 3-D point observed within this many pixels of it.
+MODEL_POINT_RADIUS_PX = 2.0
+
+
+def with_model_points(
+    features: Features, rgb: np.ndarray, observations: np.ndarray, camera_to_world: np.ndarray
+) -> Features:
+    """The features with camera-frame 3-D points from a reconstruction's observations: each
+    keypoint takes the world point of the nearest observation within
+    :data:`MODEL_POINT_RADIUS_PX` (NaN where none), moved into the camera frame (the build
+    moves every image's points into the world with its pose)."""
+    from scipy.spatial import cKDTree
+
+    points = np.full((len(features), 3), np.nan, np.float32)
+    if len(observations) and len(features):
+        distance, nearest = cKDTree(observations[:, :2]).query(
+            features.keypoints[:, :2].astype(np.float64), distance_upper_bound=MODEL_POINT_RADIUS_PX
+        )
+        found = np.isfinite(distance)
+        world = observations[nearest[found], 2:5]
+        world_to_camera = np.linalg.inv(np.asarray(camera_to_world, np.float64))
+        points[found] = (world @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]).astype(
+            np.float32
+        )
+    at = np.clip(
+        np.rint(features.keypoints[:, :2]).astype(np.int64), 0, [rgb.shape[1] - 1, rgb.shape[0] - 1]
+    )
+    colours = rgb[at[:, 1], at[:, 0]].astype(np.uint8)
+    return dataclasses.replace(features, points3d=points, colours=colours)
 
 
 def with_camera_points(

@@ -21,6 +21,7 @@ from visloc.io.layouts.base import (
     read_matrix,
     read_truth_csv,
 )
+from visloc.io.layouts.colmap import ColmapReader
 from visloc.io.layouts.csv_index import CsvReader
 from visloc.io.layouts.folders import FoldersReader
 from visloc.io.layouts.rosbag import RosbagReader
@@ -37,6 +38,7 @@ READERS: dict[str, DatasetReader] = {
         CsvReader(),
         TumReader(),
         RosbagReader(),
+        ColmapReader(),
     )
 }
 

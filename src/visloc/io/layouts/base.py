@@ -32,6 +32,9 @@ class ImageRecord:
     #: The recorded pose when the build was asked to ignore it (kept only to score the
     #: registration against).
     truth_pose: np.ndarray | None = None
+    #: (N, 5) pixel x, y and world X, Y, Z of points this image observes in a reconstruction
+    #: (a COLMAP model): the image's keypoints take their 3-D points from these.
+    model_points: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
