@@ -117,3 +117,18 @@ def test_unknown_focal_length_is_found_with_the_pose():
     assert np.degrees(angle) < 0.3
     assert estimate.inliers[30:].mean() > 0.95 and estimate.inliers[:30].mean() < 0.1
     assert estimate_pose_unknown_focal(world[:8], pixels[:8], (640, 480), initial_focal=768) is None
+
+
+def test_similarity_recovers_scale_rotation_and_translation():
+    from scipy.spatial.transform import Rotation
+
+    from visloc.geometry.rigid import similarity
+
+    rng = np.random.default_rng(4)
+    source = rng.normal(size=(20, 3))
+    rotation = Rotation.from_rotvec([0.3, -0.2, 0.9]).as_matrix()
+    target = 2.5 * source @ rotation.T + [1.0, -2.0, 0.5]
+    scale, found, translation = similarity(source, target)
+    assert abs(scale - 2.5) < 1e-9
+    np.testing.assert_allclose(found, rotation, atol=1e-9)
+    np.testing.assert_allclose(translation, [1.0, -2.0, 0.5], atol=1e-9)

@@ -68,6 +68,14 @@ def build(
     min_features: Annotated[
         int | None, typer.Option(help="Skip images with fewer features.")
     ] = None,
+    sfm: Annotated[
+        bool | None,
+        typer.Option("--sfm", help="Poses and 3-D points from the photos (pycolmap SfM)."),
+    ] = None,
+    scale_from: Annotated[
+        str | None,
+        typer.Option(help="--sfm scale: none, poses, depth, or metres between 2 first images."),
+    ] = None,
     method: Annotated[
         str | None,
         typer.Option("--method", help="Also build this method's index (e.g. hierarchical)."),
@@ -93,7 +101,7 @@ def build(
     """Build a map from a dataset folder into the database (one transaction).
 
     Every build option is also ``--set section.field=value`` (sections image, sift, places,
-    registration, layout, index) and can come from ``--config FILE``.
+    registration, sfm, layout, index) and can come from ``--config FILE``.
     """
     plan = maps.plan_build(
         layout,
@@ -113,6 +121,8 @@ def build(
             "sift.contrast_threshold": contrast_threshold,
             "sift.min_features": min_features,
             "image.max_side": max_side,
+            "sfm.enabled": sfm,
+            "sfm.scale_from": scale_from,
         },
         overrides=overrides,
         config=config_of(config),

@@ -48,6 +48,16 @@ def kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return rotation, translation
 
 
+def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares s, R, t with target ≈ s R source + t (Umeyama), for (N, 3) point sets."""
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    centred_s, centred_t = source - mu_s, target - mu_t
+    rotation = best_rotation(centred_s[None], centred_t[None])[0]
+    spread = float((centred_s**2).sum())
+    scale = float((centred_t * (centred_s @ rotation.T)).sum() / spread) if spread > 0 else 1.0
+    return scale, rotation, mu_t - scale * rotation @ mu_s
+
+
 def ransac_rigid(
     source: np.ndarray,
     target: np.ndarray,

@@ -124,7 +124,7 @@ class ModelImage:
 
 
 def read_model(path: Path) -> list[ModelImage]:
-    """The registered images of a COLMAP model (text or binary), by name."""
+    """The registered images of a COLMAP model folder (text or binary), by name."""
     import pycolmap
 
     if not path.is_dir():
@@ -133,6 +133,15 @@ def read_model(path: Path) -> list[ModelImage]:
         model = pycolmap.Reconstruction(str(path))
     except Exception as exc:  # pycolmap raises RuntimeError/ValueError by build
         raise DatasetError(f"{path} is not a COLMAP model: {exc}") from exc
+    found = model_images(model)
+    if not found:
+        raise DatasetError(f"{path}: the model has no registered image")
+    return found
+
+
+def model_images(model) -> list[ModelImage]:
+    """The registered images of a ``pycolmap.Reconstruction``, by name, in visloc's pixel
+    convention."""
     found = []
     for image_id in model.reg_image_ids():
         image = model.image(image_id)
@@ -161,6 +170,4 @@ def read_model(path: Path) -> list[ModelImage]:
                 np.array(rows, np.float64).reshape(-1, 5),
             )
         )
-    if not found:
-        raise DatasetError(f"{path}: the model has no registered image")
     return sorted(found, key=lambda m: m.name)

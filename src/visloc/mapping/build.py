@@ -21,6 +21,7 @@ from visloc.io.layouts import Dataset
 from visloc.mapping.extract import ExtractedImage, extract_image, in_world
 from visloc.mapping.places import PlaceOptions, assign_places
 from visloc.mapping.register import RegistrationOptions, register_images
+from visloc.mapping.sfm import SfmOptions, reconstruct
 from visloc.methods.base import ARTEFACT_NAME, Indexer, IndexImage, IndexInput
 from visloc.store import MapStore
 from visloc.store.writer import MapWriter
@@ -37,6 +38,7 @@ class BuildOptions:
     sift: SiftOptions = field(default_factory=SiftOptions)
     places: PlaceOptions = field(default_factory=PlaceOptions)
     registration: RegistrationOptions = field(default_factory=RegistrationOptions)
+    sfm: SfmOptions = field(default_factory=SfmOptions)
 
     @property
     def features(self) -> FeatureSettings:
@@ -69,6 +71,8 @@ class BuildSummary:
     artefacts: int = 0
     registration: dict[str, Any] | None = None
     steps: list[str] = field(default_factory=list)
+    #: What structure from motion registered (``--sfm`` builds).
+    sfm: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -190,7 +194,12 @@ def build_map(
         for request in indexes
         for stage, fn in request.indexer.per_image(request.options).items()
     }
-    steps = ["extract"]
+    steps = []
+    sfm: dict[str, Any] | None = None
+    if options.sfm.enabled:
+        steps.append("sfm")
+        dataset, sfm = reconstruct(dataset, options.sfm)
+    steps.append("extract")
     kept, skipped = extract_dataset(
         dataset, settings, executor, skip_bad_images, per_image, progress
     )
@@ -247,6 +256,7 @@ def build_map(
             artefacts=len(indexes),
             registration=registration,
             steps=steps,
+            sfm=sfm,
         )
         writer.set_summary(summary.to_dict())
     return summary
