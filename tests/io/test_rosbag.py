@@ -202,3 +202,23 @@ def test_a_bag_of_7scenes_frames_builds_the_same_map(shared_data, tmp_path):
         pose_atol=2e-4,
         point_atol=5e-3,
     )
+
+
+def test_map_build_from_a_bag_on_the_command_line(tmp_path):
+    import json
+
+    from tests.synthetic import RGBD_K
+    from tests.test_cli import visloc
+
+    seven = write_rgbd_frames(tmp_path / "seven", MAP_POSES)
+    frames = sorted((seven / "frames").glob("*.color.png"))
+    bag = write_bag(frames, RGBD_K, tmp_path / "scan", ros1=False, compressed=False)
+    run = visloc(
+        "map", "build", str(bag), "--layout", "rosbag", "--db", str(tmp_path / "m.db"),
+        "--image-topic", "/camera/color", "--depth-topic", "/camera/depth",
+        "--camera-info-topic", "/camera/info", "--pose-topic", "/camera/pose",
+        "--min-distance", "0.3", "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    # The map cameras stand 0.2 m apart: with 0.3 m between kept frames, every other one.
+    assert json.loads(run.stdout)["images"] == 3

@@ -68,6 +68,20 @@ def build(
     min_features: Annotated[
         int | None, typer.Option(help="Skip images with fewer features.")
     ] = None,
+    image_topic: Annotated[
+        str | None, typer.Option(help="rosbag: the colour image topic.")
+    ] = None,
+    depth_topic: Annotated[str | None, typer.Option(help="rosbag: the depth topic.")] = None,
+    camera_info_topic: Annotated[
+        str | None, typer.Option(help="rosbag: the CameraInfo topic (K).")
+    ] = None,
+    pose_topic: Annotated[
+        str | None, typer.Option(help="rosbag: PoseStamped/Odometry of the camera.")
+    ] = None,
+    every: Annotated[int | None, typer.Option(help="rosbag: every N-th frame.")] = None,
+    min_distance: Annotated[
+        float | None, typer.Option(help="rosbag: metres between kept frames (with poses).")
+    ] = None,
     sfm: Annotated[
         bool | None,
         typer.Option("--sfm", help="Poses and 3-D points from the photos (pycolmap SfM)."),
@@ -121,6 +135,12 @@ def build(
             "sift.contrast_threshold": contrast_threshold,
             "sift.min_features": min_features,
             "image.max_side": max_side,
+            "layout.image_topic": image_topic,
+            "layout.depth_topic": depth_topic,
+            "layout.camera_info_topic": camera_info_topic,
+            "layout.pose_topic": pose_topic,
+            "layout.every": every,
+            "layout.min_distance": min_distance,
             "sfm.enabled": sfm,
             "sfm.scale_from": scale_from,
         },
