@@ -222,14 +222,12 @@ class VislocLocalizer(FeatureLocalizer):
             return too_few
         started = time.perf_counter()
         query = rootsift(features.descriptors)
-        tree = self._index.tree
-        query_cells = tree.top_cells(query, max(1, options.voting.cells))
         n_indexed = len(self._index.inverted.image_ids)
         shortlist = min(
             options.retrieval.shortlist,
             max(1, int(options.retrieval.max_share * n_indexed)),
         )
-        ids, similarity = self._index.inverted.top(tree.assign(query, query_cells[:, 0]), shortlist)
+        ids, similarity, query_cells = self.retrieve(query, shortlist)
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         stored = self._map.features_of(ids.tolist())
@@ -353,6 +351,15 @@ class VislocLocalizer(FeatureLocalizer):
                 f"{p.place} ({p.score:.1f})" for p in close
             )
         return answer
+
+    def retrieve(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``k`` map images the inverted file scores highest for RootSIFT descriptors
+        ``query``: their ids, tf-idf similarities, and each feature's vocabulary cells."""
+        tree = self._index.tree
+        query_cells = tree.top_cells(query, max(1, self.options.voting.cells))
+        words = tree.assign(query, query_cells[:, 0])
+        ids, similarity = self._index.inverted.top(words, k)
+        return ids, similarity, query_cells
 
     def _answer_place(self, view_id: int, camera_pose: CameraPose | None) -> int:
         """The view's place; for places made from poses, the place whose centre is nearest
