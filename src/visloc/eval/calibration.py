@@ -26,12 +26,15 @@ def frame_pairs(root: Path, stride: int, gap: int) -> tuple[list[PairObservation
     """Observations of frame pairs ``gap`` frames apart (every ``stride``-th frame), and K."""
     records = seven_scenes_records(root, SevenScenesOptions())
     options = MatchOptions(ratio_squared=0.64)
+    # Every feature at OpenCV's contrast threshold: the study's own extraction, which the
+    # map's feature budget does not change.
+    sift = SiftOptions(n_features=0, target_features=0)
     pairs = []
     for a, b in zip(records[::stride], records[gap::stride], strict=False):
         if a.depth_path is None or a.pose is None or b.pose is None:
             continue
-        fa = extract_features(load_image(a.path), ImageOptions(), SiftOptions())
-        fb = extract_features(load_image(b.path), ImageOptions(), SiftOptions())
+        fa = extract_features(load_image(a.path), ImageOptions(), sift)
+        fb = extract_features(load_image(b.path), ImageOptions(), sift)
         qa, qb = mutual_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
         if len(qa) < 20:
             continue
