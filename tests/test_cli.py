@@ -424,3 +424,19 @@ def test_export_needs_poses(built, tmp_path):
     _, db = built
     run = visloc("map", "export", "--db", str(db), "--colmap", str(tmp_path / "model"))
     assert_clean_failure(run, 7, "no poses to export")
+
+
+def test_a_csv_index_names_the_map_images(built, tmp_path):
+    root, _ = built
+    rows = ["image,place,split"]
+    for p in range(3):
+        for v in range(3):
+            rows.append(f"{root / 'data' / f'room-{p}' / f'view-{v}.png'},level-{p},map")
+    (tmp_path / "list.csv").write_text("\n".join(rows) + "\n")
+    run = visloc(
+        "map", "build", str(tmp_path), "--layout", "csv", "--index", "list.csv",
+        "--db", str(tmp_path / "m.db"), "--no-image-index", "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert (summary["places"], summary["images"], summary["artefacts"]) == (3, 9, 0)

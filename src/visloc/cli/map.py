@@ -97,7 +97,10 @@ def build(
     overrides: SetOption = None,
     config: ConfigOption = None,
     default_index: Annotated[
-        bool, typer.Option("--index/--no-index", help="Build the default method's image index.")
+        bool,
+        typer.Option(
+            "--image-index/--no-image-index", help="Build the default method's image index."
+        ),
     ] = True,
     replace: Annotated[bool, typer.Option(help="Rebuild a map of the same name.")] = False,
     skip_bad: Annotated[

@@ -70,6 +70,8 @@ class CsvReader:
     def _csv(self, root: Path, options: CsvOptions) -> Path:
         root = Path(root)
         path = Path(options.index) if options.index else root
+        if options.index and not path.exists() and (root / options.index).exists():
+            path = root / options.index  # named relative to the dataset folder
         if path.is_dir():
             path = path / "metadata.csv"
         if not path.is_file():

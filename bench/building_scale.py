@@ -1,0 +1,170 @@
+"""The default pipeline at building scale: maps of ~1k, ~3k and ~10k images, the same ie-tower
+queries against each — build throughput, query latency against its own feature extraction,
+accuracy, and the resident memory of a process holding the map.
+
+    cd bench && python building_scale.py [--every 10]
+
+Maps (CSV layout, absolute paths, default feature settings, SQLite under ../out/bench/scale):
+10k = the ie-tower gallery + every 7-Scenes frame + both corridor passes + the loop + the 6,000
+distractors; 3k = the ie-tower gallery + 627 distractors; 1k = every 3rd ie-tower gallery image
++ 209 distractors. Queries: every N-th ie-tower query (their level is the truth). Each map is
+located from a fresh process through the Python API (features read on demand through the
+default 256 MiB cache), so its RSS is what serving that map costs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from common import data_root, machine
+
+OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
+
+LOCATE = r"""
+import json, sys, time
+import numpy as np, psutil
+import visloc.api as visloc
+from pathlib import Path
+from visloc.io.layouts import get_reader
+from visloc.io.layouts.csv_index import CsvOptions
+
+db, csv_path, every = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
+queries = get_reader("csv").queries(csv_path.parent, CsvOptions(index=csv_path.name), None)
+chosen = queries[::every]
+with visloc.Map.open(db) as m:
+    started = time.perf_counter()
+    m.localizer()
+    prepare_s = time.perf_counter() - started
+    total, extraction, right, confident_wrong, localized = [], [], 0, 0, 0
+    for q in chosen:
+        t0 = time.perf_counter()
+        a = m.locate(q.path)
+        total.append((time.perf_counter() - t0) * 1000)
+        extraction.append(a.timings.get("features_ms", 0.0))
+        top = a.candidates[0].place if a.candidates else None
+        right += top == q.truth_place
+        localized += a.status == "localized"
+        confident_wrong += a.status == "localized" and a.place != q.truth_place
+    rss = psutil.Process().memory_info().rss / 2**20
+print(json.dumps({"queries": len(chosen), "prepare_s": prepare_s,
+    "median_ms": float(np.median(total)), "p95_ms": float(np.percentile(total, 95)),
+    "median_extraction_ms": float(np.median(extraction)),
+    "ratio": float(np.median(np.array(total) / np.maximum(np.array(extraction), 1e-6))),
+    "top1": right / len(chosen), "localized": localized / len(chosen),
+    "confident_wrong": confident_wrong / len(chosen), "rss_mib": rss}))
+"""
+
+
+def image_rows(data: Path) -> dict[str, list[tuple[str, str, str]]]:
+    """(absolute path, place, split) rows of every set, by set."""
+    rows: dict[str, list[tuple[str, str, str]]] = {}
+    with (data / "ie-tower" / "metadata.csv").open() as handle:
+        ie = list(csv.DictReader(handle))
+    root = data / "ie-tower"
+    rows["ie_gallery"] = [
+        (str(root / r["image"]), r["floor"], "map") for r in ie if r["split"] == "gallery"
+    ]
+    rows["ie_query"] = [
+        (str(root / r["image"]), r["floor"], "query") for r in ie if r["split"] == "query"
+    ]
+    frames = sorted((data / "7scenes-redkitchen" / "frames").glob("*.color.jpg"))
+    rows["kitchen"] = [(str(f), f"kitchen-{k // 50:02d}", "map") for k, f in enumerate(frames)]
+    corridor = sorted((data / "corridor" / "ref").glob("*.jpg")) + sorted(
+        (data / "corridor" / "query").glob("*.jpg")
+    )
+    rows["corridor"] = [(str(f), f"corridor-{k // 10:02d}", "map") for k, f in enumerate(corridor)]
+    loop = sorted((data / "rtabmap-loop" / "samples").glob("*.jpg"))
+    rows["loop"] = [(str(f), f"loop-{k // 10:02d}", "map") for k, f in enumerate(loop)]
+    distractors = sorted((data / "distractors").glob("*.jpg"))
+    rows["distractors"] = [
+        (str(f), f"elsewhere-{k // 20:03d}", "map") for k, f in enumerate(distractors)
+    ]
+    return rows
+
+
+def write_index(path: Path, rows: list[tuple[str, str, str]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["image", "place", "split"])
+        writer.writerows(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--every", type=int, default=10, help="Every N-th ie-tower query.")
+    parser.add_argument("--sizes", default="1k,3k,10k")
+    args = parser.parse_args()
+    rows = image_rows(data_root())
+    maps = {
+        "1k": rows["ie_gallery"][::3] + rows["distractors"][:209],
+        "3k": rows["ie_gallery"] + rows["distractors"][:627],
+        "10k": rows["ie_gallery"]
+        + rows["kitchen"]
+        + rows["corridor"]
+        + rows["loop"]
+        + rows["distractors"],
+    }
+    print(f"machine: {machine()}")
+    columns = [
+        "map", "images", "build s", "images/s", "prepare s", "median query ms", "p95 ms",
+        "median extraction ms", "query / extraction", "top-1 level", "localized",
+        "confident wrong", "RSS MiB",
+    ]  # fmt: skip
+    print("| " + " | ".join(columns) + " |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for size in args.sizes.split(","):
+        index = OUT / f"map-{size}.csv"
+        write_index(index, maps[size] + rows["ie_query"])
+        db = OUT / f"map-{size}.db"
+        started = time.perf_counter()
+        build = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "visloc",
+                "map",
+                "build",
+                str(OUT),
+                "--layout",
+                "csv",
+                "--index",
+                index.name,
+                "--db",
+                str(db),
+                "--name",
+                f"scale-{size}",
+                "--replace",
+                "--skip-bad",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        seconds = time.perf_counter() - started
+        images = json.loads(build.stdout)["images"]
+        run = subprocess.run(
+            [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        r = json.loads(run.stdout.strip().splitlines()[-1])
+        cells = [
+            size, images, f"{seconds:.0f}", f"{images / seconds:.1f}", f"{r['prepare_s']:.1f}",
+            f"{r['median_ms']:.0f}", f"{r['p95_ms']:.0f}", f"{r['median_extraction_ms']:.0f}",
+            f"{r['ratio']:.2f}", f"{r['top1']:.3f}", f"{r['localized']:.3f}",
+            f"{r['confident_wrong']:.3f}", f"{r['rss_mib']:.0f}",
+        ]  # fmt: skip
+        print("| " + " | ".join(str(c) for c in cells) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
