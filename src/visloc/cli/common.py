@@ -34,6 +34,17 @@ ConfigOption = Annotated[
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 WorkersOption = Annotated[int, typer.Option("--workers", help="Worker threads (0 = per CPU).")]
 ReportOption = Annotated[Path, typer.Option("--report", help="Folder for PNGs and report.html.")]
+# Dataset options shared by the commands that read a dataset (map build, map add, eval).
+GroupOption = Annotated[
+    int | None, typer.Option(help="Consecutive images per place (places.group).")
+]
+CsvIndexOption = Annotated[
+    str | None, typer.Option("--index", help="csv: the CSV file (layout.index).")
+]
+PlaceColumnOption = Annotated[
+    str | None, typer.Option(help="csv: the column that names the place.")
+]
+SkipBadOption = Annotated[bool, typer.Option(help="List unreadable images instead of failing.")]
 
 
 def data_root() -> Path:

@@ -13,6 +13,7 @@ from visloc.cli.common import (
     DbOption,
     JsonOption,
     MapOption,
+    PlaceColumnOption,
     ReportOption,
     SetOption,
     WorkersOption,
@@ -43,9 +44,6 @@ QueryLayoutOption = Annotated[
 StrideOption = Annotated[int | None, typer.Option(help="7scenes: every N-th frame.")]
 IndexFileOption = Annotated[
     str | None, typer.Option("--index", help="csv: the CSV file (default: --queries itself).")
-]
-PlaceColumnOption = Annotated[
-    str | None, typer.Option(help="csv: the column that names the place.")
 ]
 OffsetOption = Annotated[int | None, typer.Option(help="7scenes: first frame.")]
 

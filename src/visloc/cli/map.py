@@ -10,16 +10,22 @@ import typer
 from visloc.actions import maps
 from visloc.cli.common import (
     ConfigOption,
+    CsvIndexOption,
     DbOption,
+    GroupOption,
     JsonOption,
     MapOption,
+    PlaceColumnOption,
     SetOption,
+    SkipBadOption,
     WorkersOption,
     config_of,
     emit,
     progress_bar,
 )
 from visloc.io.layouts import READERS
+
+LayoutOption = Annotated[str, typer.Option(help=f"One of: {', '.join(READERS)}.")]
 
 app = typer.Typer(help="Build, index and inspect maps.", no_args_is_help=True)
 
@@ -28,11 +34,9 @@ app = typer.Typer(help="Build, index and inspect maps.", no_args_is_help=True)
 def build(
     data: Annotated[Path, typer.Argument(help="Dataset folder.")],
     db: DbOption = "visloc.db",
-    layout: Annotated[str, typer.Option(help=f"One of: {', '.join(READERS)}.")] = "folders",
+    layout: LayoutOption = "folders",
     name: Annotated[str | None, typer.Option(help="Map name (default: folder name).")] = None,
-    group: Annotated[
-        int | None, typer.Option(help="Consecutive images per place (places.group).")
-    ] = None,
+    group: GroupOption = None,
     stride: Annotated[int | None, typer.Option(help="7scenes: take every N-th frame.")] = None,
     offset: Annotated[int | None, typer.Option(help="7scenes: first frame taken.")] = None,
     until: Annotated[
@@ -50,12 +54,8 @@ def build(
     heading_weight: Annotated[
         float | None, typer.Option(help="Metres per unit of viewing direction (poses).")
     ] = None,
-    index_file: Annotated[
-        str | None, typer.Option("--index", help="csv: the CSV file (layout.index).")
-    ] = None,
-    place_column: Annotated[
-        str | None, typer.Option(help="csv: the column that names the place.")
-    ] = None,
+    index_file: CsvIndexOption = None,
+    place_column: PlaceColumnOption = None,
     n_features: Annotated[
         int | None, typer.Option(help="SIFT features per image (0 = all).")
     ] = None,
@@ -68,9 +68,7 @@ def build(
     min_features: Annotated[
         int | None, typer.Option(help="Skip images with fewer features.")
     ] = None,
-    image_topic: Annotated[
-        str | None, typer.Option(help="rosbag: the colour image topic.")
-    ] = None,
+    image_topic: Annotated[str | None, typer.Option(help="rosbag: the colour image topic.")] = None,
     depth_topic: Annotated[str | None, typer.Option(help="rosbag: the depth topic.")] = None,
     camera_info_topic: Annotated[
         str | None, typer.Option(help="rosbag: the CameraInfo topic (K).")
@@ -103,9 +101,7 @@ def build(
         ),
     ] = True,
     replace: Annotated[bool, typer.Option(help="Rebuild a map of the same name.")] = False,
-    skip_bad: Annotated[
-        bool, typer.Option(help="List unreadable images instead of failing.")
-    ] = False,
+    skip_bad: SkipBadOption = False,
     workers: WorkersOption = 0,
     executor_kind: Annotated[
         str, typer.Option("--executor", help="Where feature extraction runs: local or ray.")
@@ -206,23 +202,15 @@ def add(
     data: Annotated[Path, typer.Argument(help="Dataset folder (or CSV) of the new images.")],
     db: DbOption = "visloc.db",
     map_name: MapOption = None,
-    layout: Annotated[str, typer.Option(help=f"One of: {', '.join(READERS)}.")] = "folders",
+    layout: LayoutOption = "folders",
     place: Annotated[
         str | None, typer.Option(help="Put every new image in this place (new or existing).")
     ] = None,
-    group: Annotated[
-        int | None, typer.Option(help="Consecutive images per place (places.group).")
-    ] = None,
-    index_file: Annotated[
-        str | None, typer.Option("--index", help="csv: the CSV file (layout.index).")
-    ] = None,
-    place_column: Annotated[
-        str | None, typer.Option(help="csv: the column that names the place.")
-    ] = None,
+    group: GroupOption = None,
+    index_file: CsvIndexOption = None,
+    place_column: PlaceColumnOption = None,
     overrides: SetOption = None,
-    skip_bad: Annotated[
-        bool, typer.Option(help="List unreadable images instead of failing.")
-    ] = False,
+    skip_bad: SkipBadOption = False,
     workers: WorkersOption = 0,
     as_json: JsonOption = False,
 ) -> None:

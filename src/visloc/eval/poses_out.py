@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from visloc.eval.queries import QueryOutcome
+from visloc.io.colmap import colmap_pose
 from visloc.types import Localization
 
 #: The per-query table's columns, in order.
@@ -127,12 +128,8 @@ def write_colmap_images(outcomes: list[QueryOutcome], path: Path) -> int:
     for o in outcomes:
         if o.pose is None:
             continue
-        world_to_camera = np.linalg.inv(np.asarray(o.pose, np.float64))
-        qx, qy, qz, qw = Rotation.from_matrix(world_to_camera[:3, :3]).as_quat()
-        t = world_to_camera[:3, 3]
         written += 1
-        values = " ".join(f"{v:.9f}" for v in (qw, qx, qy, qz, *t))
-        lines += [f"{written} {values} 1 {o.query}", ""]
+        lines += [f"{written} {colmap_pose(o.pose)} 1 {o.query}", ""]
     path.write_text("\n".join(lines) + "\n")
     return written
 

@@ -22,9 +22,11 @@ if TYPE_CHECKING:
     from visloc.store import MapData
 
 
-def _quaternion_wxyz(rotation: np.ndarray) -> np.ndarray:
-    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
-    return np.array([w, x, y, z])
+def colmap_pose(camera_to_world: np.ndarray) -> str:
+    """A camera-to-world pose as COLMAP writes it: world-to-camera ``QW QX QY QZ TX TY TZ``."""
+    world_to_camera = np.linalg.inv(np.asarray(camera_to_world, np.float64))
+    x, y, z, w = Rotation.from_matrix(world_to_camera[:3, :3]).as_quat()
+    return " ".join(f"{v:.12f}" for v in (w, x, y, z, *world_to_camera[:3, 3]))
 
 
 def export_model(map_data: MapData, folder: Path) -> dict[str, int]:
@@ -48,9 +50,6 @@ def export_model(map_data: MapData, folder: Path) -> dict[str, int]:
             camera_lines.append(
                 f"{cameras[key]} PINHOLE {image.width} {image.height} {fx} {fy} {cx} {cy}"
             )
-        world_to_camera = np.linalg.inv(np.asarray(image.pose, np.float64))
-        q = _quaternion_wxyz(world_to_camera[:3, :3])
-        t = world_to_camera[:3, 3]
         features = map_data.features_of([image.id])[image.id]
         ids = np.full(len(features), -1, np.int64)
         if features.points3d is not None:
@@ -74,8 +73,7 @@ def export_model(map_data: MapData, folder: Path) -> dict[str, int]:
                     f"{point_id} {x:.6f} {y:.6f} {z:.6f} {red} {green} {blue} 0 {number} {k}"
                 )
             next_point += len(valid)
-        head = " ".join(f"{v:.12f}" for v in (*q, *t))
-        image_lines.append(f"{number} {head} {cameras[key]} {image.name}")
+        image_lines.append(f"{number} {colmap_pose(image.pose)} {cameras[key]} {image.name}")
         xy = features.keypoints[:, :2].astype(np.float64) + PIXEL_CENTRE
         image_lines.append(
             " ".join(

@@ -95,14 +95,8 @@ def with_model_points(
         found = np.isfinite(distance)
         world = observations[nearest[found], 2:5]
         world_to_camera = np.linalg.inv(np.asarray(camera_to_world, np.float64))
-        points[found] = (world @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]).astype(
-            np.float32
-        )
-    at = np.clip(
-        np.rint(features.keypoints[:, :2]).astype(np.int64), 0, [rgb.shape[1] - 1, rgb.shape[0] - 1]
-    )
-    colours = rgb[at[:, 1], at[:, 0]].astype(np.uint8)
-    return dataclasses.replace(features, points3d=points, colours=colours)
+        points[found] = to_world(world, world_to_camera).astype(np.float32)
+    return dataclasses.replace(features, points3d=points, colours=keypoint_colours(features, rgb))
 
 
 def with_camera_points(
@@ -127,9 +121,14 @@ def with_camera_points(
         at = pixels * np.array([depth.shape[1] / rgb.shape[1], depth.shape[0] / rgb.shape[0]])
     metres = sample_depth(depth, at, scale=1.0 / depth_scale)
     points = back_project(pixels, metres, K).astype(np.float32)
-    at = np.clip(np.rint(pixels).astype(np.int64), 0, [rgb.shape[1] - 1, rgb.shape[0] - 1])
-    colours = rgb[at[:, 1], at[:, 0]].astype(np.uint8)
-    return dataclasses.replace(features, points3d=points, colours=colours)
+    return dataclasses.replace(features, points3d=points, colours=keypoint_colours(features, rgb))
+
+
+def keypoint_colours(features: Features, rgb: np.ndarray) -> np.ndarray:
+    """The RGB colour under each keypoint (its nearest pixel)."""
+    at = np.rint(features.keypoints[:, :2]).astype(np.int64)
+    at = np.clip(at, 0, [rgb.shape[1] - 1, rgb.shape[0] - 1])
+    return rgb[at[:, 1], at[:, 0]].astype(np.uint8)
 
 
 def in_world(extracted: ExtractedImage, camera_to_world: np.ndarray | None) -> ExtractedImage:

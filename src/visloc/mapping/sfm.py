@@ -27,6 +27,7 @@ import numpy as np
 from visloc.config import bounded
 from visloc.errors import DatasetError, OptionError
 from visloc.geometry.places import nearest_rotation
+from visloc.geometry.rgbd import to_world
 from visloc.geometry.rigid import similarity
 from visloc.io.colmap import model_images
 from visloc.io.images import load_depth
@@ -178,8 +179,7 @@ def _depth_scale(placed: list, originals: list) -> float:
         if original.depth_path is None:
             continue
         depth = load_depth(original.depth_path).astype(np.float64) / original.depth_scale
-        world_to_camera = np.linalg.inv(record.pose)
-        camera = record.model_points[:, 2:5] @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
+        camera = to_world(record.model_points[:, 2:5], np.linalg.inv(record.pose))
         pixels = np.rint(record.model_points[:, :2]).astype(np.int64)
         inside = (
             (pixels[:, 0] >= 0)

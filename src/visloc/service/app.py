@@ -33,7 +33,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from visloc.engine import default_workers
 from visloc.errors import ServiceError, VislocError
-from visloc.io.images import FOCAL_RANGE
+from visloc.io.images import check_focal
 from visloc.methods import DEFAULT_METHOD, configure, methods
 from visloc.service.limits import BodyStalled, BodyTooLarge
 from visloc.service.metrics import ServiceMetrics
@@ -378,13 +378,7 @@ async def _read_locate_form(
             focal = float(focal_text)
         except ValueError as exc:
             raise Refused(422, "OptionError", "focal: a number of pixels is needed") from exc
-        low, high = FOCAL_RANGE
-        if not (math.isfinite(focal) and low <= focal <= high):
-            raise Refused(
-                422,
-                "OptionError",
-                f"focal must be a positive number of pixels ({low:g}-{high:g})",
-            )
+        check_focal(focal, "focal")  # the CLI's check: finite, within FOCAL_RANGE (422)
     return image, method, focal
 
 

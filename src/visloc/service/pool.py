@@ -7,15 +7,13 @@ import asyncio
 import contextlib
 import json
 import os
-import struct
 import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from visloc.service.worker import FRAME_LENGTH as _LENGTH
 from visloc.service.worker import MAX_FRAME
-
-_LENGTH = struct.Struct("<Q")
 
 
 class PoolBusyError(Exception):

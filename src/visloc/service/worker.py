@@ -18,21 +18,22 @@ from typing import Any, BinaryIO
 
 #: Frames larger than this are refused (the front end limits uploads well below it).
 MAX_FRAME = 256 * 1024 * 1024
-_LENGTH = struct.Struct("<Q")
+#: The length prefix of every frame (both directions).
+FRAME_LENGTH = struct.Struct("<Q")
 
 
 def write_frame(stream: BinaryIO, payload: bytes) -> None:
     """One length-prefixed frame."""
-    stream.write(_LENGTH.pack(len(payload)) + payload)
+    stream.write(FRAME_LENGTH.pack(len(payload)) + payload)
     stream.flush()
 
 
 def read_frame(stream: BinaryIO) -> bytes | None:
     """The next frame, or None at the end of the stream."""
-    head = stream.read(_LENGTH.size)
-    if len(head) < _LENGTH.size:
+    head = stream.read(FRAME_LENGTH.size)
+    if len(head) < FRAME_LENGTH.size:
         return None
-    (length,) = _LENGTH.unpack(head)
+    (length,) = FRAME_LENGTH.unpack(head)
     if length > MAX_FRAME:
         raise ValueError(f"frame of {length} bytes is larger than {MAX_FRAME}")
     payload = stream.read(length)

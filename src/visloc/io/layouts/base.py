@@ -14,6 +14,21 @@ from visloc.errors import DatasetError, NotFoundError
 from visloc.io.images import IMAGE_SUFFIXES
 
 
+def pose_from_quaternion(translation: Any, quaternion_xyzw: Any) -> np.ndarray:
+    """A 4x4 camera-to-world pose from a translation and a quaternion (x, y, z, w; normalised
+    here); ValueError for a zero or non-finite quaternion."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(quaternion_xyzw, np.float64)
+    norm = np.linalg.norm(q)
+    if not np.isfinite(norm) or norm == 0:
+        raise ValueError("the quaternion is zero")
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
+    pose[:3, 3] = np.asarray(translation, np.float64)
+    return pose
+
+
 @dataclass(frozen=True)
 class ImageRecord:
     """One image of a dataset and what is known about it before feature extraction."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from visloc.errors import DatasetError, NotFoundError
-from visloc.io.layouts.base import Dataset, ImageRecord, PlaceSpec, Query
+from visloc.io.layouts.base import Dataset, ImageRecord, PlaceSpec, Query, pose_from_quaternion
 
 POSE_COLUMNS = ("tx", "ty", "tz", "qw", "qx", "qy", "qz")
 
@@ -37,19 +37,8 @@ class CsvOptions:
 
 def quaternion_pose(values: list[float]) -> np.ndarray:
     """A 4x4 camera-to-world pose from (tx, ty, tz, qw, qx, qy, qz)."""
-    t, q = np.array(values[:3]), np.array(values[3:], dtype=np.float64)
-    norm = np.linalg.norm(q)
-    if not np.isfinite(norm) or norm == 0:
-        raise ValueError("the quaternion is zero")
-    w, x, y, z = q / norm
-    pose = np.eye(4)
-    pose[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
-    pose[:3, 3] = t
-    return pose
+    w, x, y, z = values[3:7]
+    return pose_from_quaternion(values[:3], [x, y, z, w])
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,10 @@ from typing import Any
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from visloc.config import bounded
 from visloc.errors import DatasetError, NotFoundError
-from visloc.io.layouts.base import Dataset, ImageRecord, PlaceSpec, Query
+from visloc.io.layouts.base import Dataset, ImageRecord, PlaceSpec, Query, pose_from_quaternion
 from visloc.io.layouts.tum import nearest
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -110,11 +109,8 @@ def _pose(message: Any, msgtype: str) -> np.ndarray:
     pose = (
         message.pose.pose if msgtype.endswith(("Odometry", "CovarianceStamped")) else message.pose
     )
-    matrix = np.eye(4)
     o, p = pose.orientation, pose.position
-    matrix[:3, :3] = Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix()
-    matrix[:3, 3] = [p.x, p.y, p.z]
-    return matrix
+    return pose_from_quaternion([p.x, p.y, p.z], [o.x, o.y, o.z, o.w])
 
 
 def _read_bag(path: Path, options: RosbagOptions) -> dict[str, Any]:

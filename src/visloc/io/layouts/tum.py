@@ -9,11 +9,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from visloc.config import bounded
 from visloc.errors import DatasetError
-from visloc.io.layouts.base import Dataset, ImageRecord, Query, require_folder
+from visloc.io.layouts.base import (
+    Dataset,
+    ImageRecord,
+    Query,
+    pose_from_quaternion,
+    require_folder,
+)
 
 
 @dataclass(frozen=True)
@@ -80,11 +85,8 @@ def nearest(stamps: np.ndarray, targets: np.ndarray, max_difference: float) -> n
 
 def pose_matrix(row: list[str]) -> np.ndarray:
     """A 4x4 camera-to-world pose from TUM's ``tx ty tz qx qy qz qw``."""
-    values = np.array([float(v) for v in row], np.float64)
-    pose = np.eye(4)
-    pose[:3, :3] = Rotation.from_quat(values[3:7]).as_matrix()  # scalar-last, as TUM writes
-    pose[:3, 3] = values[:3]
-    return pose
+    values = [float(v) for v in row]
+    return pose_from_quaternion(values[:3], values[3:7])  # scalar-last, as TUM writes
 
 
 def records(root: Path, options: TumOptions) -> list[ImageRecord]:
