@@ -154,10 +154,41 @@ def _read_bag(path: Path, options: RosbagOptions) -> dict[str, Any]:
         for connection, _time, raw in reader.messages(connections=wanted):
             role = by_topic[connection.topic]
             message = reader.deserialize(raw, connection.msgtype)
-            found[role].append((_stamp(message.header), connection.msgtype, message))
+            # Images keep only their time and position in the bag (memory stays bounded by
+            # one message): the chosen ones are read again and written by _write_frames.
+            kept = len(found[role]) if role in IMAGE_ROLES else message
+            found[role].append((_stamp(message.header), connection.msgtype, kept))
         return found
     finally:
         reader.close()
+
+
+#: Roles whose messages are images, read twice rather than held in memory.
+IMAGE_ROLES = ("image", "depth")
+
+
+def _write_frames(
+    path: Path, options: RosbagOptions, jobs: dict[str, dict[int, list[Path]]]
+) -> None:
+    """Decode and write the images ``jobs`` names (role -> position in the bag -> files: a
+    depth image can serve two colour frames), in one more pass over the image topics."""
+    from rosbags.highlevel import AnyReader
+
+    topics = {"image": options.image_topic, "depth": options.depth_topic}
+    by_topic = {topic: role for role, topic in topics.items() if topic}
+    seen = dict.fromkeys(IMAGE_ROLES, 0)
+    with AnyReader([path]) as reader:
+        wanted = [c for c in reader.connections if c.topic in by_topic]
+        for connection, _time, raw in reader.messages(connections=wanted):
+            role = by_topic[connection.topic]
+            targets = jobs[role].get(seen[role], [])
+            seen[role] += 1
+            if not targets:
+                continue
+            message = reader.deserialize(raw, connection.msgtype)
+            array = _decode_image(message, connection.msgtype, role == "depth")
+            for target in targets:
+                cv2.imwrite(str(target), array if role == "depth" else array[:, :, ::-1])
 
 
 def frames_folder(bag: Path, options: RosbagOptions) -> Path:
@@ -200,18 +231,15 @@ def records(bag: Path, options: RosbagOptions) -> list[tuple[ImageRecord, float]
     folder = frames_folder(bag, options)
     folder.mkdir(parents=True, exist_ok=True)
     result = []
+    jobs: dict[str, dict[int, list[Path]]] = {role: {} for role in IMAGE_ROLES}
     for index, k in enumerate(keep.tolist()):
-        stamp, msgtype, message = colour[k]
+        stamp, _, position = colour[k]
         colour_path = folder / f"frame-{index:06d}.color.png"
-        cv2.imwrite(
-            str(colour_path),
-            cv2.cvtColor(_decode_image(message, msgtype, False), cv2.COLOR_RGB2BGR),
-        )
+        jobs["image"].setdefault(position, []).append(colour_path)
         depth_path = None
         if depth_of[k] >= 0:
             depth_path = folder / f"frame-{index:06d}.depth.png"
-            _, depth_type, depth_message = depth[depth_of[k]]
-            cv2.imwrite(str(depth_path), _decode_image(depth_message, depth_type, True))
+            jobs["depth"].setdefault(depth[depth_of[k]][2], []).append(depth_path)
         pose = _pose(poses[pose_of[k]][2], poses[pose_of[k]][1]) if poses else None
         record = ImageRecord(
             name=colour_path.name,
@@ -224,6 +252,7 @@ def records(bag: Path, options: RosbagOptions) -> list[tuple[ImageRecord, float]
             truth_pose=pose if options.ignore_poses else None,
         )
         result.append((record, stamp))
+    _write_frames(bag, options, jobs)
     (folder / "frames.json").write_text(
         json.dumps({"bag": str(bag), "stamps": [s for _, s in result]}, indent=1)
     )
