@@ -52,7 +52,8 @@ with visloc.Map.open(db) as m:
         localized += a.status == "localized"
         confident_wrong += a.status == "localized" and a.place != q.truth_place
     rss = psutil.Process().memory_info().rss / 2**20
-print(json.dumps({"queries": len(chosen), "prepare_s": prepare_s,
+    images = len(m.images)
+print(json.dumps({"queries": len(chosen), "images": images, "prepare_s": prepare_s,
     "median_ms": float(np.median(total)), "p95_ms": float(np.percentile(total, 95)),
     "median_extraction_ms": float(np.median(extraction)),
     "ratio": float(np.median(np.array(total) / np.maximum(np.array(extraction), 1e-6))),
@@ -96,10 +97,43 @@ def write_index(path: Path, rows: list[tuple[str, str, str]]) -> None:
         writer.writerows(rows)
 
 
+def build_scale_map(db: Path, index: Path, size: str) -> tuple[float, int]:
+    """Build one map from its CSV; its seconds and kept images."""
+    started = time.perf_counter()
+    build = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "visloc",
+            "map",
+            "build",
+            str(OUT),
+            "--layout",
+            "csv",
+            "--index",
+            index.name,
+            "--db",
+            str(db),
+            "--name",
+            f"scale-{size}",
+            "--replace",
+            "--skip-bad",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return time.perf_counter() - started, json.loads(build.stdout)["images"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--every", type=int, default=10, help="Every N-th ie-tower query.")
     parser.add_argument("--sizes", default="1k,3k,10k")
+    parser.add_argument(
+        "--reuse", action="store_true", help="Locate against maps built before (no build)."
+    )
     args = parser.parse_args()
     rows = image_rows(data_root())
     maps = {
@@ -123,33 +157,10 @@ def main() -> None:
         index = OUT / f"map-{size}.csv"
         write_index(index, maps[size] + rows["ie_query"])
         db = OUT / f"map-{size}.db"
-        started = time.perf_counter()
-        build = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "visloc",
-                "map",
-                "build",
-                str(OUT),
-                "--layout",
-                "csv",
-                "--index",
-                index.name,
-                "--db",
-                str(db),
-                "--name",
-                f"scale-{size}",
-                "--replace",
-                "--skip-bad",
-                "--json",
-            ],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        seconds = time.perf_counter() - started
-        images = json.loads(build.stdout)["images"]
+        if args.reuse and db.is_file():
+            seconds, images = float("nan"), None
+        else:
+            seconds, images = build_scale_map(db, index, size)
         run = subprocess.run(
             [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every)],
             capture_output=True,
@@ -157,6 +168,7 @@ def main() -> None:
             check=True,
         )
         r = json.loads(run.stdout.strip().splitlines()[-1])
+        images = images or r["images"]
         cells = [
             size, images, f"{seconds:.0f}", f"{images / seconds:.1f}", f"{r['prepare_s']:.1f}",
             f"{r['median_ms']:.0f}", f"{r['p95_ms']:.0f}", f"{r['median_extraction_ms']:.0f}",

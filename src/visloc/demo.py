@@ -1,13 +1,18 @@
 """`visloc demo`: the main job on the embedded default (SQLite file, local executor).
 
-Estimates the colour camera's focal length from posed frames, builds a 3D feature map from
-every 4th 7-Scenes frame, locates held-out frames with the default method and the thesis
-method, then a few of them metrically with asift-3d, prints them against the truth and writes
-the HTML report.
+Two maps a newcomer can judge the default method by, neither of them easy:
+1. **A building** — ie-tower, 25 levels walked with a phone (every 2nd image of the published
+   gallery): the published queries (every 10th) answer a level, or say they cannot.
+2. **A room in 3-D** — 7-Scenes red kitchen, the first pass (every 10th of frames 0-399, the
+   colour focal length estimated from the frames first) as a 3-D feature map; frames of the
+   second pass (400-799) get a metric camera pose, against the thesis' node matching.
+The report shows every query with its thumbnail and its matched view's, the status in words,
+failures first; precision/recall plots and pose errors beside them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from pathlib import Path
@@ -18,21 +23,23 @@ from rich.table import Table
 from visloc.engine import LocalExecutor
 from visloc.errors import NotFoundError
 from visloc.eval.calibration import focal_study
-from visloc.eval.queries import load_queries
-from visloc.eval.report import Section, write_report
+from visloc.eval.queries import QueryOutcome, QueryReport, load_queries
+from visloc.eval.report import Section, Thumbnail, write_report
 from visloc.eval.studies import queries_section, run_methods
-from visloc.io.layouts import get_reader
+from visloc.io.layouts import Query, get_reader
+from visloc.io.layouts.csv_index import CsvOptions
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
-from visloc.mapping.build import build_map
+from visloc.mapping.build import BuildSummary, build_map
 from visloc.methods import DEFAULT_METHOD, configure
-from visloc.store import MapStore
+from visloc.store import MapData, MapStore
 
 SCENE = "7scenes-redkitchen"
-MAP_STRIDE = 4
-QUERY_STRIDE, QUERY_OFFSET = 20, 2
-SHOWN = 8
-#: Held-out frames located metrically (asift-3d takes seconds each against 200 scans).
-METRIC_QUERIES = 6
+TOWER = "ie-tower"
+#: The 3-D map: the half map of docs/results.md; queries from the second pass.
+HALF_STRIDE, HALF_UNTIL = 10, 400
+CROSS_STRIDE, CROSS_FROM, CROSS_UNTIL = 20, 400, 800
+#: ie-tower: every 2nd gallery image in the map, every 10th published query.
+TOWER_MAP_EVERY, TOWER_QUERY_EVERY = 2, 10
 
 ProgressFactory = Callable[[str, bool], AbstractContextManager[Callable[[int, int], None]]]
 
@@ -41,159 +48,171 @@ def run_demo(
     data: Path, db: str, report_dir: Path, console: Console, progress_bar: ProgressFactory
 ) -> Path:
     """Run the demo; returns the report path."""
-    scene = data / SCENE
-    if not (scene / "camera-intrinsics.txt").is_file():
-        raise NotFoundError(
-            f"no 7-Scenes data at {scene}: point VISLOC_DATA (or --data) at the folder that "
-            f"holds {SCENE}/ (the project's shared data, ../shared/data from the repo root)"
-        )
-    calibration = focal_study(scene)
-    focal = round(calibration["estimated_focal"], 1)
-    console.print(
-        f"colour focal length from {calibration['pairs']} posed frame pairs: {focal} px "
-        f"(median reprojection {calibration['estimated_median_px']:.2f} px; the shipped K says "
-        f"{calibration['shipped_focal']:g})"
-    )
-    dataset = get_reader("7scenes").read(scene, SevenScenesOptions(stride=MAP_STRIDE, focal=focal))
-    console.print(
-        f"building map '{SCENE}' from {len(dataset.images)} frames (every {MAP_STRIDE}th) into {db}"
-    )
+    scene, tower = data / SCENE, data / TOWER
+    for folder, marker in ((scene, "camera-intrinsics.txt"), (tower, "metadata.csv")):
+        if not (folder / marker).is_file():
+            raise NotFoundError(
+                f"no {folder.name} data at {folder}: point VISLOC_DATA (or --data) at the "
+                "folder that holds it (the project's shared data, ../shared/data from the repo)"
+            )
+    report_dir.mkdir(parents=True, exist_ok=True)
+    bars = lambda label: progress_bar(label, True)  # noqa: E731
     with MapStore.open(db, create=True) as store:
-        with LocalExecutor() as executor, progress_bar("features", True) as bar:
-            summary = build_map(dataset, store, executor, name=SCENE, replace=True, progress=bar)
+        tower_map, tower_build, tower_queries = _tower(tower, store, console, progress_bar)
+        tower_report = run_methods(tower_map, tower_queries, [configure(DEFAULT_METHOD)], bars)
+        _summary(console, f"{TOWER}: {len(tower_queries)} published queries", tower_report)
+        calibration = focal_study(scene)
+        focal = round(calibration["estimated_focal"], 1)
         console.print(
-            f"  {summary.places} places, {summary.edges} edges, {summary.images} images,"
-            f" {summary.features} features, {summary.seconds:.1f} s"
+            f"colour focal length from {calibration['pairs']} posed frame pairs: {focal} px "
+            f"(the shipped K says {calibration['shipped_focal']:g})"
         )
-        map_data = store.load_map(SCENE)
-    queries = load_queries(
-        "7scenes",
-        scene,
-        SevenScenesOptions(stride=QUERY_STRIDE, offset=QUERY_OFFSET),
-        None,
-        map_data,
-    )
-    reports = run_methods(
-        map_data,
-        queries,
-        [configure(DEFAULT_METHOD), configure("thesis-sift")],
-        lambda label: progress_bar(label, True),
-    )
-    default = reports[0]
-    truth = {q.name: q.truth_place for q in queries}
-    table = Table(
-        "query",
-        "true place",
-        "found",
-        "matched view",
-        "score",
-        "status",
-        "error m",
-        title=f"{SHOWN} held-out frames, method {default.method}",
-    )
-    for outcome in _spread(default.outcomes, SHOWN):
-        mark = "[green]✓[/]" if outcome.place_correct else "[red]✗[/]"
-        table.add_row(
-            Path(outcome.query).name,
-            truth[outcome.query],
-            f"{mark} {outcome.place}",
-            Path(outcome.image or "").name,
-            f"{outcome.score:g}",
-            outcome.status,
-            f"{outcome.position_error_m:.2f}" if outcome.position_error_m is not None else "",
+        room_map, room_build, room_queries = _room(scene, focal, store, console, progress_bar)
+        room_reports = run_methods(
+            room_map, room_queries, [configure(DEFAULT_METHOD), configure("thesis-sift")], bars
         )
-    console.print(table)
-    summary_rows = Table(
-        "method",
-        "view recall@1",
-        "place recall@1",
-        "recall@5",
-        "uncertain",
-        "median ms",
-        caption="view: the matched view within 0.5 m and 30° of the query's true pose",
-    )
-    for r in reports:
-        m = r.metrics
-        summary_rows.add_row(
-            r.method,
-            f"{m['recall_at_1']:.3f}",
-            f"{m['place_recall_at_1']:.3f}",
-            f"{m['recall_at_5']:.3f}",
-            f"{m['uncertain_share']:.3f}",
-            f"{m['median_latency_ms']:.0f}",
-        )
-    console.print(summary_rows)
-    metric = run_methods(
-        map_data,
-        _spread(queries, METRIC_QUERIES),
-        [configure("asift-3d")],
-        lambda label: progress_bar(label, True),
-    )[0]
-    poses = Table(
-        "query",
-        "status",
-        "PnP inliers",
-        "position error m",
-        "rotation error °",
-        "ms",
-        title=f"metric pose, method {metric.method} (camera position and heading)",
-    )
-    for outcome in metric.outcomes:
-        poses.add_row(
-            Path(outcome.query).name,
-            outcome.status,
-            f"{outcome.score:g}",
-            _number(outcome.pose_position_error_m, "{:.3f}"),
-            _number(outcome.pose_rotation_error_deg, "{:.2f}"),
-            f"{outcome.latency_ms:.0f}",
-        )
-    console.print(poses)
-    reports.append(metric)
+        _summary(console, f"{SCENE}: second-pass frames", room_reports)
+        _poses(console, room_reports[0])
     sections = [
         Section(
-            "Map",
-            f"{summary.images} frames of {SCENE} in {summary.places} places "
-            f"derived from camera poses; {summary.features} SIFT features.",
-            tables=[("build", [summary.to_dict() | {"skipped": len(summary.skipped)}])],
+            "Maps",
+            f"{TOWER}: every {TOWER_MAP_EVERY}nd gallery image, a place per level. {SCENE}: every "
+            f"{HALF_STRIDE}th of frames 0-{HALF_UNTIL - 1} with depth (a 3-D feature map), places "
+            f"from the camera poses; colour focal length {focal} px estimated from the frames.",
+            tables=[("builds", [tower_build.to_dict(), room_build.to_dict()])],
         ),
-        queries_section(reports, report_dir, "7scenes held-out frames", map_data),
-        Section(
-            "Answers",
-            tables=[
-                (
-                    f"{r.method}: per query",
-                    [
-                        {
-                            "query": o.query,
-                            "true place": truth[o.query],
-                            "place": o.place,
-                            "image": o.image,
-                            "score": o.score,
-                            "status": o.status,
-                            "correct": o.correct_at[:1] == [True],
-                            "position error m": o.position_error_m,
-                        }
-                        for o in r.outcomes
-                    ],
-                )
-                for r in reports
-            ],
+        queries_section(tower_report, report_dir, f"{TOWER} published queries"),
+        _answers_section(
+            f"{TOWER}: every query, failures first", tower_report[0], tower_queries, tower_map
+        ),
+        queries_section(room_reports, report_dir, f"{SCENE} second pass", room_map),
+        _answers_section(
+            f"{SCENE}: every query, failures first", room_reports[0], room_queries, room_map
         ),
     ]
     page = write_report(
         report_dir,
         "visloc demo",
         sections,
-        {"build": summary.to_dict(), "methods": {r.method: r.metrics for r in reports}},
+        {
+            "builds": {TOWER: tower_build.to_dict(), SCENE: room_build.to_dict()},
+            TOWER: {r.method: r.metrics for r in tower_report},
+            SCENE: {r.method: r.metrics for r in room_reports},
+            "focal_px": focal,
+        },
     )
     console.print(f"report: {page}")
     return page
 
 
-def _spread(items: list, count: int) -> list:
-    """Up to ``count`` items spread evenly over the list."""
-    return items[:: max(1, len(items) // count)][:count]
+def _tower(
+    root: Path, store: MapStore, console: Console, progress_bar: ProgressFactory
+) -> tuple[MapData, BuildSummary, list[Query]]:
+    reader = get_reader("csv")
+    options = CsvOptions(index="metadata.csv", place_column="floor")
+    dataset = reader.read(root, options)
+    dataset = dataclasses.replace(dataset, images=dataset.images[::TOWER_MAP_EVERY])
+    console.print(f"building map '{TOWER}' from {len(dataset.images)} gallery images")
+    with LocalExecutor() as executor, progress_bar("features", True) as bar:
+        summary = build_map(dataset, store, executor, name=TOWER, replace=True, progress=bar)
+    map_data = store.load_map(TOWER, features="lazy")
+    queries = load_queries("csv", root, options, None, map_data)[::TOWER_QUERY_EVERY]
+    return map_data, summary, queries
 
 
-def _number(value: float | None, form: str) -> str:
-    return "" if value is None else form.format(value)
+def _room(
+    scene: Path, focal: float, store: MapStore, console: Console, progress_bar: ProgressFactory
+) -> tuple[MapData, BuildSummary, list[Query]]:
+    options = SevenScenesOptions(stride=HALF_STRIDE, until=HALF_UNTIL, focal=focal)
+    dataset = get_reader("7scenes").read(scene, options)
+    console.print(f"building map '{SCENE}' from {len(dataset.images)} frames with depth")
+    with LocalExecutor() as executor, progress_bar("features", True) as bar:
+        summary = build_map(dataset, store, executor, name=SCENE, replace=True, progress=bar)
+    map_data = store.load_map(SCENE, features="lazy")
+    query_options = SevenScenesOptions(stride=CROSS_STRIDE, offset=CROSS_FROM, until=CROSS_UNTIL)
+    return map_data, summary, load_queries("7scenes", scene, query_options, None, map_data)
+
+
+def _summary(console: Console, title: str, reports: list[QueryReport]) -> None:
+    table = Table(
+        "method",
+        "place right",
+        "localized",
+        "confident, wrong place",
+        "metric pose",
+        "median ms",
+        title=title,
+    )
+    for r in reports:
+        m = r.metrics
+        # Confident and in the wrong place (the metrics' false_positive_rate judges the view).
+        wrong = sum(o.status == "localized" and o.place_correct is False for o in r.outcomes)
+        table.add_row(
+            r.method,
+            f"{m['place_recall_at_1']:.3f}",
+            f"{1 - m['uncertain_share']:.3f}",
+            f"{wrong / max(len(r.outcomes), 1):.3f}",
+            f"{m.get('pose_share', 0.0):.3f}",
+            f"{m['median_latency_ms']:.0f}",
+        )
+    console.print(table)
+
+
+def _poses(console: Console, report: QueryReport) -> None:
+    m = report.metrics
+    console.print(
+        f"{report.method} metric poses: {m.get('pose_share', 0):.0%} of queries; median error "
+        f"{m.get('pose_position_error_median_m', float('nan')):.3f} m, "
+        f"{m.get('pose_rotation_error_median_deg', float('nan')):.2f}°; within (5 cm, 5°) "
+        f"{m.get('pose_within_0.05m_5deg', 0):.0%}, within (25 cm, 2°) "
+        f"{m.get('pose_within_0.25m_2deg', 0):.0%}",
+        markup=False,
+    )
+
+
+def in_words(outcome: QueryOutcome, truth: str | None) -> str:
+    """A query's answer as a sentence a newcomer reads."""
+    if outcome.status == "localized":
+        verdict = "right" if outcome.place == truth else f"WRONG (truth: {truth})"
+        return f"localized in {outcome.place}: {verdict}"
+    said = {
+        "ambiguous": "ambiguous: two or more places look alike, no answer given",
+        "not_found": "not found: nothing in this map agrees with the image",
+        "insufficient_features": "too few features: turn and try again",
+        "uncertain": "uncertain: the score is below the method's threshold",
+        "error": f"error: {outcome.error}",
+    }
+    return said.get(outcome.status, outcome.status) + (f" (truth: {truth})" if truth else "")
+
+
+def _answers_section(
+    title: str, report: QueryReport, queries: list[Query], map_data: MapData
+) -> Section:
+    """One row per query, failures first: thumbnails, the status in words, pose errors."""
+    query_of = {q.name: q for q in queries}
+    path_of = {i.name: i.path for i in map_data.images}
+
+    def failed(o: QueryOutcome) -> bool:
+        return o.status != "localized" or o.place != query_of[o.query].truth_place
+
+    rows = []
+    for o in sorted(report.outcomes, key=lambda o: (not failed(o), o.query)):
+        query = query_of[o.query]
+        rows.append(
+            {
+                "query": Thumbnail.of(query.path),
+                "matched view": Thumbnail.of(path_of[o.image]) if o.image in path_of else None,
+                "answer": in_words(o, query.truth_place),
+                "position error m": o.pose_position_error_m,
+                "rotation error °": o.pose_rotation_error_deg,
+                "ms": o.latency_ms,
+                "image": Path(o.query).name,
+            }
+        )
+    wrong = sum(failed(o) for o in report.outcomes)
+    return Section(
+        title,
+        f"{report.method}: {wrong} of {len(report.outcomes)} queries not localized in their true "
+        "place (first), then the rest.",
+        tables=[("answers", rows)],
+    )

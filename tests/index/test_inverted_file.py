@@ -32,3 +32,28 @@ def test_adding_and_removing_images_equals_building_from_scratch():
     again = InvertedFile.from_arrays(grown.to_arrays("x."), "x.")
     np.testing.assert_array_equal(again.image_ids, rebuilt.image_ids)
     np.testing.assert_allclose(again.scores(query), rebuilt.scores(query), rtol=1e-6)
+
+
+def test_top_k_is_exact_with_ties_broken_by_id():
+    from visloc.index.inverted_file import top_k
+
+    ids = np.array([40, 10, 30, 20, 50])
+    scores = np.array([0.5, 0.0, 0.5, 0.5, 0.9], np.float32)
+    got_ids, got_scores = top_k(ids, scores, 3)
+    assert got_ids.tolist() == [50, 20, 30]
+    np.testing.assert_array_equal(got_scores, np.array([0.9, 0.5, 0.5], np.float32))
+    assert top_k(ids, scores, 10)[0].tolist() == [50, 20, 30, 40, 10]
+    assert top_k(ids, scores, 0)[0].tolist() == []
+
+
+def test_a_subset_scores_its_images_exactly_as_the_whole():
+    rng = np.random.default_rng(3)
+    words = [rng.integers(0, 64, rng.integers(5, 60)) for _ in range(30)]
+    whole = InvertedFile.build(words, np.arange(100, 130), 64)
+    query = rng.integers(0, 64, 40)
+    parts = [whole.subset(np.arange(100, 130)[k::3]) for k in range(3)]
+    full = dict(zip(whole.image_ids.tolist(), whole.scores(query).tolist(), strict=True))
+    for part in parts:
+        np.testing.assert_array_equal(part.idf, whole.idf)
+        for image_id, score in zip(part.image_ids, part.scores(query), strict=True):
+            assert score == full[int(image_id)]  # bit-identical, not approximately

@@ -1,4 +1,5 @@
-"""The visloc command line: map, locate, methods, eval, serve, demo (one module per group).
+"""The visloc command line: map, locate, methods, eval, serve, cluster, demo (one module per
+group).
 
 Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
 4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
@@ -12,7 +13,7 @@ import sys
 
 import typer
 
-from visloc.cli import demo, eval, locate, map, serve
+from visloc.cli import cluster, demo, eval, locate, map, serve
 from visloc.cli.common import err_console
 from visloc.errors import VislocError
 
@@ -24,6 +25,7 @@ app = typer.Typer(
 )
 app.add_typer(map.app, name="map")
 app.add_typer(eval.app, name="eval")
+app.add_typer(cluster.app, name="cluster")
 app.command("locate")(locate.locate)
 app.command("methods")(locate.list_methods)
 app.command("serve")(serve.serve)

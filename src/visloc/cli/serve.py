@@ -47,6 +47,19 @@ def serve(
         str | None, typer.Option(help="One other origin allowed to call the API (CORS).")
     ] = None,
     docs: Annotated[bool, typer.Option(help="Serve /docs and /openapi.json.")] = True,
+    executor: Annotated[
+        str,
+        typer.Option(
+            help="Where the map is searched: local (each worker) or ray (shards on a cluster)."
+        ),
+    ] = "local",
+    ray_address: Annotated[
+        str | None,
+        typer.Option(help="--executor ray: the cluster (default: start one on this machine)."),
+    ] = None,
+    shards: Annotated[
+        int, typer.Option(help="--executor ray: shards of the map (0: one per cluster CPU).")
+    ] = 0,
 ) -> None:
     """Serve localization over HTTP: POST /locate (multipart 'image'), GET / (a page),
     /health, /metrics, /docs."""
@@ -68,6 +81,12 @@ def serve(
     for ok, message in checks:
         if not ok:
             raise OptionError(message)
+    if executor not in ("local", "ray"):
+        raise OptionError(f"--executor must be 'local' or 'ray', got {executor!r}")
+    if not 0 <= shards <= 1024:
+        raise OptionError(f"--shards must be in 0-1024, got {shards}")
+    if executor == "ray":
+        overrides = [*(overrides or []), *cluster_overrides(method, ray_address, shards)]
     if cors_origin is not None and not cors_origin.startswith(("http://", "https://")):
         raise OptionError(
             f"--cors-origin must be an origin like https://app.example, not {cors_origin[:80]}"
@@ -85,6 +104,7 @@ def serve(
         cors_origin=cors_origin,
         docs=docs,
         api_keys=ApiKeys.from_file(api_keys) if api_keys is not None else None,
+        shards_on_cluster=executor == "ray",
     )
     service = LocalizationService(db, map_name, method, overrides, options)
     err_console.print(
@@ -93,3 +113,17 @@ def serve(
         markup=False,
     )
     run(service, host, port)
+
+
+def cluster_overrides(method: str, address: str | None, shards: int) -> list[str]:
+    """The default method's options that search the map in shards on a Ray cluster; with no
+    address a cluster is started in this process (it ends with it), and the workers join it."""
+    if method != "visloc":
+        raise OptionError(f"--executor ray serves the visloc method, not {method}")
+    if not address:
+        from visloc.engine.ray_shards import cluster_address, connect
+
+        connect("")
+        address = cluster_address()
+    assignments = ["shards.executor=ray", f"shards.ray_address={address}"]
+    return assignments + ([f"shards.count={shards}"] if shards else [])

@@ -8,6 +8,7 @@ cluster; nothing visloc stores or receives from users is ever unpickled.
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, TypeVar
 
@@ -17,30 +18,58 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
+#: Every visloc actor and job lives in this Ray namespace.
+NAMESPACE = "visloc"
+
+
+def ray_module() -> Any:
+    """The ray package, or an error saying how to install it."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise OptionError(
+            "the ray executor needs the ray package: pip install 'visloc[ray]'"
+        ) from exc
+    return ray
+
+
+def connect(address: str = "", num_cpus: int | None = None) -> Any:
+    """This process's connection to a Ray cluster (``address`` "": start one here)."""
+    ray = ray_module()
+    if not ray.is_initialized():
+        _check_reachable(address)
+        try:
+            ray.init(
+                address=address or None,
+                num_cpus=num_cpus if not address else None,
+                namespace=NAMESPACE,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+            )
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            where = f"at {address}" if address else "on this machine"
+            raise OptionError(f"cannot start or reach a Ray cluster {where}: {exc}") from exc
+    return ray
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Refuse a ``host:port`` nobody answers at, at once: Ray itself would retry for minutes."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        return  # "", "auto", "ray://...": Ray's own checks answer quickly
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise OptionError(f"cannot start or reach a Ray cluster at {address}: {exc}") from None
+
+
 class RayExecutor:
     """Tasks on a Ray cluster; results in input order, a task's own exception re-raised."""
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
-        try:
-            import ray
-        except ImportError as exc:
-            raise OptionError(
-                "the ray executor needs the ray package: pip install 'visloc[ray]'"
-            ) from exc
-        self._ray = ray
-        self._started = not ray.is_initialized()
-        if self._started:
-            try:
-                ray.init(
-                    address=address,
-                    num_cpus=num_cpus if address is None else None,
-                    include_dashboard=False,
-                    log_to_driver=False,
-                    configure_logging=False,
-                )
-            except (ConnectionError, ValueError, RuntimeError) as exc:
-                where = f"at {address}" if address else "on this machine"
-                raise OptionError(f"cannot start or reach a Ray cluster {where}: {exc}") from exc
+        self._started = not ray_module().is_initialized()
+        self._ray = ray = connect(address or "", num_cpus)
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def map(self, fn: Callable[..., R], items: Iterable[T], *shared: Any) -> Iterator[R]:

@@ -175,8 +175,9 @@ def run_queries(
     return report
 
 
-#: (metres, degrees) bands of the metric pose error, as localization benchmarks report them.
-POSE_BANDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+#: (metres, degrees) bands of the metric pose error, as localization benchmarks report them
+#: ((5 cm, 5°): the standard one for 7-Scenes).
+POSE_BANDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:

@@ -10,6 +10,38 @@ from pathlib import Path
 from typing import Any
 
 
+@dataclass(frozen=True)
+class Thumbnail:
+    """A table cell showing an image, embedded in the page (a small JPEG)."""
+
+    jpeg: bytes
+    alt: str
+
+    @classmethod
+    def of(cls, path: str | Path, side: int = 120) -> Thumbnail | None:
+        """The image at ``path`` at most ``side`` pixels wide or high (None if unreadable)."""
+        import cv2
+
+        from visloc.errors import VislocError
+        from visloc.io.images import load_image
+
+        try:
+            rgb = load_image(path)
+        except VislocError:
+            return None
+        scale = side / max(rgb.shape[:2])
+        small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        ok, data = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+        return cls(data.tobytes(), Path(path).name) if ok else None
+
+    def html(self) -> str:
+        """The <img> element."""
+        data = base64.b64encode(self.jpeg).decode("ascii")
+        return (
+            f'<img class="thumb" src="data:image/jpeg;base64,{data}" alt="{html.escape(self.alt)}">'
+        )
+
+
 @dataclass
 class Section:
     """A heading, some prose, tables (lists of row dicts) and figures (PNG paths)."""
@@ -25,11 +57,14 @@ def _table(caption: str, rows: list[dict[str, Any]]) -> str:
         return ""
     columns = list(rows[0])
     head = "".join(f"<th>{html.escape(str(c))}</th>" for c in columns)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c)))}</td>" for c in columns) + "</tr>"
-        for r in rows
-    )
+    body = "".join("<tr>" + "".join(_cell(r.get(c)) for c in columns) + "</tr>" for r in rows)
     return f"<table><caption>{html.escape(caption)}</caption><tr>{head}</tr>{body}</table>"
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, Thumbnail):
+        return f"<td>{value.html()}</td>"
+    return f"<td>{html.escape(_fmt(value))}</td>"
 
 
 def _fmt(value: Any) -> str:
@@ -62,7 +97,7 @@ def write_report(
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:3px 8px;
 text-align:right}}caption{{font-weight:bold;text-align:left}}figure{{display:inline-block;
-margin:0.5em}}img{{max-width:520px}}</style></head><body><h1>{html.escape(title)}</h1>
+margin:0.5em}}img{{max-width:520px}}img.thumb{{max-width:120px;display:block}}</style></head><body><h1>{html.escape(title)}</h1>
 {"".join(parts)}</body></html>"""
     report = directory / "report.html"
     report.write_text(page, encoding="utf-8")

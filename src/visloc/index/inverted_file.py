@@ -28,12 +28,29 @@ def count_matrix(word_lists: list[np.ndarray], n_words: int) -> sparse.csr_matri
     return counts
 
 
+def top_k(ids: np.ndarray, scores: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` highest scores and their ids, best first, ties broken by the lower id: the
+    same choice whichever way the candidates were split (an exact, O(n) selection)."""
+    k = min(k, len(scores))
+    if k == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.float32)
+    kth = np.partition(scores, len(scores) - k)[len(scores) - k]
+    above = np.flatnonzero(scores > kth)
+    tied = np.flatnonzero(scores == kth)
+    tied = tied[np.argsort(ids[tied], kind="stable")][: k - len(above)]
+    chosen = np.concatenate([above, tied])
+    chosen = chosen[np.lexsort((ids[chosen], -scores[chosen]))]
+    return np.asarray(ids[chosen], np.int64), scores[chosen]
+
+
 @dataclass
 class InvertedFile:
     """Word counts per image, and the weighted word -> image index built from them."""
 
     counts: sparse.csr_matrix  # (n_images, n_words) int32
     image_ids: np.ndarray  # (n_images,) int64
+    #: The idf of a larger collection this file is a share of (None: its own images' idf).
+    shared_idf: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._weights()
@@ -52,9 +69,12 @@ class InvertedFile:
 
     def _weights(self) -> None:
         counts = self.counts.tocsr()
-        n_images = max(counts.shape[0], 1)
-        document_frequency = np.bincount(counts.indices, minlength=counts.shape[1])
-        self.idf = np.log(n_images / np.maximum(document_frequency, 1)).astype(np.float32)
+        if self.shared_idf is not None:
+            self.idf = np.asarray(self.shared_idf, np.float32)
+        else:
+            n_images = max(counts.shape[0], 1)
+            document_frequency = np.bincount(counts.indices, minlength=counts.shape[1])
+            self.idf = np.log(n_images / np.maximum(document_frequency, 1)).astype(np.float32)
         vectors = counts.astype(np.float32)
         vectors.data = np.sqrt(vectors.data)
         vectors = vectors.multiply(self.idf[None, :]).tocsr()
@@ -75,14 +95,14 @@ class InvertedFile:
         return np.asarray(self._inverted[present].T @ (query / norm)).ravel()
 
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The ``k`` best images (ids) and their scores, best first."""
-        scores = self.scores(words)
-        k = min(k, len(scores))
-        if k == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.float32)
-        best = np.argpartition(-scores, k - 1)[:k]
-        best = best[np.lexsort((best, -scores[best]))]
-        return self.image_ids[best], scores[best]
+        """The ``k`` best images (ids) and their scores, best first (ties: lower id first)."""
+        return top_k(self.image_ids, self.scores(words), k)
+
+    def subset(self, image_ids: np.ndarray) -> InvertedFile:
+        """The rows of some images, scored exactly as here (this file's idf; an image's norm
+        is its own): a shard's top images merged with the others' are this file's top."""
+        rows = np.flatnonzero(np.isin(self.image_ids, np.asarray(image_ids, np.int64)))
+        return InvertedFile(self.counts[rows].tocsr(), self.image_ids[rows], self.idf.copy())
 
     def add(self, word_lists: list[np.ndarray], image_ids: np.ndarray) -> None:
         """Index more images with the same vocabulary (idf and norms recomputed)."""

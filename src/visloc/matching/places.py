@@ -81,7 +81,10 @@ def nearest_in_images_by_cells(
     by_cell = np.argsort(flat_cells, kind="stable")
     flat_rows, flat_cells = flat_rows[by_cell], flat_cells[by_cell]
     q_bounds = np.searchsorted(flat_cells, np.arange(segment_cell.max() + 2))
-    q = np.ascontiguousarray(query, np.float32)
+    # Products in float64, rounded to float32 after: each distance then does not depend on
+    # which other images share its block (BLAS picks kernels by shape, and float32 sums in
+    # another order differ in the last bit), so map shards reproduce one process exactly.
+    q = np.asarray(query, np.float64)
     out_rows, out_images, out_values = [], [], []
     for cell in np.unique(segment_cell):
         qa, qb = q_bounds[cell], q_bounds[cell + 1]
@@ -91,8 +94,9 @@ def nearest_in_images_by_cells(
         sa, sb = cell_first[cell], cell_first[cell + 1]
         starts = segment_starts[sa:sb]
         end = segment_starts[sb] if sb < len(segment_starts) else len(rows)
-        block = q[members] @ rows[starts[0] : end].T  # (|Q_c|, |M_c|)
-        out_values.append(np.maximum.reduceat(block, starts - starts[0], axis=1).ravel())
+        block = q[members] @ rows[starts[0] : end].astype(np.float64).T  # (|Q_c|, |M_c|)
+        nearest = np.maximum.reduceat(block, starts - starts[0], axis=1)
+        out_values.append(nearest.astype(np.float32).ravel())
         out_rows.append(np.repeat(members, sb - sa))
         out_images.append(np.tile(segment_image[sa:sb], len(members)))
     similarity = np.full(n * k, -1.0, np.float32)

@@ -69,6 +69,8 @@ class ServiceOptions:
     cors_origin: str | None = None
     docs: bool = True
     api_keys: ApiKeys | None = field(default=None, compare=False)
+    #: Workers read no index: the map is searched in shards on a Ray cluster.
+    shards_on_cluster: bool = False
 
     @property
     def pool_size(self) -> int:
@@ -96,13 +98,15 @@ class LocalizationService:
         self.overrides = overrides or []
         configure(method, self.overrides)  # refuse a bad default or override before serving
         with MapStore.open(db) as store:
-            self.map_data: MapData = store.load_map(map_name, features="none")
+            self.map_data: MapData = store.load_map(map_name, features="none", artefacts=False)
         self.default_method = method
         self.top_view = top_view(self.map_data)
         command = [sys.executable, "-m", "visloc.service.worker", "--db", db]
         command += ["--map", self.map_data.info.name, "--prepare", method]
         command += ["--memory-mb", str(self.options.worker_memory_mb)]
         command += ["--cache-mb", str(self.options.cache_mb)]
+        if self.options.shards_on_cluster:
+            command += ["--no-index"]
         for assignment in self.overrides:
             command += ["--set", assignment]
         self.pool = WorkerPool(

@@ -55,12 +55,20 @@ class Worker:
     """The localizers of one map, by method, prepared on first use. Per-image features are
     read from the store on demand through a cache of ``cache_mb``."""
 
-    def __init__(self, db: str, map_name: str | None, overrides: list[str], cache_mb: int) -> None:
+    def __init__(
+        self,
+        db: str,
+        map_name: str | None,
+        overrides: list[str],
+        cache_mb: int,
+        *,
+        indexes: bool = True,
+    ) -> None:
         from visloc.store import MapStore
 
         self._store = MapStore.open(db)
         self.map_data = self._store.load_map(
-            map_name, features="lazy", cache_bytes=cache_mb * 2**20
+            map_name, features="lazy", cache_bytes=cache_mb * 2**20, artefacts=indexes
         )
         self.overrides = overrides
         self._localizers: dict[str, Any] = {}
@@ -120,6 +128,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--memory-mb", type=int, default=0)
     parser.add_argument("--cache-mb", type=int, default=256)
     parser.add_argument("--prepare", action="append", default=[])
+    # The map is searched in shards on a cluster: no index in this process.
+    parser.add_argument("--no-index", action="store_true")
     args = parser.parse_args(argv)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     # Nothing else may write to the answer stream.
@@ -128,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     from visloc.errors import VislocError
 
     try:
-        worker = Worker(args.db, args.map, args.set, args.cache_mb)
+        worker = Worker(args.db, args.map, args.set, args.cache_mb, indexes=not args.no_index)
         for method in args.prepare:
             worker._localizer(method)
     except VislocError as exc:

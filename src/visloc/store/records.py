@@ -136,6 +136,8 @@ class MapData:
     artefacts: dict[tuple[str, str], tuple[dict[str, Any], dict[str, np.ndarray]]] = field(
         default_factory=dict
     )
+    #: The database URL it was read from ("" when built in memory).
+    source: str = ""
 
     def place_name(self, place_id: int) -> str:
         """Name of the place with this id."""

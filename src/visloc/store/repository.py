@@ -63,9 +63,12 @@ def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
 class MapStore:
     """The map database. Open with :meth:`open`; use as a context manager to dispose of it."""
 
-    def __init__(self, engine: Engine, description: str) -> None:
+    def __init__(self, engine: Engine, description: str, url: str = "") -> None:
         self.engine = engine
         self.description = description
+        #: The URL it was opened with (a SQLite path made absolute): another process (a
+        #: cluster's shard) opens the same database with it.
+        self.url = url
 
     # -- opening ---------------------------------------------------------------------------
 
@@ -102,7 +105,7 @@ class MapStore:
             raise DatabaseError(f"unsupported database URL {shown}: {exc}") from exc
         if parsed.get_backend_name() == "sqlite":
             event.listen(engine, "connect", _sqlite_pragmas)
-        store = cls(engine, shown)
+        store = cls(engine, shown, url)
         try:
             store._initialise(create)
         except sa_exc.DBAPIError as exc:
@@ -257,9 +260,11 @@ class MapStore:
         *,
         features: Literal["all", "lazy", "none"] = "all",
         cache_bytes: int = DEFAULT_CACHE_BYTES,
+        artefacts: bool = True,
     ) -> MapData:
-        """A map: places, edges, images, artefacts and the images' features — every one in
-        memory (``all``), read on demand through a bounded cache (``lazy``), or none."""
+        """A map: places, edges, images, artefacts (unless not wanted) and the images'
+        features — every one in memory (``all``), read on demand through a bounded cache
+        (``lazy``), or none."""
         with self.engine.connect() as conn:
             map_id = self._map_id(conn, name)
             info_row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id))
@@ -299,8 +304,9 @@ class MapStore:
                 )
                 for r in image_rows
             ]
-            data = MapData(info, places, edge_list, image_list)
-            data.artefacts = self._load_artefacts(conn, map_id)
+            data = MapData(info, places, edge_list, image_list, source=self.url)
+            if artefacts:
+                data.artefacts = self._load_artefacts(conn, map_id)
             if features == "all":
                 data.features = self._load_features(conn, map_id)
             elif features == "lazy":
@@ -310,7 +316,7 @@ class MapStore:
             return data
 
     def _load_artefacts(
-        self, conn: Connection, map_id: int
+        self, conn: Connection, map_id: int, prefix: str = ""
     ) -> dict[tuple[str, str], tuple[dict[str, Any], dict[str, np.ndarray]]]:
         rows = (
             conn.execute(select(schema.artefacts).where(schema.artefacts.c.map_id == map_id))
@@ -319,11 +325,11 @@ class MapStore:
         )
         arrays: dict[int, dict[str, np.ndarray]] = {row["id"]: {} for row in rows}
         if rows:
-            for a in conn.execute(
-                select(schema.artefact_arrays).where(
-                    schema.artefact_arrays.c.artefact_id.in_(list(arrays))
-                )
-            ).mappings():
+            table = schema.artefact_arrays
+            wanted = table.c.artefact_id.in_(list(arrays))
+            if prefix:
+                wanted = wanted & table.c.name.startswith(prefix, autoescape=True)
+            for a in conn.execute(select(table).where(wanted)).mappings():
                 spec = {"dtype": a["dtype"], "shape": json.loads(a["shape"])}
                 arrays[a["artefact_id"]][a["name"]] = decode_array(a["data"], spec)
         return {
@@ -355,11 +361,13 @@ class MapStore:
         return loaded
 
     def load_artefact(
-        self, map_name: str | None, method: str, name: str
+        self, map_name: str | None, method: str, name: str, *, prefix: str = ""
     ) -> tuple[dict[str, Any], dict[str, np.ndarray]] | None:
-        """A method artefact's options and arrays, or None where the map has none by that name."""
+        """A method artefact's options and arrays (those whose names start with ``prefix``),
+        or None where the map has none by that name."""
         with self.engine.connect() as conn:
-            return self._load_artefacts(conn, self._map_id(conn, map_name)).get((method, name))
+            found = self._load_artefacts(conn, self._map_id(conn, map_name), prefix)
+            return found.get((method, name))
 
     def stored_bytes(self, name: str | None = None) -> dict[str, int]:
         """Bytes of array data a map holds: its feature blobs, and each method's artefacts."""

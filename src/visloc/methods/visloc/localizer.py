@@ -18,30 +18,23 @@
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
-from visloc.config import MatchOptions, bounded
+from visloc.config import bounded
 from visloc.errors import IncompatibleMapError
 from visloc.features.sift import rootsift
 from visloc.geometry.places import assign_to_places
 from visloc.geometry.pose import estimate_pose_colmap
-from visloc.matching.nn import mutual_matches
-from visloc.matching.places import (
-    competitors,
-    nearest_in_images,
-    nearest_in_images_by_cells,
-    neighbourhoods,
-    place_votes,
-)
-from visloc.matching.verify import Model, geometric_inliers
+from visloc.index.vocabulary_tree import VocabularyTree
+from visloc.matching.places import competitors, neighbourhoods, place_votes
+from visloc.matching.verify import Model
 from visloc.methods.base import FeatureLocalizer, elapsed_ms, stored_artefact, view_of
 from visloc.methods.visloc.index import KEY, RetrievalIndex
+from visloc.methods.visloc.search import ImageMatches, ImageSearch, Shard, word_cells
 from visloc.store import MapData
 from visloc.types import (
     Camera,
@@ -81,8 +74,10 @@ class VotingOptions:
     #: distances) its best match in any competing place: 0.8 is a distance ratio of 0.89.
     ratio_squared: float = bounded(0.8, 0.0, 1.0)
     #: Each query feature is compared with the map features in its this many nearest top
-    #: words of the vocabulary tree (0: with every feature of the shortlisted images).
-    cells: int = bounded(0, 0, 1024)
+    #: words of the vocabulary tree (0: with every feature of the shortlisted images). 8 of
+    #: 256 answered as exhaustively on ie-tower, the corridor and 7-Scenes, 20-28 % faster
+    #: (docs/results.md §7).
+    cells: int = bounded(8, 0, 1024)
     #: Places within this many edges of each other do not compete; -1: at least 1 where the
     #: map has edges, more until a neighbourhood holds about 5 images (a corridor of
     #: one-image places).
@@ -139,11 +134,31 @@ class MemoryOptions:
 
 
 @dataclass(frozen=True)
+class ShardOptions:
+    """Where the map's images are searched: here, or in shards on a Ray cluster."""
+
+    #: "local": this process holds the index and reads features through a bounded cache;
+    #: "ray": the map is split into ``count`` shards, each a named actor on a Ray cluster
+    #: that holds its images' features and its rows of the index (shared by every caller).
+    executor: Literal["local", "ray"] = "local"
+    #: Shards of the map on the cluster (0: one per CPU of the cluster).
+    count: int = bounded(0, 0, 1024)
+    #: The cluster ("host:port" or "auto"; "": start one on this machine).
+    ray_address: str = ""
+    #: Seconds a call to the shards may take before the query fails (a shard being
+    #: restarted after a crash reloads its images first).
+    timeout_s: float = bounded(120.0, 1.0, 3600.0)
+    #: BLAS threads of each shard (0: the cluster's CPUs divided among the shards).
+    threads: int = bounded(0, 0, 1024)
+
+
+@dataclass(frozen=True)
 class VislocOptions:
     """Options of the default pipeline."""
 
     query: QueryOptions = field(default_factory=QueryOptions)
     memory: MemoryOptions = field(default_factory=MemoryOptions)
+    shards: ShardOptions = field(default_factory=ShardOptions)
     retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
     voting: VotingOptions = field(default_factory=VotingOptions)
     verification: VerificationOptions = field(default_factory=VerificationOptions)
@@ -166,9 +181,12 @@ def auto_hops(image_place: np.ndarray, edges: list[tuple[int, int]], n_places: i
 @dataclass
 class _Verified:
     position: int  # in the shortlist
-    query_rows: np.ndarray
-    map_rows: np.ndarray
-    inliers: np.ndarray  # bool over the mutual matches
+    matches: ImageMatches
+
+    @property
+    def inliers(self) -> np.ndarray:
+        """Which mutual matches agree with the two-view model."""
+        return self.matches.inliers
 
 
 class VislocLocalizer(FeatureLocalizer):
@@ -177,18 +195,34 @@ class VislocLocalizer(FeatureLocalizer):
     options: VislocOptions
 
     def prepare(self, map_data: MapData) -> None:
-        """Load the index; features are read on demand (``map_data.features`` may be a
-        bounded cache over the store)."""
+        """Load the index, or attach to the map's shards on a cluster; features are read on
+        demand (``map_data.features`` may be a bounded cache over the store)."""
         self.use_map_settings(map_data)
-        self._index = stored_artefact(map_data, KEY, RetrievalIndex, self.name)
         self._map = map_data
         self._images = {i.id: i for i in map_data.images}
-        indexed = set(self._index.inverted.image_ids.tolist())
+        self.search: ImageSearch
+        if self.options.shards.executor == "ray":
+            from visloc.engine.ray_shards import attach_shards
+
+            self.tree, self.search = attach_shards(map_data, self.options.shards, self.options)
+            indexed = set(self.search.owner)
+        else:
+            index = stored_artefact(map_data, KEY, RetrievalIndex, self.name)
+            self.tree = index.tree
+            self.search = Shard(
+                map_data.features_of,
+                index.inverted,
+                index.feature_words,
+                word_cells(index),
+                self.options.memory.matchable_cache_mb,
+            )
+            indexed = set(index.inverted.image_ids.tolist())
         if indexed - set(self._images):
             raise IncompatibleMapError(
                 f"map {map_data.info.name!r}: its visloc index names images the map no longer "
                 "has: run 'visloc map index --replace'"
             )
+        self._n_indexed = len(indexed)
         number = {p.id: k for k, p in enumerate(map_data.places)}
         self._place_names = [p.name for p in map_data.places]
         self._place_of = {i.id: number[i.place_id] for i in map_data.images}
@@ -197,20 +231,19 @@ class VislocLocalizer(FeatureLocalizer):
         hops = self.options.voting.hops
         self.hops = auto_hops(image_place, edges, len(number)) if hops < 0 else hops
         self._near = neighbourhoods(len(number), edges, self.hops)
-        self._matchable_cache: OrderedDict[int, np.ndarray] = OrderedDict()
-        self._cache_bytes = 0
-        self._cache_lock = threading.Lock()
-        tree = self._index.tree
-        self._word_cell = np.repeat(np.arange(len(tree.top)), np.diff(tree.leaf_starts))
         centres = [p.attributes.get("centre") for p in map_data.places]
         # Places clustered from poses: a metric answer names the place by the same rule.
         self._centres = np.array(centres, np.float64) if centres and None not in centres else None
         self._heading_weight = (
             float(map_data.places[0].attributes.get("heading_weight", 1.0)) if centres else 1.0
         )
-        self._has_points = any(
-            self._map.features_of([i.id])[i.id].points3d is not None for i in map_data.images[:1]
-        )
+        self._has_points = self.search.has_points()
+
+    def close(self) -> None:
+        """Let go of the image search (shards on a cluster stay up for other callers)."""
+        search = getattr(self, "search", None)
+        if search is not None:
+            search.close()
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Where was this image taken? (see the module docstring)."""
@@ -222,24 +255,21 @@ class VislocLocalizer(FeatureLocalizer):
             return too_few
         started = time.perf_counter()
         query = rootsift(features.descriptors)
-        n_indexed = len(self._index.inverted.image_ids)
+        n_indexed = self._n_indexed
         shortlist = min(
             options.retrieval.shortlist,
             max(1, int(options.retrieval.max_share * n_indexed)),
         )
         ids, similarity, query_cells = self.retrieve(query, shortlist)
+        if not all(int(i) in self._images for i in ids):
+            if self.options.shards.executor == "ray":
+                self._follow_map()
+            known = np.array([int(i) in self._images for i in ids], bool)
+            ids, similarity = ids[known], similarity[known]
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
-        stored = self._map.features_of(ids.tolist())
-        images = [self._matchable(int(i), stored[int(i)]) for i in ids]
-        timings["load_ms"] = elapsed_ms(started)
-        started = time.perf_counter()
-        if options.voting.cells > 0:
-            words = self._index.feature_words
-            image_cells = [self._word_cell[words[int(i)]] for i in ids]
-            best = nearest_in_images_by_cells(query, query_cells, images, image_cells)
-        else:
-            best = nearest_in_images(query, images)
+        cells = query_cells if options.voting.cells > 0 else None
+        best = self.search.nearest(query, ids, cells)
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
@@ -266,7 +296,7 @@ class VislocLocalizer(FeatureLocalizer):
         first = [*home, *by_votes[: options.verification.images].tolist(), 0, 1]
         chosen = list(dict.fromkeys(first))
         chosen = [k for k in chosen if k < len(ids)]
-        verified = self._verify(query, features, images, stored, ids, chosen)
+        verified = self._verify(query, features, ids, chosen)
         timings["verification_ms"] = elapsed_ms(started)
         inliers = {v.position: int(v.inliers.sum()) for v in verified}
         decision = options.decision
@@ -282,7 +312,7 @@ class VislocLocalizer(FeatureLocalizer):
         camera_pose = None
         if options.pose.enabled and self._has_points and evidence >= decision.min_inliers:
             started = time.perf_counter()
-            camera_pose = self._pose(features, rgb.shape, camera, verified, stored, ids, view)
+            camera_pose = self._pose(features, rgb.shape, camera, verified, ids, view)
             timings["pose_ms"] = elapsed_ms(started)
         candidates = self._candidates(ids, image_votes, verified, view.position)
         place_scores = [
@@ -355,11 +385,21 @@ class VislocLocalizer(FeatureLocalizer):
     def retrieve(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The ``k`` map images the inverted file scores highest for RootSIFT descriptors
         ``query``: their ids, tf-idf similarities, and each feature's vocabulary cells."""
-        tree = self._index.tree
+        tree: VocabularyTree = self.tree
         query_cells = tree.top_cells(query, max(1, self.options.voting.cells))
         words = tree.assign(query, query_cells[:, 0])
-        ids, similarity = self._index.inverted.top(words, k)
+        ids, similarity = self.search.top(words, k)
         return ids, similarity, query_cells
+
+    def _follow_map(self) -> None:
+        """Shards that follow a grown map return images this process has not seen: read the
+        map's metadata again and attach anew (the shards stay as they are)."""
+        from visloc.store import MapStore
+
+        with MapStore.open(self._map.source) as store:
+            fresh = store.load_map(self._map.info.name, features="none", artefacts=False)
+        fresh.features = self._map.features
+        self.prepare(fresh)
 
     def _answer_place(self, view_id: int, camera_pose: CameraPose | None) -> int:
         """The view's place; for places made from poses, the place whose centre is nearest
@@ -368,25 +408,6 @@ class VislocLocalizer(FeatureLocalizer):
             return self._place_of[view_id]
         pose = np.asarray(camera_pose.camera_to_world, np.float64)[None]
         return int(assign_to_places(pose, self._centres, self._heading_weight)[0])
-
-    def _matchable(self, image_id: int, features: Features) -> np.ndarray:
-        """A map image's RootSIFT descriptors, from the LRU cache or computed now."""
-        cache = self._matchable_cache
-        with self._cache_lock:
-            found = cache.get(image_id)
-            if found is not None:
-                cache.move_to_end(image_id)
-                return found
-        descriptors = rootsift(features.descriptors)
-        limit = self.options.memory.matchable_cache_mb * 2**20
-        with self._cache_lock:
-            if image_id not in cache and descriptors.nbytes <= limit:
-                cache[image_id] = descriptors
-                self._cache_bytes += descriptors.nbytes
-                while self._cache_bytes > limit:
-                    _, dropped = cache.popitem(last=False)
-                    self._cache_bytes -= dropped.nbytes
-        return descriptors
 
     def _image_votes(
         self, voter_place: np.ndarray, best: np.ndarray, image_place: np.ndarray, region: np.ndarray
@@ -403,29 +424,19 @@ class VislocLocalizer(FeatureLocalizer):
         return counts
 
     def _verify(
-        self,
-        query: np.ndarray,
-        features: Features,
-        images: list[np.ndarray],
-        stored: dict[int, Features],
-        ids: np.ndarray,
-        order: list[int],
+        self, query: np.ndarray, features: Features, ids: np.ndarray, order: list[int]
     ) -> list[_Verified]:
-        """Mutual matches and a two-view model for some shortlisted images."""
+        """Mutual matches and a two-view model for some shortlisted images (positions)."""
         options = self.options.verification
-        matching = MatchOptions(ratio_squared=options.ratio_squared, matcher="brute")
-        verified = []
-        for position in order:
-            rows, columns = mutual_matches(query, images[position], matching)
-            map_keypoints = stored[int(ids[position])].keypoints
-            inliers = geometric_inliers(
-                features.keypoints[rows, :2],
-                map_keypoints[columns, :2],
-                options.model,
-                threshold_px=options.threshold_px,
-            )
-            verified.append(_Verified(int(position), rows, columns, inliers))
-        return verified
+        found = self.search.verify(
+            query,
+            features.keypoints,
+            [int(ids[position]) for position in order],
+            options.model,
+            options.threshold_px,
+            options.ratio_squared,
+        )
+        return [_Verified(int(p), m) for p, m in zip(order, found, strict=True)]
 
     def _pose(
         self,
@@ -433,7 +444,6 @@ class VislocLocalizer(FeatureLocalizer):
         shape: tuple[int, ...],
         camera: Camera | None,
         verified: list[_Verified],
-        stored: dict[int, Features],
         ids: np.ndarray,
         view: _Verified,
     ) -> CameraPose | None:
@@ -443,13 +453,14 @@ class VislocLocalizer(FeatureLocalizer):
         height, width = shape[:2]
         taken: dict[int, np.ndarray] = {}
         for entry in sorted(verified, key=lambda v: -int(v.inliers.sum())):
-            points = stored[int(ids[entry.position])].points3d
+            points = entry.matches.points3d
             if points is None:
                 continue
             keep = entry.inliers if options.matches == "inliers" else slice(None)
-            for row, column in zip(entry.query_rows[keep], entry.map_rows[keep], strict=True):
-                if int(row) not in taken and np.isfinite(points[column]).all():
-                    taken[int(row)] = points[column]
+            rows = entry.matches.query_rows[keep]
+            for row, point in zip(rows, points[keep], strict=True):
+                if int(row) not in taken and np.isfinite(point).all():
+                    taken[int(row)] = point
         if len(taken) < options.min_inliers:
             return None
         rows = np.array(list(taken), np.int64)
@@ -506,7 +517,7 @@ class VislocLocalizer(FeatureLocalizer):
                     image=self._images[image_id].name,
                     place=self._place_names[self._place_of[image_id]],
                     score=float(image_votes[k]),
-                    mutual=None if entry is None else len(entry.query_rows),
+                    mutual=None if entry is None else len(entry.matches.query_rows),
                     inliers=None if entry is None else int(entry.inliers.sum()),
                 )
             )

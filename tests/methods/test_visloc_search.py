@@ -1,0 +1,89 @@
+"""The default pipeline's image search: the shard partition, and several shards asked as one
+(in this process) answering exactly as one shard over the whole map."""
+
+import numpy as np
+
+from tests.synthetic import random_homography, textured_scene, warped_view, write_places
+from visloc.config import FeatureSettings
+from visloc.engine import LocalExecutor
+from visloc.features import extract_features
+from visloc.features.sift import rootsift
+from visloc.io.layouts import read_dataset
+from visloc.mapping.build import IndexRequest, build_map
+from visloc.methods import get_method
+from visloc.methods.visloc.index import KEY, RetrievalIndex
+from visloc.methods.visloc.search import (
+    Shard,
+    ShardSet,
+    StoredShard,
+    call_directly,
+    partition,
+    word_cells,
+)
+from visloc.store import MapStore
+
+
+def test_partition_balances_features_in_id_order_and_keeps_earlier_images():
+    ids = np.array([5, 1, 3, 2, 4])
+    counts = np.array([10, 100, 30, 40, 50])
+    # In id order: 1 (100) -> 0; 2 (40) -> 1; 3 (30) -> 1 (70); 4 (50) -> 1 (120); 5 -> 0.
+    assert partition(ids, counts, 2).tolist() == [0, 0, 1, 1, 1]
+    grown = partition(np.append(ids, 6), np.append(counts, 7), 2)
+    assert grown[:5].tolist() == [0, 0, 1, 1, 1] and grown[5] == 0  # 110 < 120
+    assert partition(ids, counts, 1).tolist() == [0] * 5
+
+
+def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
+    write_places(tmp_path / "data", n_places=4, views=3)
+    db = str(tmp_path / "m.db")
+    indexer = get_method("visloc").indexer
+    with MapStore.open(db, create=True) as store, LocalExecutor(2) as ex:
+        build_map(
+            read_dataset("folders", tmp_path / "data"),
+            store,
+            ex,
+            name="rooms",
+            indexes=[IndexRequest(indexer, indexer.options)],
+        )
+        map_data = store.load_map(features="lazy")
+    index = RetrievalIndex.from_arrays(*map_data.artefacts[(KEY, "index")])
+    whole = Shard(map_data.features_of, index.inverted, index.feature_words, word_cells(index), 64)
+    shards = [StoredShard(db, "rooms", k, 3, cache_mb=64) for k in range(3)]
+    owned = [s.owned() for s in shards]
+    assert sorted(np.concatenate(owned).tolist()) == sorted(i.id for i in map_data.images)
+    together = ShardSet(3, call_directly(shards), owned)
+
+    scene = textured_scene(101)
+    settings = FeatureSettings.from_dict(map_data.info.feature_options)
+    features = extract_features(
+        warped_view(scene, random_homography(5, scene.shape[:2], 1.5)),
+        settings.image,
+        settings.sift,
+    )
+    query = rootsift(features.descriptors)
+    words = index.tree.assign(query)
+    for k in (1, 5, 12):
+        a, b = whole.top(words, k), together.top(words, k)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    ids = whole.top(words, 12)[0]
+    np.testing.assert_array_equal(
+        whole.nearest(query, ids, None), together.nearest(query, ids, None)
+    )
+    cells = index.tree.top_cells(query, 2)
+    np.testing.assert_array_equal(
+        whole.nearest(query, ids, cells), together.nearest(query, ids, cells)
+    )
+    chosen = [int(i) for i in ids[:4]]
+    for a, b in zip(
+        whole.verify(query, features.keypoints, chosen, "fundamental", 3.0, 0.64),
+        together.verify(query, features.keypoints, chosen, "fundamental", 3.0, 0.64),
+        strict=True,
+    ):
+        assert a.image_id == b.image_id
+        np.testing.assert_array_equal(a.query_rows, b.query_rows)
+        np.testing.assert_array_equal(a.inliers, b.inliers)
+    assert together.has_points() is False
+    stats = together.stats()
+    assert [s["shard"] for s in stats] == ["1/3", "2/3", "3/3"]
+    assert sum(s["images"] for s in stats) == 12 and all(s["queries"] == 3 for s in stats)
