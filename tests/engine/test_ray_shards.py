@@ -217,9 +217,10 @@ def test_a_build_on_the_cluster_serves_like_a_local_build(tmp_path, cluster):
         executor.close()  # it joined the cluster: the cluster stays up
     local_db = _build(tmp_path / "local", tmp_path / "data", "built")
     with MapStore.open(local_db) as a, MapStore.open(str(tmp_path / "m.db")) as b:
-        assert a.load_artefact("built", "visloc", "index")[0] == b.load_artefact(
-            "built", "visloc", "index"
-        )[0]
+        assert (
+            a.load_artefact("built", "visloc", "index")[0]
+            == b.load_artefact("built", "visloc", "index")[0]
+        )
     local, _ = _localizers(local_db, "built", cluster, 2)
     _, sharded = _localizers(str(tmp_path / "m.db"), "built", cluster, 2)
     for room in range(3):
