@@ -131,11 +131,23 @@ def attach_shards(
     return tree, ShardSet(count, call, [np.asarray(o) for o in owned], share=ray.put)
 
 
+def _shard_order(name: str) -> tuple[str, int, int]:
+    """Shard names by map, then numerically by count and number ("2/12" before "10/12")."""
+    where, _, shard = name.rpartition(":")
+    number, _, count = shard.partition("/")
+    if number.isdigit() and count.isdigit():
+        return where, int(count), int(number)
+    return name, 0, 0
+
+
 def _shard_actors(ray: Any, map_name: str | None) -> list[tuple[str, Any]]:
     names = sorted(
-        a["name"] if isinstance(a, dict) else a
-        for a in ray.util.list_named_actors(all_namespaces=True)
-        if not isinstance(a, dict) or a.get("namespace") == NAMESPACE
+        (
+            a["name"] if isinstance(a, dict) else a
+            for a in ray.util.list_named_actors(all_namespaces=True)
+            if not isinstance(a, dict) or a.get("namespace") == NAMESPACE
+        ),
+        key=_shard_order,
     )
     chosen = [n for n in names if map_name is None or n.split("@", 1)[0] == map_name]
     return [(n, ray.get_actor(n, namespace=NAMESPACE)) for n in chosen]
