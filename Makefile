@@ -14,7 +14,7 @@ $(BIN)/visloc: pyproject.toml
 
 install: $(BIN)/visloc
 
-## Build a 7-Scenes map in out/demo.db (SQLite), locate held-out frames, write out/demo/report.html
+## Build ie-tower and 7-Scenes maps in out/demo.db (SQLite), locate held-out queries, write out/demo/report.html
 demo: install
 	$(BIN)/visloc demo --db out/demo.db --report out/demo
 
