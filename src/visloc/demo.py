@@ -26,7 +26,7 @@ from visloc.eval.calibration import focal_study
 from visloc.eval.queries import QueryOutcome, QueryReport, load_queries
 from visloc.eval.report import Section, Thumbnail, write_report
 from visloc.eval.studies import queries_section, run_methods
-from visloc.io.layouts import Query, get_reader
+from visloc.io.layouts import Dataset, Query, get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import BuildSummary, build_map
@@ -105,6 +105,15 @@ def run_demo(
     return page
 
 
+def _build(
+    dataset: Dataset, name: str, store: MapStore, progress_bar: ProgressFactory
+) -> tuple[MapData, BuildSummary]:
+    """The map built (replacing one of that name) and read back, features on demand."""
+    with LocalExecutor() as executor, progress_bar("features", True) as bar:
+        summary = build_map(dataset, store, executor, name=name, replace=True, progress=bar)
+    return store.load_map(name, features="lazy"), summary
+
+
 def _tower(
     root: Path, store: MapStore, console: Console, progress_bar: ProgressFactory
 ) -> tuple[MapData, BuildSummary, list[Query]]:
@@ -113,9 +122,7 @@ def _tower(
     dataset = reader.read(root, options)
     dataset = dataclasses.replace(dataset, images=dataset.images[::TOWER_MAP_EVERY])
     console.print(f"building map '{TOWER}' from {len(dataset.images)} gallery images")
-    with LocalExecutor() as executor, progress_bar("features", True) as bar:
-        summary = build_map(dataset, store, executor, name=TOWER, replace=True, progress=bar)
-    map_data = store.load_map(TOWER, features="lazy")
+    map_data, summary = _build(dataset, TOWER, store, progress_bar)
     queries = load_queries("csv", root, options, None, map_data)[::TOWER_QUERY_EVERY]
     return map_data, summary, queries
 
@@ -126,9 +133,7 @@ def _room(
     options = SevenScenesOptions(stride=HALF_STRIDE, until=HALF_UNTIL, focal=focal)
     dataset = get_reader("7scenes").read(scene, options)
     console.print(f"building map '{SCENE}' from {len(dataset.images)} frames with depth")
-    with LocalExecutor() as executor, progress_bar("features", True) as bar:
-        summary = build_map(dataset, store, executor, name=SCENE, replace=True, progress=bar)
-    map_data = store.load_map(SCENE, features="lazy")
+    map_data, summary = _build(dataset, SCENE, store, progress_bar)
     query_options = SevenScenesOptions(stride=CROSS_STRIDE, offset=CROSS_FROM, until=CROSS_UNTIL)
     return map_data, summary, load_queries("7scenes", scene, query_options, None, map_data)
 

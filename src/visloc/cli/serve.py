@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from visloc.cli.common import DbOption, MapOption, SetOption, err_console
+from visloc.engine.executor import check_executor
 from visloc.errors import OptionError
 from visloc.methods import DEFAULT_METHOD
 
@@ -77,20 +78,19 @@ def serve(
         (0 <= rate_limit <= 100_000, f"--rate-limit must be 0-100000, got {rate_limit}"),
         (1 <= burst <= 100_000, f"--burst must be 1-100000, got {burst}"),
         (0.1 <= read_timeout <= 600, f"--read-timeout must be 0.1-600 s, got {read_timeout}"),
+        (0 <= shards <= 1024, f"--shards must be in 0-1024, got {shards}"),
     ]
     for ok, message in checks:
         if not ok:
             raise OptionError(message)
-    if executor not in ("local", "ray"):
-        raise OptionError(f"--executor must be 'local' or 'ray', got {executor!r}")
-    if not 0 <= shards <= 1024:
-        raise OptionError(f"--shards must be in 0-1024, got {shards}")
-    if executor == "ray":
-        overrides = [*(overrides or []), *cluster_overrides(method, ray_address, shards)]
+    check_executor(executor)
     if cors_origin is not None and not cors_origin.startswith(("http://", "https://")):
         raise OptionError(
             f"--cors-origin must be an origin like https://app.example, not {cors_origin[:80]}"
         )
+    # Last, once every option is known good: it may start a cluster.
+    if executor == "ray":
+        overrides = [*(overrides or []), *cluster_overrides(method, ray_address, shards)]
     options = ServiceOptions(
         workers=workers,
         max_waiting=queue,

@@ -79,15 +79,24 @@ class LocalExecutor:
         self.close()
 
 
+#: The executors a user can name (``--executor``).
+EXECUTORS = ("local", "ray")
+
+
+def check_executor(kind: str) -> str:
+    """``kind`` if it names an executor, else the error saying which do."""
+    if kind not in EXECUTORS:
+        from visloc.errors import OptionError
+
+        raise OptionError(f"--executor must be 'local' or 'ray', got {kind!r}")
+    return kind
+
+
 def create_executor(kind: str = "local", workers: int = 0, address: str | None = None) -> Executor:
     """The executor a user chose: ``local`` (threads, ``workers`` of them, 0 = one per CPU) or
     ``ray`` (a Ray cluster at ``address``, or a local one with ``workers`` CPUs)."""
-    if kind == "local":
+    if check_executor(kind) == "local":
         return LocalExecutor(workers)
-    if kind == "ray":
-        from visloc.engine.ray_executor import RayExecutor
+    from visloc.engine.ray_executor import RayExecutor
 
-        return RayExecutor(address=address, num_cpus=workers or None)
-    from visloc.errors import OptionError
-
-    raise OptionError(f"--executor must be 'local' or 'ray', got {kind!r}")
+    return RayExecutor(address=address, num_cpus=workers or None)
