@@ -23,7 +23,7 @@ from visloc.engine import LocalExecutor
 from visloc.errors import ServiceError
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
-from visloc.mapping.update import add_images
+from visloc.mapping.update import add_images, remove_images
 from visloc.methods import configure, get_method
 from visloc.store import MapStore
 
@@ -175,6 +175,28 @@ def test_images_added_reach_only_the_shard_that_owns_them(tmp_path, cluster):
         _same(local, running, _room_query(room))
     assert len(running._images) == 7
     stop_shards(cluster.address, "grown")
+
+
+def test_images_removed_then_synced_leave_the_shards(tmp_path, cluster):
+    write_places(tmp_path / "data", n_places=3, views=2)
+    db = _build(tmp_path, tmp_path / "data", "shrunk")
+    _, running = _localizers(db, "shrunk", cluster, 2)
+    with MapStore.open(db) as store:
+        remove_images(store, "shrunk", places=["room-0"])
+    synced = sync_shards(cluster.address, "shrunk")
+    assert sum(r["images"] for r in synced) == 4
+    # The 2 removed images are dropped; a removal can move later images to another shard
+    # (the partition runs in id order), and each moved one is read where it now belongs.
+    dropped, loaded = (sum(r[k] for r in synced) for k in ("dropped", "loaded"))
+    assert dropped - 2 == loaded >= 0
+    # A front end attached before the removal answers as a fresh one on the smaller map.
+    with MapStore.open(db) as store:
+        local = configure("visloc").create()
+        local.prepare(store.load_map("shrunk", features="lazy"))
+    for room in range(3):
+        answer = _same(local, running, _room_query(room))
+        assert answer["place"] != "room-0"
+    stop_shards(cluster.address, "shrunk")
 
 
 def test_metric_poses_from_shards_equal_the_local_ones(tmp_path, cluster):

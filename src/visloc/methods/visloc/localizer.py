@@ -255,17 +255,21 @@ class VislocLocalizer(FeatureLocalizer):
             return too_few
         started = time.perf_counter()
         query = rootsift(features.descriptors)
-        n_indexed = self._n_indexed
-        shortlist = min(
-            options.retrieval.shortlist,
-            max(1, int(options.retrieval.max_share * n_indexed)),
-        )
-        ids, similarity, query_cells = self.retrieve(query, shortlist)
-        if not all(int(i) in self._images for i in ids):
-            if self.options.shards.executor == "ray":
-                self._follow_map()
-            known = np.array([int(i) in self._images for i in ids], bool)
-            ids, similarity = ids[known], similarity[known]
+        ids, similarity, query_cells = self.retrieve(query, self._shortlist_size())
+        if (
+            self.search.indexed != self._n_indexed
+            or not {int(i) for i in ids} <= self._images.keys()
+        ):
+            # The map changed since this process prepared (its shards were synced, or they
+            # return images it has not seen): follow it, and ask again.
+            self._follow_map()
+            ids, similarity, query_cells = self.retrieve(query, self._shortlist_size())
+            if not {int(i) for i in ids} <= self._images.keys():
+                name = self._map.info.name
+                raise IncompatibleMapError(
+                    f"map {name!r}: its shards hold images the map does not: run "
+                    f"'visloc cluster sync --map {name}'"
+                )
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         cells = query_cells if options.voting.cells > 0 else None
@@ -392,14 +396,19 @@ class VislocLocalizer(FeatureLocalizer):
         return ids, similarity, query_cells
 
     def _follow_map(self) -> None:
-        """Shards that follow a grown map return images this process has not seen: read the
-        map's metadata again and attach anew (the shards stay as they are)."""
+        """Read the map's metadata again and attach anew: attaching syncs shards that do not
+        hold exactly the map's images (added or removed since)."""
         from visloc.store import MapStore
 
         with MapStore.open(self._map.source) as store:
             fresh = store.load_map(self._map.info.name, features="none", artefacts=False)
         fresh.features = self._map.features
         self.prepare(fresh)
+
+    def _shortlist_size(self) -> int:
+        """The shortlist: ``retrieval.shortlist`` images, at most ``max_share`` of the map."""
+        retrieval = self.options.retrieval
+        return min(retrieval.shortlist, max(1, int(retrieval.max_share * self._n_indexed)))
 
     def _answer_place(self, view_id: int, camera_pose: CameraPose | None) -> int:
         """The view's place; for places made from poses, the place whose centre is nearest

@@ -40,6 +40,11 @@ from visloc.types import Features
 FeatureReader = Callable[[list[int]], dict[int, Features]]
 
 
+class NotHeldError(IncompatibleMapError):
+    """A shard was asked about an image it does not hold (its map was synced between the
+    caller's retrieval and this call: the next query follows the map)."""
+
+
 @dataclass
 class ImageMatches:
     """One map image's mutual matches with the query, which of them are geometric inliers,
@@ -54,6 +59,9 @@ class ImageMatches:
 
 class ImageSearch(Protocol):
     """The questions the localizer asks of the map's images (one shard or many)."""
+
+    #: Images searched, as of the last ``top`` (a cluster's shards follow the stored map).
+    indexed: int
 
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` images the inverted file scores highest: ids and scores, best first."""
@@ -135,10 +143,20 @@ class Shard:
         """The ids of the images this shard holds."""
         return self.inverted.image_ids.copy()
 
+    @property
+    def indexed(self) -> int:
+        """How many images it holds."""
+        return len(self.inverted.image_ids)
+
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` images the inverted file scores highest (see :class:`ImageSearch`)."""
+        ids, scores, _ = self.ranked(words, k)
+        return ids, scores
+
+    def ranked(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """:meth:`top`, and how many images it holds now (a cluster's callers see a sync)."""
         self.queries += 1
-        return self.inverted.top(words, k)
+        return (*self.inverted.top(words, k), self.indexed)
 
     def nearest(
         self, query: np.ndarray, image_ids: np.ndarray, query_cells: np.ndarray | None
@@ -291,6 +309,9 @@ class StoredShard(Shard):
         }
 
     def _read_own(self, image_ids: list[int]) -> dict[int, Features]:
+        missing = [i for i in image_ids if i not in self._features]
+        if missing:
+            raise NotHeldError(f"shard {self.label} does not hold image {missing[0]}")
         return {i: self._features[i] for i in image_ids}
 
 
@@ -323,12 +344,25 @@ class ShardSet:
         self._call = call
         self._share = share
         self._on_close = on_close
+        self._learn_owners(owned)
+        self.indexed = len(self.owner)
+
+    def _learn_owners(self, owned: list[np.ndarray]) -> None:
         self.owner: dict[int, int] = {int(i): k for k, ids in enumerate(owned) for i in ids}
+
+    def _ask_owners(
+        self, image_ids: list[int], request: Callable[[list[int]], tuple[str, tuple[Any, ...]]]
+    ) -> tuple[list[list[int]], list[Any]]:
+        """Each owner's answer about its images: positions in ``image_ids``, and answers."""
+        groups = self._by_owner(image_ids)
+        requests = [(s, *request([image_ids[p] for p in ps])) for s, ps in groups.items()]
+        return list(groups.values()), self._call(requests)
 
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Every shard's top ``k``, merged into the map's top ``k``."""
         shared = self._share(words)
-        parts = self._call([(s, "top", (shared, k)) for s in range(self.count)])
+        parts = self._call([(s, "ranked", (shared, k)) for s in range(self.count)])
+        self.indexed = sum(p[2] for p in parts)
         ids = np.concatenate([p[0] for p in parts] or [np.zeros(0, np.int64)])
         scores = np.concatenate([p[1] for p in parts] or [np.zeros(0, np.float32)])
         return top_k(ids, scores, k)
@@ -349,16 +383,12 @@ class ShardSet:
     ) -> np.ndarray:
         """Each owner's columns, assembled in the order asked."""
         ids = [int(i) for i in image_ids]
-        groups = self._by_owner(ids)
         shared_query, shared_cells = self._share(query), self._share(query_cells)
-        parts = self._call(
-            [
-                (s, "nearest", (shared_query, np.array([ids[p] for p in ps]), shared_cells))
-                for s, ps in groups.items()
-            ]
+        groups, parts = self._ask_owners(
+            ids, lambda own: ("nearest", (shared_query, np.array(own), shared_cells))
         )
         out = np.empty((len(query), len(ids)), np.float32)
-        for positions, part in zip(groups.values(), parts, strict=True):
+        for positions, part in zip(groups, parts, strict=True):
             out[:, positions] = part
         return out
 
@@ -372,27 +402,16 @@ class ShardSet:
         ratio_squared: float,
     ) -> list[ImageMatches]:
         """Each image verified on the shard that holds it; results in the order asked."""
-        groups = self._by_owner([int(i) for i in image_ids])
         shared_query, shared_keypoints = self._share(query), self._share(keypoints)
-        parts = self._call(
-            [
-                (
-                    s,
-                    "verify",
-                    (
-                        shared_query,
-                        shared_keypoints,
-                        [image_ids[p] for p in ps],
-                        model,
-                        threshold_px,
-                        ratio_squared,
-                    ),
-                )
-                for s, ps in groups.items()
-            ]
+        groups, parts = self._ask_owners(
+            [int(i) for i in image_ids],
+            lambda own: (
+                "verify",
+                (shared_query, shared_keypoints, own, model, threshold_px, ratio_squared),
+            ),
         )
         out: list[ImageMatches | None] = [None] * len(image_ids)
-        for positions, part in zip(groups.values(), parts, strict=True):
+        for positions, part in zip(groups, parts, strict=True):
             for position, matches in zip(positions, part, strict=True):
                 out[position] = matches
         return [m for m in out if m is not None]
