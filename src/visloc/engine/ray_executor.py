@@ -40,7 +40,8 @@ def connect(address: str = "", num_cpus: int | None = None) -> Any:
         _check_reachable(address)
         try:
             ray.init(
-                address=address or None,
+                # "local": a new cluster here, never one another process left running.
+                address=address or "local",
                 num_cpus=num_cpus if not address else None,
                 namespace=NAMESPACE,
                 include_dashboard=False,
