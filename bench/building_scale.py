@@ -42,11 +42,14 @@ with visloc.Map.open(db) as m:
     m.localizer()
     prepare_s = time.perf_counter() - started
     total, extraction, right, confident_wrong, localized = [], [], 0, 0, 0
+    stages = {}
     for q in chosen:
         t0 = time.perf_counter()
         a = m.locate(q.path)
         total.append((time.perf_counter() - t0) * 1000)
         extraction.append(a.timings.get("features_ms", 0.0))
+        for stage, ms in a.timings.items():
+            stages.setdefault(stage, []).append(ms)
         top = a.candidates[0].place if a.candidates else None
         right += top == q.truth_place
         localized += a.status == "localized"
@@ -58,7 +61,8 @@ print(json.dumps({"queries": len(chosen), "images": images, "prepare_s": prepare
     "median_extraction_ms": float(np.median(extraction)),
     "ratio": float(np.median(np.array(total) / np.maximum(np.array(extraction), 1e-6))),
     "top1": right / len(chosen), "localized": localized / len(chosen),
-    "confident_wrong": confident_wrong / len(chosen), "rss_mib": rss}))
+    "confident_wrong": confident_wrong / len(chosen), "rss_mib": rss,
+    "stage_medians_ms": {k: float(np.median(v)) for k, v in stages.items()}}))
 """
 
 
@@ -153,6 +157,7 @@ def main() -> None:
     ]  # fmt: skip
     print("| " + " | ".join(columns) + " |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    stage_medians: dict[str, dict[str, float]] = {}
     for size in args.sizes.split(","):
         index = OUT / f"map-{size}.csv"
         write_index(index, maps[size] + rows["ie_query"])
@@ -176,6 +181,10 @@ def main() -> None:
             f"{r['confident_wrong']:.3f}", f"{r['rss_mib']:.0f}",
         ]  # fmt: skip
         print("| " + " | ".join(str(c) for c in cells) + " |", flush=True)
+        stage_medians[size] = r["stage_medians_ms"]
+    for size, medians in stage_medians.items():
+        shown = ", ".join(f"{k.removesuffix('_ms')} {v:.0f}" for k, v in medians.items())
+        print(f"{size} stage medians, ms: {shown}")
 
 
 if __name__ == "__main__":

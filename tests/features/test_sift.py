@@ -1,3 +1,5 @@
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -19,6 +21,27 @@ def test_sift_returns_uint8_descriptors_strongest_first():
     strongest = extract_sift(gray, SiftOptions(n_features=50))
     # OpenCV's own top-50 by response are the first 50 of the full, response-sorted list.
     assert np.allclose(features.keypoints[:50, :2], strongest.keypoints[:50, :2], atol=1e-3)
+
+
+def _one_pass(gray, options, threshold):
+    """SIFT at one contrast threshold, as extract_sift returns features."""
+    single = dataclasses.replace(options, contrast_threshold=threshold, target_features=0)
+    return extract_sift(gray, single)
+
+
+@pytest.mark.parametrize("target", [15, 40, 100_000])
+def test_lower_contrast_thresholds_come_from_one_pass_at_the_floor(target):
+    # A faint, blurred scene has too few features at 0.04: the ladder 0.02, 0.01, 0.005 is
+    # taken from one pass at 0.005 and must equal a pass of its own at the threshold chosen.
+    faint = cv2.GaussianBlur(to_gray(textured_scene(5)), (0, 0), 2.0) // 6 + 100
+    options = SiftOptions(target_features=target)
+    counts = {t: len(_one_pass(faint, options, t)) for t in (0.04, 0.02, 0.01, 0.005)}
+    assert counts[0.04] < counts[0.02] < counts[0.01] < counts[0.005]
+    chosen = next((t for t in (0.04, 0.02, 0.01) if counts[t] >= target), 0.005)
+    found = extract_sift(faint, options)
+    expected = _one_pass(faint, options, chosen)
+    assert np.array_equal(found.keypoints, expected.keypoints)
+    assert np.array_equal(found.descriptors, expected.descriptors)
 
 
 def test_flat_image_has_no_features():

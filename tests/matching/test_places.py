@@ -1,11 +1,17 @@
 import numpy as np
 
+from visloc.features.sift import rootsift
 from visloc.matching.places import (
     MAX_SQDIST,
+    SCALE,
     competitors,
+    group_by_cell,
+    matchable_sift,
     nearest_in_images,
+    nearest_in_images_by_cells,
     neighbourhoods,
     place_votes,
+    quantize,
 )
 
 
@@ -14,17 +20,36 @@ def _unit(rows):
     return rows / np.linalg.norm(rows, axis=1, keepdims=True)
 
 
+def _sqdist(query, rows):
+    """Squared distances as matched: between the quantized rows, in float64."""
+    a, b = quantize(query).astype(np.float64), quantize(rows).astype(np.float64)
+    return np.maximum(2.0 - 2.0 * (a @ b.T) / SCALE**2, 0.0)
+
+
 def test_nearest_in_images_is_exact_per_image():
     rng = np.random.default_rng(0)
     query = _unit(rng.random((7, 16)))
     images = [_unit(rng.random((m, 16))) for m in (5, 0, 9, 3)]
-    best = nearest_in_images(query, images, block=10)  # blocks split the images
+    best = nearest_in_images(query, [quantize(i) for i in images], block=10)  # blocks split
     for j, rows in enumerate(images):
         if len(rows) == 0:
             assert (best[:, j] == MAX_SQDIST).all()
             continue
+        np.testing.assert_allclose(best[:, j], _sqdist(query, rows).min(1), atol=1e-6)
+        # Quantizing moves a distance by little.
         d = ((query[:, None, :] - rows[None, :, :]) ** 2).sum(-1)
-        np.testing.assert_allclose(best[:, j], d.min(1), atol=1e-5)
+        np.testing.assert_allclose(best[:, j], d.min(1), atol=2e-3)
+
+
+def test_distances_do_not_depend_on_the_other_images_in_a_block():
+    # The products are exact integers: any subset of images, any block size, same bits.
+    rng = np.random.default_rng(1)
+    query = _unit(rng.random((50, 128)))
+    images = [quantize(_unit(rng.random((m, 128)))) for m in (300, 1, 170, 64, 2)]
+    whole = nearest_in_images(query, images)
+    for chosen, block in (([2], 40_000), ([4, 1], 40_000), ([0, 3, 2], 100)):
+        part = nearest_in_images(query[:17], [images[j] for j in chosen], block=block)
+        assert np.array_equal(part, whole[:17, chosen])
 
 
 def test_repeated_structure_votes_for_no_place():
@@ -52,23 +77,61 @@ def test_neighbouring_places_do_not_compete():
 
 
 def test_cell_restricted_search_agrees_where_the_cells_hold_the_neighbours():
-    from visloc.matching.places import nearest_in_images_by_cells
-
     rng = np.random.default_rng(3)
     query = _unit(rng.random((20, 8)))
     images = [_unit(rng.random((m, 8))) for m in (6, 9, 4)]
-    exact = nearest_in_images(query, images)
+    exact = nearest_in_images(query, [quantize(i) for i in images])
+
+    def grouped(cells_of, n_cells):
+        return [group_by_cell(quantize(i), cells_of(i), n_cells) for i in images]
+
     # Every row in one cell: the search is exact.
-    one_cell = [np.zeros(len(i), np.int64) for i in images]
-    same = nearest_in_images_by_cells(query, np.zeros((20, 1), np.int64), images, one_cell)
+    one_cell = grouped(lambda i: np.zeros(len(i), np.int64), 1)
+    same = nearest_in_images_by_cells(query, np.zeros((20, 1), np.int64), one_cell)
     np.testing.assert_allclose(same, exact, atol=1e-5)
     # Map rows split over cells 0 and 1: a query row searching only cell 1 sees only those.
-    split = [np.arange(len(i)) % 2 for i in images]
-    only_odd = nearest_in_images_by_cells(query, np.ones((20, 1), np.int64), images, split)
+    split = grouped(lambda i: np.arange(len(i)) % 2, 2)
+    only_odd = nearest_in_images_by_cells(query, np.ones((20, 1), np.int64), split)
     for j, rows in enumerate(images):
-        d = ((query[:, None, :] - rows[None, 1::2, :]) ** 2).sum(-1)
-        np.testing.assert_allclose(only_odd[:, j], d.min(1), atol=1e-5)
-    both = nearest_in_images_by_cells(query, np.array([[0, 1]] * 20), images, split)
+        np.testing.assert_allclose(only_odd[:, j], _sqdist(query, rows[1::2]).min(1), atol=1e-6)
+    both = nearest_in_images_by_cells(query, np.array([[0, 1]] * 20), split)
     np.testing.assert_allclose(both, exact, atol=1e-5)
-    none = nearest_in_images_by_cells(query, np.full((20, 1), 7), images, split)
+    none = nearest_in_images_by_cells(query, np.full((20, 1), 7), split)
     assert (none == MAX_SQDIST).all()
+
+
+def test_cell_search_per_query_row_sees_only_its_cells():
+    # Query rows search different cells; an image may lack a cell altogether.
+    rng = np.random.default_rng(5)
+    query = _unit(rng.random((30, 8)))
+    images = [_unit(rng.random((m, 8))) for m in (12, 0, 7, 15)]
+    cells = [rng.integers(0, 5, len(i)) for i in images]
+    cells[2][:] = 3  # image 2 only in cell 3
+    query_cells = np.stack([rng.choice(5, 2, replace=False) for _ in range(30)])
+    found = nearest_in_images_by_cells(
+        query,
+        query_cells,
+        [group_by_cell(quantize(i), c, 5) for i, c in zip(images, cells, strict=True)],
+    )
+    for j, (rows, row_cells) in enumerate(zip(images, cells, strict=True)):
+        for r in range(30):
+            seen = rows[np.isin(row_cells, query_cells[r])]
+            want = _sqdist(query[r : r + 1], seen).min() if len(seen) else MAX_SQDIST
+            assert abs(found[r, j] - want) < 1e-6
+
+
+def test_grouping_by_cell_keeps_the_feature_order_recoverable():
+    rows = _unit(np.arange(1, 13, dtype=np.float32).reshape(6, 2))
+    grouped = group_by_cell(quantize(rows), np.array([2, 0, 2, 1, 0, 2]), 4)
+    assert grouped.bounds.tolist() == [0, 2, 3, 6, 6]
+    assert grouped.order.tolist() == [1, 4, 3, 0, 2, 5]  # stable within a cell
+    assert np.array_equal(grouped.rows, quantize(rows[grouped.order]))
+    np.testing.assert_allclose(grouped.in_feature_order(), rows, atol=0.5 / SCALE)
+
+
+def test_raw_sift_becomes_the_quantized_rootsift_in_one_pass():
+    raw = np.random.default_rng(4).integers(0, 200, (40, 128)).astype(np.float32)
+    rows = matchable_sift(raw)
+    assert np.array_equal(rows, np.rint(rows))  # integers
+    assert np.abs(rows - quantize(rootsift(raw))).max() <= 1.0  # the same up to rounding
+    np.testing.assert_allclose(np.linalg.norm(rows, axis=1), SCALE, rtol=1e-3)

@@ -16,14 +16,24 @@ from tests.synthetic import (
 )
 from visloc.engine import LocalExecutor
 from visloc.errors import IncompatibleMapError
+from visloc.eval.queries import decision_evidence
 from visloc.geometry.places import rotation_angle_deg
 from visloc.io.images import centred_camera
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
 from visloc.methods import configure, get_method
+from visloc.methods.visloc.localizer import DecisionOptions, decide
 from visloc.store import MapStore
 
 INDEX = [IndexRequest(get_method("visloc").indexer, get_method("visloc").indexer.options)]
+
+
+def _decided_again(result) -> str:
+    """The status the evidence an evaluation records gives under the default thresholds."""
+    e = decision_evidence(result)
+    return decide(
+        e["score"], e["rival_score"], e["view_inliers"], e["evidence_inliers"], DecisionOptions()
+    )
 
 
 def _query(room: int, seed: int = 77) -> np.ndarray:
@@ -55,6 +65,7 @@ def test_new_views_are_placed_and_verified(rooms):
     for room in range(4):
         result = localizer.locate(_query(room))
         assert result.status == "localized", result.reason
+        assert _decided_again(result) == "localized"
         assert result.place == f"room-{room}" == result.view.place
         assert result.places[0].place == result.place
         best = result.candidates[0]
@@ -72,6 +83,7 @@ def test_an_unrelated_image_is_not_found(rooms):
     for seed in (999, 4242):
         result = localizer.locate(textured_scene(seed))
         assert result.status == "not_found", result.details
+        assert _decided_again(result) == "not_found"
         assert result.place is None and result.view is None and result.camera_pose is None
         assert "nothing in this map agrees" in result.reason
 
@@ -93,6 +105,7 @@ def test_one_scene_in_two_places_is_ambiguous(tmp_path):
     localizer.prepare(map_data)
     result = localizer.locate(_query(0))
     assert result.status == "ambiguous", result.reason
+    assert _decided_again(result) == "ambiguous"
     assert {"room-0", "room-3"} <= {p.place for p in result.places}
     assert "room-1" not in {p.place for p in result.places}
     assert result.reason.startswith("ambiguous between")

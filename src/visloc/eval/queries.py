@@ -57,6 +57,17 @@ def load_queries(
     return queries
 
 
+#: The answer details a decision rests on (the default method reports them).
+EVIDENCE_KEYS = ("rival_score", "view_inliers", "evidence_inliers")
+
+
+def decision_evidence(result: Localization) -> dict[str, float]:
+    """The answer's score and the :data:`EVIDENCE_KEYS` of its details, where it has them."""
+    if result.score is None or not all(k in result.details for k in EVIDENCE_KEYS):
+        return {}
+    return {"score": float(result.score), **{k: float(result.details[k]) for k in EVIDENCE_KEYS}}
+
+
 def names_image(truth: frozenset[str], image: str) -> bool:
     """Whether a truth list names a map image: by its path in the map, or its file name."""
     return image in truth or Path(image).name in truth
@@ -108,6 +119,9 @@ class QueryOutcome:
     #: the matches the estimated pose explains.
     focal_px: float | None = None
     inliers: int | None = None
+    #: What the default method's decision rests on (score, rival_score, view_inliers,
+    #: evidence_inliers), so thresholds can be swept after one run (``visloc.eval.decision``).
+    evidence: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -154,6 +168,7 @@ def run_queries(
             timings=dict(result.timings),
             focal_px=None if result.camera_pose is None else result.camera_pose.focal_px,
             inliers=None if result.camera_pose is None else result.camera_pose.inliers,
+            evidence=decision_evidence(result),
         )
         if query.pose is not None and outcome.pose is not None:
             outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(

@@ -42,13 +42,24 @@ def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
     """
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"extract_sift needs a uint8 grey image, got {gray.dtype} {gray.shape}")
-    for threshold in contrast_thresholds(options):
-        tried = dataclasses.replace(options, contrast_threshold=threshold)
-        keypoints, descriptors = sift_detector(tried).detectAndCompute(gray, None)
-        features = keypoints_to_features(keypoints, descriptors)
-        if len(features) >= options.target_features:
-            break
-    return features.subset(options.n_features or None)
+    thresholds = contrast_thresholds(options)
+    keypoints, descriptors = sift_detector(options).detectAndCompute(gray, None)
+    table = keypoint_table(keypoints)
+    if len(table) < options.target_features and len(thresholds) > 1:
+        # One pass at the floor holds every lower threshold's features: OpenCV keeps an
+        # extremum when |contrast| x layers >= the threshold and reports |contrast| as its
+        # response, so each threshold of the ladder is a filter of that pass (the same
+        # keypoints and descriptors as a pass of its own, at one pass's cost instead of three).
+        floor = dataclasses.replace(options, contrast_threshold=thresholds[-1])
+        keypoints, descriptors = sift_detector(floor).detectAndCompute(gray, None)
+        table = keypoint_table(keypoints)
+        contrast = table[:, 4] * np.float32(options.n_octave_layers)
+        for threshold in thresholds[1:]:
+            kept = contrast >= np.float32(threshold)
+            if kept.sum() >= options.target_features or threshold == thresholds[-1]:
+                table, descriptors = table[kept], descriptors[kept]
+                break
+    return features_from_table(table, descriptors).subset(options.n_features or None)
 
 
 def keypoint_table(keypoints) -> np.ndarray:
@@ -76,14 +87,19 @@ def features_from_table(table: np.ndarray, descriptors: np.ndarray | None) -> Fe
     )
 
 
-def rootsift(descriptors: np.ndarray) -> np.ndarray:
-    """RootSIFT (Arandjelović & Zisserman): sqrt of the L1-normalised descriptor, float32.
+def rootsift(descriptors: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """RootSIFT (Arandjelović & Zisserman): sqrt of the L1-normalised descriptor, float32,
+    times ``scale`` (folded into the normalisation: no extra pass).
 
-    Each row has unit L2 norm, so Euclidean distances compare like Hellinger distances of SIFT.
+    Each row has L2 norm ``scale``, so Euclidean distances compare like Hellinger distances of
+    SIFT.
     """
-    values = descriptors.astype(np.float32)
-    totals = values.sum(axis=1, keepdims=True)
-    return np.sqrt(values / np.maximum(totals, 1e-12))
+    values = descriptors.astype(np.float32)  # a copy, then worked on in place
+    totals = np.maximum(values.sum(axis=1, keepdims=True), 1e-12)
+    if scale != 1.0:
+        totals /= np.float32(scale) ** 2
+    np.divide(values, totals, out=values)
+    return np.sqrt(values, out=values)
 
 
 def descriptors_for_matching(descriptors: np.ndarray, use_rootsift: bool) -> np.ndarray:

@@ -14,26 +14,59 @@ of a corridor, the next pose cluster of a room) do not compete: they show the sa
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from visloc.features.sift import rootsift
+
 #: The largest squared distance between two RootSIFT descriptors (unit, non-negative).
 MAX_SQDIST = 2.0
 
+#: Unit, non-negative descriptors are matched as integers: ``rint(SCALE x d)``. A dot product
+#: of two such rows is at most about SCALE² < 2²⁴ and every partial sum is an integer no
+#: larger, so float32 matrix products are exact whatever the summation order BLAS picks for a
+#: shape: the same image gives bit-identical distances in any block, any shard. The rounding
+#: moves a squared distance by about 1e-4 of its value.
+SCALE = 4000.0
+_SIMILARITY_PER_UNIT = np.float32(1.0 / SCALE**2)
+
+
+def quantize(unit: np.ndarray) -> np.ndarray:
+    """Unit, non-negative descriptors (RootSIFT) as the integer-valued float32 rows matched
+    here."""
+    scaled = np.multiply(unit, np.float32(SCALE), dtype=np.float32)
+    return np.rint(scaled, out=scaled)
+
+
+def matchable_sift(sift: np.ndarray) -> np.ndarray:
+    """Raw SIFT descriptors as the rows matched here: :func:`quantize` of their RootSIFT, with
+    the scale folded into RootSIFT's normalisation (a map image's rows on a cache miss)."""
+    scaled = rootsift(sift, scale=SCALE)
+    return np.rint(scaled, out=scaled)
+
+
+def _sqdist(products: np.ndarray) -> np.ndarray:
+    """Squared distances from the largest integer products (-1: nothing compared)."""
+    similarity = products * _SIMILARITY_PER_UNIT
+    return np.where(products < 0, MAX_SQDIST, np.maximum(2.0 - 2.0 * similarity, 0.0)).astype(
+        np.float32
+    )
+
 
 def nearest_in_images(
-    query: np.ndarray, images: list[np.ndarray], *, block: int = 40_000
+    query: np.ndarray, images: Sequence[np.ndarray], *, block: int = 40_000
 ) -> np.ndarray:
-    """Each query row's smallest squared distance to every image's rows: (N, K), with
-    ``MAX_SQDIST`` for an empty image.
+    """Each row of ``query`` (unit descriptors)'s smallest squared distance to every image's
+    rows (from :func:`quantize`): (N, K), with ``MAX_SQDIST`` for an empty image.
 
-    Unit descriptors (RootSIFT): ``|a - b|² = 2 - 2 a·b``, so one matrix product per block of
-    images gives every distance, and one segmented maximum gives each image's nearest.
+    Unit descriptors: ``|a - b|² = 2 - 2 a·b``, so one matrix product per block of images
+    gives every distance, and one segmented maximum gives each image's nearest.
     """
     n, k = len(query), len(images)
-    similarity = np.full((n, k), -1.0, np.float32)
-    q = np.ascontiguousarray(query, np.float32)
+    best = np.full((n, k), -1.0, np.float32)
+    q = quantize(query)
     sizes = np.array([len(i) for i in images], np.int64)
     start = 0
     while start < k:
@@ -45,66 +78,85 @@ def nearest_in_images(
         if present and n:
             products = q @ np.concatenate([images[j] for j in present]).T
             offsets = np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
-            similarity[:, present] = np.maximum.reduceat(products, offsets, axis=1)
+            best[:, present] = np.maximum.reduceat(products, offsets, axis=1)
         start = stop
-    return np.where(similarity < -0.5, MAX_SQDIST, np.maximum(2.0 - 2.0 * similarity, 0.0))
+    return _sqdist(best)
+
+
+@dataclass(frozen=True)
+class CellRows:
+    """One image's unit descriptors grouped by vocabulary cell: the rows of cell ``c`` are
+    ``rows[bounds[c]:bounds[c + 1]]``, and ``rows[i]`` is the image's descriptor ``order[i]``.
+
+    Grouped once when an image enters a cache, so that a query gathers a cell's rows from
+    every shortlisted image by slicing instead of sorting the shortlist's rows again."""
+
+    #: Integer-valued float32 rows (:func:`quantize`, :func:`matchable_sift`).
+    rows: np.ndarray
+    bounds: np.ndarray
+    order: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        """What it holds in memory."""
+        return self.rows.nbytes + self.bounds.nbytes + self.order.nbytes
+
+    def in_feature_order(self) -> np.ndarray:
+        """The unit descriptors (as quantized) in the image's own order (row i = feature i)."""
+        restored = np.empty_like(self.rows)
+        restored[self.order] = self.rows
+        return restored / np.float32(SCALE)
+
+
+def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows:
+    """Quantized descriptor ``rows`` (M, D) grouped by their ``cells`` (M,) in
+    ``0..n_cells-1``; the order within a cell is the features' own."""
+    cells = np.asarray(cells, np.int64)
+    order = np.argsort(cells, kind="stable")
+    bounds = np.searchsorted(cells[order], np.arange(n_cells + 1))
+    return CellRows(
+        np.ascontiguousarray(rows[order], np.float32),
+        bounds.astype(np.int64),
+        order.astype(np.int32),
+    )
 
 
 def nearest_in_images_by_cells(
-    query: np.ndarray,
-    query_cells: np.ndarray,
-    images: list[np.ndarray],
-    image_cells: list[np.ndarray],
+    query: np.ndarray, query_cells: np.ndarray, images: Sequence[CellRows]
 ) -> np.ndarray:
     """Like :func:`nearest_in_images` (the (N, K) smallest squared distances), but each query
     row is compared only with the map rows in one of its ``query_cells`` (N, m): the m nearest
     top words of a vocabulary tree, whose partition keeps almost every true nearest neighbour
     in one of them. One small matrix product per cell instead of one over every row."""
     n, k = len(query), len(images)
-    if n == 0 or k == 0 or not any(len(i) for i in images):
+    if n == 0 or k == 0:
         return np.full((n, k), MAX_SQDIST, np.float32)
-    rows = np.concatenate(images).astype(np.float32, copy=False)
-    row_image = np.repeat(np.arange(k), [len(i) for i in images])
-    row_cell = np.concatenate([np.asarray(c, np.int64) for c in image_cells])
-    # Map rows grouped by cell, and within a cell by image: segments of one (cell, image).
-    order = np.lexsort((row_image, row_cell))
-    row_cell, row_image, rows = row_cell[order], row_image[order], rows[order]
-    change = np.flatnonzero((np.diff(row_cell) != 0) | (np.diff(row_image) != 0)) + 1
-    segment_starts = np.concatenate([[0], change])
-    segment_cell = row_cell[segment_starts]
-    segment_image = row_image[segment_starts]
-    cell_first = np.searchsorted(segment_cell, np.arange(segment_cell.max() + 2))
-    # Query rows grouped by the cells they search.
-    m = query_cells.shape[1]
-    flat_rows = np.repeat(np.arange(n), m)
-    flat_cells = query_cells.ravel()
+    best = np.full((k, n), -1.0, np.float32)  # by image: a cell's answer is (images, rows)
+    bounds = np.stack([image.bounds for image in images])  # (K, C + 1)
+    counts = np.diff(bounds, axis=1)
+    n_cells = counts.shape[1]
+    # Query rows grouped by the cells they search (cells the map does not have are ignored).
+    flat_rows = np.repeat(np.arange(n), query_cells.shape[1])
+    flat_cells = np.asarray(query_cells, np.int64).ravel()
     by_cell = np.argsort(flat_cells, kind="stable")
     flat_rows, flat_cells = flat_rows[by_cell], flat_cells[by_cell]
-    q_bounds = np.searchsorted(flat_cells, np.arange(segment_cell.max() + 2))
-    # Products in float64, rounded to float32 after: each distance then does not depend on
-    # which other images share its block (BLAS picks kernels by shape, and float32 sums in
-    # another order differ in the last bit), so map shards reproduce one process exactly.
-    q = np.asarray(query, np.float64)
-    out_rows, out_images, out_values = [], [], []
-    for cell in np.unique(segment_cell):
-        qa, qb = q_bounds[cell], q_bounds[cell + 1]
-        if qa == qb:
-            continue
-        members = flat_rows[qa:qb]
-        sa, sb = cell_first[cell], cell_first[cell + 1]
-        starts = segment_starts[sa:sb]
-        end = segment_starts[sb] if sb < len(segment_starts) else len(rows)
-        block = q[members] @ rows[starts[0] : end].astype(np.float64).T  # (|Q_c|, |M_c|)
-        nearest = np.maximum.reduceat(block, starts - starts[0], axis=1)
-        out_values.append(nearest.astype(np.float32).ravel())
-        out_rows.append(np.repeat(members, sb - sa))
-        out_images.append(np.tile(segment_image[sa:sb], len(members)))
-    similarity = np.full(n * k, -1.0, np.float32)
-    if out_values:
-        flat = np.concatenate(out_rows) * k + np.concatenate(out_images)
-        np.maximum.at(similarity, flat, np.concatenate(out_values))
-    similarity = similarity.reshape(n, k)
-    return np.where(similarity < -0.5, MAX_SQDIST, np.maximum(2.0 - 2.0 * similarity, 0.0))
+    q_bounds = np.searchsorted(flat_cells, np.arange(n_cells + 1))
+    searched = (np.diff(q_bounds) > 0) & (counts.sum(axis=0) > 0)
+    q = quantize(query)
+    for cell in np.flatnonzero(searched).tolist():
+        members = flat_rows[q_bounds[cell] : q_bounds[cell + 1]]
+        present = np.flatnonzero(counts[:, cell])
+        lows, highs = bounds[present, cell].tolist(), bounds[present, cell + 1].tolist()
+        rows = np.concatenate(
+            [images[j].rows[a:b] for j, a, b in zip(present.tolist(), lows, highs, strict=True)]
+        )
+        products = rows @ q[members].T  # (|M_c|, |Q_c|), exact (see SCALE)
+        starts = np.concatenate([[0], np.cumsum(counts[present, cell])[:-1]])
+        nearest = np.maximum.reduceat(products, starts, axis=0)
+        # A query row searches a cell once and an image appears in it once: plain indexing.
+        cross = np.ix_(present, members)
+        best[cross] = np.maximum(best[cross], nearest)
+    return _sqdist(best.T)
 
 
 @dataclass(frozen=True)

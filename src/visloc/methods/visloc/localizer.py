@@ -125,6 +125,25 @@ class DecisionOptions:
     top_k: int = bounded(5, 1, 1000)
 
 
+Decision = Literal["localized", "ambiguous", "not_found"]
+
+
+def decide(
+    score: float, rival: float, view_inliers: int, evidence_inliers: int, options: DecisionOptions
+) -> Decision:
+    """The answer's status from its evidence: the best place's score and the best competing
+    place's, the view's verified inliers and the most any verified image has."""
+    if evidence_inliers < options.min_inliers:
+        return "not_found"
+    if (
+        score < options.min_votes
+        or view_inliers < options.min_inliers
+        or rival * options.place_ratio > score
+    ):
+        return "ambiguous"
+    return "localized"
+
+
 @dataclass(frozen=True)
 class MemoryOptions:
     """What the localizer keeps in memory besides the index."""
@@ -354,19 +373,14 @@ class VislocLocalizer(FeatureLocalizer):
                 "retrieval_top_similarity": float(similarity[0]) if len(similarity) else 0.0,
             },
         )
-        if evidence < decision.min_inliers:
-            answer.status = "not_found"
+        answer.status = decide(float(scores[winner]), rival, view_inliers, evidence, decision)
+        if answer.status == "not_found":
             answer.reason = (
                 f"nothing in this map agrees with the image: the best view has {evidence} "
                 f"verified matches (needs {decision.min_inliers})"
             )
             answer.camera_pose = answer.place = answer.view = None
-        elif (
-            scores[winner] < decision.min_votes
-            or view_inliers < decision.min_inliers
-            or rival * decision.place_ratio > scores[winner]
-        ):
-            answer.status = "ambiguous"
+        elif answer.status == "ambiguous":
             close = [PlaceScore(self._place_names[int(places[winner])], float(scores[winner]))]
             close += [
                 PlaceScore(self._place_names[int(places[k])], float(rival_scores[k]))
@@ -460,20 +474,23 @@ class VislocLocalizer(FeatureLocalizer):
         feature: its match in the image with most inliers)."""
         options = self.options.pose
         height, width = shape[:2]
-        taken: dict[int, np.ndarray] = {}
+        pooled_rows, pooled_points = [np.zeros(0, np.int64)], [np.zeros((0, 3))]
         for entry in sorted(verified, key=lambda v: -int(v.inliers.sum())):
             points = entry.matches.points3d
             if points is None:
                 continue
             keep = entry.inliers if options.matches == "inliers" else slice(None)
-            rows = entry.matches.query_rows[keep]
-            for row, point in zip(rows, points[keep], strict=True):
-                if int(row) not in taken and np.isfinite(point).all():
-                    taken[int(row)] = point
-        if len(taken) < options.min_inliers:
+            pooled_rows.append(entry.matches.query_rows[keep])
+            pooled_points.append(points[keep])
+        all_rows = np.concatenate(pooled_rows).astype(np.int64)
+        all_points = np.concatenate(pooled_points).astype(np.float64)
+        finite = np.isfinite(all_points).all(axis=1)
+        all_rows, all_points = all_rows[finite], all_points[finite]
+        # A query feature's first match wins: the one in the image with most inliers.
+        rows, first = np.unique(all_rows, return_index=True)
+        if len(rows) < options.min_inliers:
             return None
-        rows = np.array(list(taken), np.int64)
-        world = np.stack(list(taken.values())).astype(np.float64)
+        world = all_points[first]
         pixels = features.keypoints[rows, :2].astype(np.float64)
         source: CameraSource
         if camera is not None:

@@ -29,10 +29,15 @@ import numpy as np
 
 from visloc.config import MatchOptions
 from visloc.errors import IncompatibleMapError
-from visloc.features.sift import rootsift
 from visloc.index.inverted_file import InvertedFile, top_k
 from visloc.matching.nn import mutual_matches
-from visloc.matching.places import nearest_in_images, nearest_in_images_by_cells
+from visloc.matching.places import (
+    CellRows,
+    group_by_cell,
+    matchable_sift,
+    nearest_in_images,
+    nearest_in_images_by_cells,
+)
 from visloc.matching.verify import Model, geometric_inliers
 from visloc.methods.visloc.index import KEY, RetrievalIndex
 from visloc.types import Features
@@ -95,6 +100,11 @@ def word_cells(index: RetrievalIndex) -> np.ndarray:
     return np.repeat(np.arange(len(tree.top)), np.diff(tree.leaf_starts))
 
 
+def _cell_count(cells: np.ndarray) -> int:
+    """How many top-level cells the leaf words of ``cells`` (from :func:`word_cells`) span."""
+    return int(cells.max()) + 1 if len(cells) else 0
+
+
 def partition(image_ids: np.ndarray, feature_counts: np.ndarray, n_shards: int) -> np.ndarray:
     """The shard of each image: in id order, each to the shard holding fewest features so
     far (lowest shard on ties). Deterministic, balanced by features, and stable as a map
@@ -131,8 +141,9 @@ class Shard:
         self.inverted = inverted
         self._feature_words = feature_words
         self._word_cell = cells
+        self._n_cells = _cell_count(cells)
         self._cache_limit = cache_mb * 2**20
-        self._matchable: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._matchable: OrderedDict[int, CellRows] = OrderedDict()
         self._cache_bytes = 0
         self._lock = threading.Lock()
         self.label = label
@@ -167,9 +178,8 @@ class Shard:
         stored = self._read(ids)
         images = [self._matchable_of(i, stored[i]) for i in ids]
         if query_cells is None:
-            return nearest_in_images(query, images)
-        image_cells = [self._word_cell[self._feature_words[i]] for i in ids]
-        return nearest_in_images_by_cells(query, query_cells, images, image_cells)
+            return nearest_in_images(query, [image.rows for image in images])
+        return nearest_in_images_by_cells(query, query_cells, images)
 
     def verify(
         self,
@@ -186,9 +196,8 @@ class Shard:
         out = []
         for image_id in image_ids:
             features = stored[int(image_id)]
-            rows, columns = mutual_matches(
-                query, self._matchable_of(int(image_id), features), matching
-            )
+            matchable = self._matchable_of(int(image_id), features).in_feature_order()
+            rows, columns = mutual_matches(query, matchable, matching)
             inliers = geometric_inliers(
                 keypoints[rows, :2],
                 features.keypoints[columns, :2],
@@ -221,15 +230,17 @@ class Shard:
     def close(self) -> None:
         """Nothing to release: the features go with the shard."""
 
-    def _matchable_of(self, image_id: int, features: Features) -> np.ndarray:
-        """A map image's RootSIFT descriptors, from the LRU cache or computed now."""
+    def _matchable_of(self, image_id: int, features: Features) -> CellRows:
+        """A map image's RootSIFT descriptors grouped by cell, from the LRU cache or computed
+        now."""
         cache = self._matchable
         with self._lock:
             found = cache.get(image_id)
             if found is not None:
                 cache.move_to_end(image_id)
                 return found
-        descriptors = rootsift(features.descriptors)
+        cells = self._word_cell[self._feature_words[image_id]]
+        descriptors = group_by_cell(matchable_sift(features.descriptors), cells, self._n_cells)
         with self._lock:
             if image_id not in cache and descriptors.nbytes <= self._cache_limit:
                 cache[image_id] = descriptors
@@ -291,13 +302,22 @@ class StoredShard(Shard):
         gone = held - wanted
         for image_id in gone:
             self._features.pop(image_id, None)
-            with self._lock:
-                dropped = self._matchable.pop(image_id, None)
-                if dropped is not None:
-                    self._cache_bytes -= dropped.nbytes
-        self.inverted = index.inverted.subset(mine)
-        self._feature_words = {int(i): index.feature_words[int(i)] for i in mine}
-        self._word_cell = word_cells(index)
+        words = {int(i): index.feature_words[int(i)] for i in mine}
+        cells = word_cells(index)
+        with self._lock:
+            # Cached descriptors are grouped by cell: a retrained vocabulary regroups them.
+            retrained = not np.array_equal(cells, self._word_cell)
+            for image_id in list(self._matchable):
+                if (
+                    retrained
+                    or image_id not in words
+                    or not np.array_equal(words[image_id], self._feature_words[image_id])
+                ):
+                    self._cache_bytes -= self._matchable.pop(image_id).nbytes
+            self.inverted = index.inverted.subset(mine)
+            self._feature_words = words
+            self._word_cell = cells
+            self._n_cells = _cell_count(cells)
         return {"images": len(mine), "loaded": len(new), "dropped": len(gone)}
 
     def stats(self) -> dict[str, Any]:

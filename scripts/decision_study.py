@@ -1,0 +1,107 @@
+"""Calibration of the default's decision: precision and confident share of one query set at
+each (decision.place_ratio, decision.min_inliers), and the share of other buildings' images
+(``distractors/``) that would be answered confidently.
+
+Run: python scripts/decision_study.py DB MAP LAYOUT QUERIES [--truth CSV] [--stride N]
+[--offset N] [--index FILE --place-column COL] [--every N] [--distractors N] [--set K=V ...]
+[--plot PNG]; prints a markdown table and writes the precision/recall curves (one per place
+ratio, over the inlier floor) to PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from rich.progress import Progress
+
+from visloc.actions.evaluate import query_options
+from visloc.eval.decision import RELAXED, sweep
+from visloc.eval.plots import pr_plot
+from visloc.eval.queries import load_queries, run_queries
+from visloc.io.layouts import Query, image_files
+from visloc.methods import configure
+from visloc.store import MapStore
+
+PLACE_RATIOS = (1.0, 1.25, 1.5, 2.0, 3.0, 4.0)
+MIN_INLIERS = (0, 8, 12, 16, 20, 30, 50)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("db")
+    parser.add_argument("map")
+    parser.add_argument("layout")
+    parser.add_argument("queries", type=Path)
+    parser.add_argument("--truth", type=Path)
+    parser.add_argument("--stride", type=int)
+    parser.add_argument("--offset", type=int)
+    parser.add_argument("--index")
+    parser.add_argument("--place-column")
+    parser.add_argument("--every", type=int, default=1, help="Keep every N-th query.")
+    parser.add_argument("--data", type=Path, default=Path("../shared/data"))
+    parser.add_argument("--distractors", type=int, default=100, help="How many, evenly spaced.")
+    parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument("--plot", type=Path)
+    args = parser.parse_args()
+    options = query_options(
+        args.layout,
+        {
+            "stride": args.stride,
+            "offset": args.offset,
+            "index": args.index,
+            "place_column": args.place_column,
+        },
+    )
+    store = MapStore.open(args.db)
+    map_data = store.load_map(args.map, features="lazy")
+    queries = load_queries(args.layout, args.queries, options, args.truth, map_data)[:: args.every]
+    others = image_files(args.data / "distractors")
+    step = max(1, len(others) // max(1, args.distractors))
+    strangers = [Query(p.name, p) for p in others[::step][: args.distractors]]
+    localizer = configure("visloc", [*RELAXED, *args.overrides]).create()
+    localizer.prepare(map_data)
+    with Progress() as progress:
+        runs = {}
+        for name, chosen in (("queries", queries), ("distractors", strangers)):
+            task = progress.add_task(name, total=len(chosen))
+
+            def advance(done: int, _total: int, task=task) -> None:
+                progress.update(task, completed=done)
+
+            runs[name] = run_queries(localizer, map_data, chosen, advance)
+    rows = sweep(
+        runs["queries"].outcomes,
+        PLACE_RATIOS,
+        MIN_INLIERS,
+        distractors=runs["distractors"].outcomes,
+    )
+    print(f"map {args.map}: {len(queries)} queries, {len(strangers)} distractors")
+    print(
+        "| place_ratio | min_inliers | localized | precision | confident and wrong | "
+        "distractors confident |"
+    )
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        precision = "–" if r["precision"] is None else f"{r['precision']:.3f}"
+        print(
+            f"| {r['place_ratio']:g} | {r['min_inliers']} | {r['localized_share']:.3f} | "
+            f"{precision} | {r['confident_wrong_share']:.3f} | "
+            f"{r['distractors_confident_share']:.3f} |"
+        )
+    if args.plot:
+        curves = {
+            f"place_ratio {ratio:g}": (
+                [r["recall"] for r in rows if r["place_ratio"] == ratio],
+                [r["precision"] or 1.0 for r in rows if r["place_ratio"] == ratio],
+            )
+            for ratio in PLACE_RATIOS
+        }
+        pr_plot(curves, args.plot)
+    print(json.dumps(rows))
+    store.close()
+
+
+if __name__ == "__main__":
+    main()
