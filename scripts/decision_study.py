@@ -10,16 +10,16 @@ ratio, over the inlier floor) to PNG.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 from rich.progress import Progress
+from study_args import study_parser, study_queries
 
-from visloc.actions.evaluate import query_options
+from visloc.cli.common import data_root
 from visloc.eval.decision import RELAXED, sweep
 from visloc.eval.plots import pr_plot
-from visloc.eval.queries import load_queries, run_queries
+from visloc.eval.queries import run_queries
 from visloc.io.layouts import Query, image_files
 from visloc.methods import configure
 from visloc.store import MapStore
@@ -29,34 +29,15 @@ MIN_INLIERS = (0, 8, 12, 16, 20, 30, 50)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("db")
-    parser.add_argument("map")
-    parser.add_argument("layout")
-    parser.add_argument("queries", type=Path)
-    parser.add_argument("--truth", type=Path)
-    parser.add_argument("--stride", type=int)
-    parser.add_argument("--offset", type=int)
-    parser.add_argument("--index")
-    parser.add_argument("--place-column")
-    parser.add_argument("--every", type=int, default=1, help="Keep every N-th query.")
-    parser.add_argument("--data", type=Path, default=Path("../shared/data"))
+    parser = study_parser()
+    parser.add_argument("--data", type=Path, default=data_root(), help="Default $VISLOC_DATA.")
     parser.add_argument("--distractors", type=int, default=100, help="How many, evenly spaced.")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     parser.add_argument("--plot", type=Path)
     args = parser.parse_args()
-    options = query_options(
-        args.layout,
-        {
-            "stride": args.stride,
-            "offset": args.offset,
-            "index": args.index,
-            "place_column": args.place_column,
-        },
-    )
     store = MapStore.open(args.db)
     map_data = store.load_map(args.map, features="lazy")
-    queries = load_queries(args.layout, args.queries, options, args.truth, map_data)[:: args.every]
+    queries = study_queries(args, map_data)
     others = image_files(args.data / "distractors")
     step = max(1, len(others) // max(1, args.distractors))
     strangers = [Query(p.name, p) for p in others[::step][: args.distractors]]

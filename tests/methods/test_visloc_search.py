@@ -4,6 +4,7 @@
 import numpy as np
 
 from tests.synthetic import random_homography, textured_scene, warped_view, write_places
+from visloc.actions import maps
 from visloc.config import FeatureSettings
 from visloc.engine import LocalExecutor
 from visloc.features import extract_features
@@ -33,7 +34,8 @@ def test_partition_balances_features_in_id_order_and_keeps_earlier_images():
     assert partition(ids, counts, 1).tolist() == [0] * 5
 
 
-def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
+def _rooms(tmp_path):
+    """A stored map of 4 generated rooms (3 views each) with its image index."""
     write_places(tmp_path / "data", n_places=4, views=3)
     db = str(tmp_path / "m.db")
     indexer = get_method("visloc").indexer
@@ -45,22 +47,38 @@ def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
             name="rooms",
             indexes=[IndexRequest(indexer, indexer.options)],
         )
-        map_data = store.load_map(features="lazy")
+    return db
+
+
+def _whole_map_shard(store):
+    """One shard over the whole stored map, its index and the map."""
+    map_data = store.load_map(features="lazy")
     index = RetrievalIndex.from_arrays(*map_data.artefacts[(KEY, "index")])
     whole = Shard(map_data.features_of, index.inverted, index.feature_words, word_cells(index), 64)
-    shards = [StoredShard(db, "rooms", k, 3, cache_mb=64) for k in range(3)]
-    owned = [s.owned() for s in shards]
-    assert sorted(np.concatenate(owned).tolist()) == sorted(i.id for i in map_data.images)
-    together = ShardSet(3, call_directly(shards), owned)
+    return whole, index, map_data
 
-    scene = textured_scene(101)
+
+def _query_of_room(map_data, room: int):
+    scene = textured_scene(100 + room)
     settings = FeatureSettings.from_dict(map_data.info.feature_options)
     features = extract_features(
         warped_view(scene, random_homography(5, scene.shape[:2], 1.5)),
         settings.image,
         settings.sift,
     )
-    query = rootsift(features.descriptors)
+    return features, rootsift(features.descriptors)
+
+
+def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
+    db = _rooms(tmp_path)
+    store = MapStore.open(db)
+    whole, index, map_data = _whole_map_shard(store)
+    shards = [StoredShard(db, "rooms", k, 3, cache_mb=64) for k in range(3)]
+    owned = [s.owned() for s in shards]
+    assert sorted(np.concatenate(owned).tolist()) == sorted(i.id for i in map_data.images)
+    together = ShardSet(3, call_directly(shards), owned)
+
+    features, query = _query_of_room(map_data, 1)
     words = index.tree.assign(query)
     for k in (1, 5, 12):
         a, b = whole.top(words, k), together.top(words, k)
@@ -87,3 +105,24 @@ def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
     stats = together.stats()
     assert [s["shard"] for s in stats] == ["1/3", "2/3", "3/3"]
     assert sum(s["images"] for s in stats) == 12 and all(s["queries"] == 3 for s in stats)
+    store.close()
+
+
+def test_a_stored_shard_regroups_its_cache_when_the_vocabulary_is_retrained(tmp_path):
+    db = _rooms(tmp_path)
+    shard = StoredShard(db, "rooms", 0, 1, cache_mb=64)
+    with MapStore.open(db) as store:
+        _, index, map_data = _whole_map_shard(store)
+    _, query = _query_of_room(map_data, 2)
+    ids = np.sort(shard.owned())
+    shard.nearest(query, ids, index.tree.top_cells(query, 2))  # every image cached, grouped
+    # A vocabulary of another size: other words, other cells.
+    maps.index(db, "rooms", "visloc", replace=True, overrides=["max_branching=4"])
+    assert shard.sync() == {"images": 12, "loaded": 0, "dropped": 0}
+    with MapStore.open(db) as store:
+        fresh, retrained, _ = _whole_map_shard(store)
+        cells = retrained.tree.top_cells(query, 2)
+        assert len(retrained.tree.top) != len(index.tree.top)
+        np.testing.assert_array_equal(
+            shard.nearest(query, ids, cells), fresh.nearest(query, ids, cells)
+        )

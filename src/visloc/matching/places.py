@@ -28,7 +28,7 @@ MAX_SQDIST = 2.0
 #: of two such rows is at most about SCALE² < 2²⁴ and every partial sum is an integer no
 #: larger, so float32 matrix products are exact whatever the summation order BLAS picks for a
 #: shape: the same image gives bit-identical distances in any block, any shard. The rounding
-#: moves a squared distance by about 1e-4 of its value.
+#: moves a squared distance by ~2e-4 (median; at most ~2e-3 on ie-tower's descriptors).
 SCALE = 4000.0
 _SIMILARITY_PER_UNIT = np.float32(1.0 / SCALE**2)
 
@@ -85,7 +85,7 @@ def nearest_in_images(
 
 @dataclass(frozen=True)
 class CellRows:
-    """One image's unit descriptors grouped by vocabulary cell: the rows of cell ``c`` are
+    """One image's quantized descriptors grouped by vocabulary cell: the rows of cell ``c`` are
     ``rows[bounds[c]:bounds[c + 1]]``, and ``rows[i]`` is the image's descriptor ``order[i]``.
 
     Grouped once when an image enters a cache, so that a query gathers a cell's rows from
