@@ -11,20 +11,14 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 import psutil
 
 from common import machine
+from shards import scale_map
 from visloc.engine.ray_shards import connect, stop_shards
-from visloc.io.images import load_image
-from visloc.io.layouts import get_reader
-from visloc.io.layouts.csv_index import CsvOptions
 from visloc.methods import configure
-from visloc.store import MapStore
-
-SCALE = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
 
 
 def stage_medians(localizer, images: list[np.ndarray], passes: int) -> dict[str, float]:
@@ -48,16 +42,9 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=24, help="Every N-th ie-tower query.")
     parser.add_argument("--passes", type=int, default=2)
     args = parser.parse_args()
-    db = SCALE / f"map-{args.size}.db"
-    if not db.is_file():
-        raise SystemExit(f"no {db}: run building_scale.py first")
+    images, whole, front = scale_map(args.size, args.every)
     connect("", num_cpus=psutil.cpu_count())
     print(f"machine: {machine()}")
-    queries = get_reader("csv").queries(SCALE, CsvOptions(index=f"map-{args.size}.csv"), None)
-    images = [load_image(q.path) for q in queries[:: args.every]]
-    with MapStore.open(str(db)) as store:
-        whole = store.load_map(features="all")
-        front = store.load_map(features="none", artefacts=False)
     local = configure("visloc").create()
     local.prepare(whole)
     sharded = configure(

@@ -30,10 +30,25 @@ from visloc.io.images import load_image
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 from visloc.methods import configure
-from visloc.store import MapStore
+from visloc.store import MapData, MapStore
 
 SCALE = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "shards"
+
+
+def scale_map(size: str, every: int) -> tuple[list[np.ndarray], MapData, MapData]:
+    """A building-scale map's ie-tower queries (every N-th, decoded), the map with every
+    feature in memory (the local baseline, as a shard holds them) and its metadata alone (what
+    a front end loads)."""
+    db, index = SCALE / f"map-{size}.db", SCALE / f"map-{size}.csv"
+    if not db.is_file():
+        raise SystemExit(f"no {db}: run building_scale.py first")
+    queries = get_reader("csv").queries(SCALE, CsvOptions(index=index.name), None)
+    images = [load_image(q.path) for q in queries[::every]]
+    with MapStore.open(str(db)) as store:
+        whole = store.load_map(features="all")
+        front = store.load_map(features="none", artefacts=False)
+    return images, whole, front
 
 
 def answers(localizer, images: list[np.ndarray]) -> tuple[list[dict], list[float]]:
@@ -69,14 +84,7 @@ def main() -> None:
     print(f"machine: {machine()}")
     rows = []
     for size in args.sizes.split(","):
-        db, index = SCALE / f"map-{size}.db", SCALE / f"map-{size}.csv"
-        if not db.is_file():
-            raise SystemExit(f"no {db}: run building_scale.py first")
-        queries = get_reader("csv").queries(SCALE, CsvOptions(index=index.name), None)
-        images = [load_image(q.path) for q in queries[:: args.every]]
-        with MapStore.open(str(db)) as store:
-            whole = store.load_map(features="all")
-            front = store.load_map(features="none", artefacts=False)
+        images, whole, front = scale_map(size, args.every)
         local = configure("visloc").create()
         local.prepare(whole)
         answers(local, images[:3])  # warm caches and BLAS
