@@ -79,7 +79,7 @@ def main() -> None:
             )
             for ratio in PLACE_RATIOS
         }
-        pr_plot(curves, args.plot)
+        pr_plot(curves, args.plot, title="Precision / recall as decision.min_inliers moves")
     print(json.dumps(rows))
     store.close()
 

@@ -45,8 +45,13 @@ def bar_plot(values: dict[str, float], path: Path, *, ylabel: str, title: str) -
     return _save(fig, path)
 
 
-def pr_plot(curves: dict[str, tuple[list[float], list[float]]], path: Path) -> Path:
-    """Precision/recall curves over the score threshold: {name: (recall, precision)}."""
+def pr_plot(
+    curves: dict[str, tuple[list[float], list[float]]],
+    path: Path,
+    *,
+    title: str = "Precision / recall as the score threshold moves",
+) -> Path:
+    """Precision/recall curves over a threshold: {name: (recall, precision)}."""
     fig, ax = plt.subplots(figsize=(5.5, 5))
     for name, (recall, precision) in curves.items():
         ax.plot(recall, precision, label=name)
@@ -55,7 +60,7 @@ def pr_plot(curves: dict[str, tuple[list[float], list[float]]], path: Path) -> P
         ylabel="precision",
         xlim=(0, 1),
         ylim=(0, 1.02),
-        title="Precision / recall as the score threshold moves",
+        title=title,
     )
     ax.legend(loc="lower left")
     return _save(fig, path)
