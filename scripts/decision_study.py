@@ -35,15 +35,15 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     parser.add_argument("--plot", type=Path)
     args = parser.parse_args()
-    store = MapStore.open(args.db)
-    map_data = store.load_map(args.map, features="lazy")
-    queries = study_queries(args, map_data)
     others = image_files(args.data / "distractors")
     step = max(1, len(others) // max(1, args.distractors))
     strangers = [Query(p.name, p) for p in others[::step][: args.distractors]]
-    localizer = configure("visloc", [*RELAXED, *args.overrides]).create()
-    localizer.prepare(map_data)
-    with Progress() as progress:
+    # The map's features are read on demand, so the store stays open while locating.
+    with MapStore.open(args.db) as store, Progress() as progress:
+        map_data = store.load_map(args.map, features="lazy")
+        queries = study_queries(args, map_data)
+        localizer = configure("visloc", [*RELAXED, *args.overrides]).create()
+        localizer.prepare(map_data)
         runs = {}
         for name, chosen in (("queries", queries), ("distractors", strangers)):
             task = progress.add_task(name, total=len(chosen))
@@ -81,7 +81,6 @@ def main() -> None:
         }
         pr_plot(curves, args.plot, title="Precision / recall as decision.min_inliers moves")
     print(json.dumps(rows))
-    store.close()
 
 
 if __name__ == "__main__":

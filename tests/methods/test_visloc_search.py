@@ -17,6 +17,7 @@ from visloc.methods.visloc.search import (
     Shard,
     ShardSet,
     StoredShard,
+    VerificationOptions,
     call_directly,
     partition,
     word_cells,
@@ -94,8 +95,8 @@ def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
     )
     chosen = [int(i) for i in ids[:4]]
     for a, b in zip(
-        whole.verify(query, features.keypoints, chosen, "fundamental", 3.0, 0.64),
-        together.verify(query, features.keypoints, chosen, "fundamental", 3.0, 0.64),
+        whole.verify(query, features.keypoints, chosen, VerificationOptions()),
+        together.verify(query, features.keypoints, chosen, VerificationOptions()),
         strict=True,
     ):
         assert a.image_id == b.image_id

@@ -31,10 +31,15 @@ from visloc.geometry.places import assign_to_places
 from visloc.geometry.pose import estimate_pose_colmap
 from visloc.index.vocabulary_tree import VocabularyTree
 from visloc.matching.places import competitors, neighbourhoods, place_votes
-from visloc.matching.verify import Model
 from visloc.methods.base import FeatureLocalizer, elapsed_ms, stored_artefact, view_of
 from visloc.methods.visloc.index import KEY, RetrievalIndex
-from visloc.methods.visloc.search import ImageMatches, ImageSearch, Shard, word_cells
+from visloc.methods.visloc.search import (
+    ImageMatches,
+    ImageSearch,
+    Shard,
+    VerificationOptions,
+    word_cells,
+)
 from visloc.store import MapData
 from visloc.types import (
     Camera,
@@ -82,18 +87,6 @@ class VotingOptions:
     #: map has edges, more until a neighbourhood holds about 5 images (a corridor of
     #: one-image places).
     hops: int = bounded(-1, -1, 20)
-
-
-@dataclass(frozen=True)
-class VerificationOptions:
-    """Geometric verification of the best place's images."""
-
-    model: Model = "fundamental"
-    #: The best place's images verified (by their votes).
-    images: int = bounded(3, 1, 100)
-    threshold_px: float = bounded(3.0, 0.1, 100.0)
-    #: Mutual matching before verification (squared ratio 0.64 = ratio 0.8).
-    ratio_squared: float = bounded(0.64, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -450,14 +443,11 @@ class VislocLocalizer(FeatureLocalizer):
         self, query: np.ndarray, features: Features, ids: np.ndarray, order: list[int]
     ) -> list[_Verified]:
         """Mutual matches and a two-view model for some shortlisted images (positions)."""
-        options = self.options.verification
         found = self.search.verify(
             query,
             features.keypoints,
             [int(ids[position]) for position in order],
-            options.model,
-            options.threshold_px,
-            options.ratio_squared,
+            self.options.verification,
         )
         return [_Verified(int(p), m) for p, m in zip(order, found, strict=True)]
 

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from visloc.config import MatchOptions
+from visloc.config import MatchOptions, bounded
 from visloc.errors import IncompatibleMapError
 from visloc.index.inverted_file import InvertedFile, top_k
 from visloc.matching.nn import mutual_matches
@@ -62,6 +62,19 @@ class ImageMatches:
     points3d: np.ndarray | None
 
 
+@dataclass(frozen=True)
+class VerificationOptions:
+    """Geometric verification of the best place's images (the localizer's ``verification``;
+    shards are handed it whole)."""
+
+    model: Model = "fundamental"
+    #: The best place's images verified (by their votes).
+    images: int = bounded(3, 1, 100)
+    threshold_px: float = bounded(3.0, 0.1, 100.0)
+    #: Mutual matching before verification (squared ratio 0.64 = ratio 0.8).
+    ratio_squared: float = bounded(0.64, 0.0, 1.0)
+
+
 class ImageSearch(Protocol):
     """The questions the localizer asks of the map's images (one shard or many)."""
 
@@ -81,9 +94,7 @@ class ImageSearch(Protocol):
         query: np.ndarray,
         keypoints: np.ndarray,
         image_ids: list[int],
-        model: Model,
-        threshold_px: float,
-        ratio_squared: float,
+        options: VerificationOptions,
     ) -> list[ImageMatches]:
         """Mutual matches and a two-view model for each of these images, in their order."""
 
@@ -143,7 +154,7 @@ class Shard:
         self._word_cell = cells
         self._n_cells = _cell_count(cells)
         self._cache_limit = cache_mb * 2**20
-        self._matchable: OrderedDict[int, CellRows] = OrderedDict()
+        self._matchable_rows: OrderedDict[int, CellRows] = OrderedDict()
         self._cache_bytes = 0
         self._lock = threading.Lock()
         self.label = label
@@ -174,9 +185,7 @@ class Shard:
     ) -> np.ndarray:
         """Each query row's nearest squared distance in each image (see
         :class:`ImageSearch`); with ``query_cells``, only within the features' nearest cells."""
-        ids = [int(i) for i in image_ids]
-        stored = self._read(ids)
-        images = [self._matchable_of(i, stored[i]) for i in ids]
+        images = self._matchable([int(i) for i in image_ids])
         if query_cells is None:
             return nearest_in_images(query, [image.rows for image in images])
         return nearest_in_images_by_cells(query, query_cells, images)
@@ -186,26 +195,24 @@ class Shard:
         query: np.ndarray,
         keypoints: np.ndarray,
         image_ids: list[int],
-        model: Model,
-        threshold_px: float,
-        ratio_squared: float,
+        options: VerificationOptions,
     ) -> list[ImageMatches]:
         """Mutual matches, then a two-view model (see :class:`ImageSearch`)."""
-        matching = MatchOptions(ratio_squared=ratio_squared, matcher="brute")
-        stored = self._read([int(i) for i in image_ids])
+        matching = MatchOptions(ratio_squared=options.ratio_squared, matcher="brute")
+        ids = [int(i) for i in image_ids]
+        stored = self._read(ids)
         out = []
-        for image_id in image_ids:
-            features = stored[int(image_id)]
-            matchable = self._matchable_of(int(image_id), features).in_feature_order()
-            rows, columns = mutual_matches(query, matchable, matching)
+        for image_id, grouped in zip(ids, self._matchable(ids, stored), strict=True):
+            features = stored[image_id]
+            rows, columns = mutual_matches(query, grouped.in_feature_order(), matching)
             inliers = geometric_inliers(
                 keypoints[rows, :2],
                 features.keypoints[columns, :2],
-                model,
-                threshold_px=threshold_px,
+                options.model,
+                threshold_px=options.threshold_px,
             )
             points = None if features.points3d is None else features.points3d[columns]
-            out.append(ImageMatches(int(image_id), rows, columns, inliers, points))
+            out.append(ImageMatches(image_id, rows, columns, inliers, points))
         return out
 
     def has_points(self) -> bool:
@@ -230,25 +237,38 @@ class Shard:
     def close(self) -> None:
         """Nothing to release: the features go with the shard."""
 
-    def _matchable_of(self, image_id: int, features: Features) -> CellRows:
-        """A map image's RootSIFT descriptors grouped by cell, from the LRU cache or computed
-        now."""
-        cache = self._matchable
+    def _matchable(
+        self, image_ids: list[int], stored: Mapping[int, Features] | None = None
+    ) -> list[CellRows]:
+        """Map images' RootSIFT descriptors grouped by cell, from the LRU cache or computed
+        now: only the images it misses are read (unless their ``stored`` features are given)."""
+        cache = self._matchable_rows
         with self._lock:
-            found = cache.get(image_id)
-            if found is not None:
+            found = {i: cache[i] for i in image_ids if i in cache}
+            for image_id in found:
                 cache.move_to_end(image_id)
-                return found
-        cells = self._word_cell[self._feature_words[image_id]]
-        descriptors = group_by_cell(matchable_sift(features.descriptors), cells, self._n_cells)
+        missing = [i for i in image_ids if i not in found]
+        if missing:
+            features = stored if stored is not None else self._read(missing)
+            for image_id in missing:
+                cells = self._word_cell[self._feature_words[image_id]]
+                rows = matchable_sift(features[image_id].descriptors)
+                found[image_id] = self._remember(
+                    image_id, group_by_cell(rows, cells, self._n_cells)
+                )
+        return [found[i] for i in image_ids]
+
+    def _remember(self, image_id: int, grouped: CellRows) -> CellRows:
+        """Keep an image's grouped descriptors in the byte-bounded LRU (oldest out first)."""
+        cache = self._matchable_rows
         with self._lock:
-            if image_id not in cache and descriptors.nbytes <= self._cache_limit:
-                cache[image_id] = descriptors
-                self._cache_bytes += descriptors.nbytes
+            if image_id not in cache and grouped.nbytes <= self._cache_limit:
+                cache[image_id] = grouped
+                self._cache_bytes += grouped.nbytes
                 while self._cache_bytes > self._cache_limit:
                     _, dropped = cache.popitem(last=False)
                     self._cache_bytes -= dropped.nbytes
-        return descriptors
+        return grouped
 
 
 def resident_bytes() -> int:
@@ -307,13 +327,13 @@ class StoredShard(Shard):
         with self._lock:
             # Cached descriptors are grouped by cell: a retrained vocabulary regroups them.
             retrained = not np.array_equal(cells, self._word_cell)
-            for image_id in list(self._matchable):
+            for image_id in list(self._matchable_rows):
                 if (
                     retrained
                     or image_id not in words
                     or not np.array_equal(words[image_id], self._feature_words[image_id])
                 ):
-                    self._cache_bytes -= self._matchable.pop(image_id).nbytes
+                    self._cache_bytes -= self._matchable_rows.pop(image_id).nbytes
             self.inverted = index.inverted.subset(mine)
             self._feature_words = words
             self._word_cell = cells
@@ -417,9 +437,7 @@ class ShardSet:
         query: np.ndarray,
         keypoints: np.ndarray,
         image_ids: list[int],
-        model: Model,
-        threshold_px: float,
-        ratio_squared: float,
+        options: VerificationOptions,
     ) -> list[ImageMatches]:
         """Each image verified on the shard that holds it; results in the order asked."""
         shared_query, shared_keypoints = self._share(query), self._share(keypoints)
@@ -427,7 +445,7 @@ class ShardSet:
             [int(i) for i in image_ids],
             lambda own: (
                 "verify",
-                (shared_query, shared_keypoints, own, model, threshold_px, ratio_squared),
+                (shared_query, shared_keypoints, own, options),
             ),
         )
         out: list[ImageMatches | None] = [None] * len(image_ids)
