@@ -28,7 +28,7 @@ MAX_SQDIST = 2.0
 #: of two such rows is at most about SCALE² < 2²⁴ and every partial sum is an integer no
 #: larger, so float32 matrix products are exact whatever the summation order BLAS picks for a
 #: shape: the same image gives bit-identical distances in any block, any shard. The rounding
-#: moves a squared distance by ~2e-4 (median; at most ~2e-3 on ie-tower's descriptors).
+#: moves a squared distance by less than 2e-3 (tests/matching/test_places.py).
 SCALE = 4000.0
 _SIMILARITY_PER_UNIT = np.float32(1.0 / SCALE**2)
 

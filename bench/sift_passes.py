@@ -1,0 +1,100 @@
+"""SIFT's lower contrast thresholds: one pass at the floor, filtered (what extract_sift does),
+against one pass per threshold of the ladder (what it did), on images of every shared set.
+
+    cd bench && python sift_passes.py [--every 25]
+
+For each image: are the features identical (keypoints and descriptors), how many passes the
+ladder needed, and both times, measured interleaved in one run. Prints the totals, the median
+per ie-tower query image, and the ladder's pass counts on ie-tower.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import time
+
+import cv2
+import numpy as np
+
+from common import data_root, machine
+from visloc.config import SiftOptions
+from visloc.features.sift import (
+    contrast_thresholds,
+    extract_sift,
+    keypoints_to_features,
+    sift_detector,
+)
+from visloc.types import Features
+
+
+def ladder(gray: np.ndarray, options: SiftOptions) -> tuple[Features, int]:
+    """The former extract_sift: a pass per threshold until enough features; and the passes."""
+    passes = 0
+    for threshold in contrast_thresholds(options):
+        tried = dataclasses.replace(options, contrast_threshold=threshold)
+        features = keypoints_to_features(*sift_detector(tried).detectAndCompute(gray, None))
+        passes += 1
+        if len(features) >= options.target_features:
+            break
+    return features.subset(options.n_features or None), passes
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--every", type=int, default=25, help="Every N-th image of each set.")
+    args = parser.parse_args()
+    data = data_root()
+    with (data / "ie-tower" / "metadata.csv").open() as handle:
+        ie = [
+            data / "ie-tower" / r["image"] for r in csv.DictReader(handle) if r["split"] == "query"
+        ]
+    sets = {
+        "ie-tower queries": ie[:: max(1, args.every // 2)],
+        "ie-tower gallery": sorted((data / "ie-tower").glob("*/*.jpg"))[:: args.every],
+        "corridor": sorted((data / "corridor" / "query").glob("*.jpg"))[:: max(1, args.every // 6)],
+        "7-Scenes": sorted((data / "7scenes-redkitchen" / "frames").glob("*.color.jpg"))[
+            :: args.every * 2
+        ],
+        "distractors": sorted((data / "distractors").glob("*.jpg"))[:: args.every * 8],
+        "loop": sorted((data / "rtabmap-loop" / "samples").glob("*.jpg"))[
+            :: max(1, args.every // 2)
+        ],
+    }
+    options = SiftOptions()
+    print(f"machine: {machine()}")
+    print("| set | images | identical | ladder s | one floor pass s | median ms ladder / floor |")
+    print("|---|---|---|---|---|---|")
+    totals = np.zeros(3)
+    for name, paths in sets.items():
+        same, before, after, passes = 0, [], [], []
+        for path in paths:
+            gray = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2GRAY)
+            started = time.perf_counter()
+            old, needed = ladder(gray, options)
+            middle = time.perf_counter()
+            new = extract_sift(gray, options)
+            before.append(middle - started)
+            after.append(time.perf_counter() - middle)
+            passes.append(needed)
+            same += np.array_equal(old.keypoints, new.keypoints) and np.array_equal(
+                old.descriptors, new.descriptors
+            )
+        totals += (len(paths), same, 0)
+        print(
+            f"| {name} | {len(paths)} | {same} | {sum(before):.1f} | {sum(after):.1f} | "
+            f"{np.median(before) * 1000:.0f} / {np.median(after) * 1000:.0f} |",
+            flush=True,
+        )
+        if name == "ie-tower queries":
+            counts = np.bincount(passes, minlength=5)[1:]
+            print(
+                f"  ladder passes on {name}: "
+                + ", ".join(f"{k + 1}: {c}" for k, c in enumerate(counts))
+            )
+    print(f"identical on {int(totals[1])} of {int(totals[0])} images")
+
+
+if __name__ == "__main__":
+    main()
