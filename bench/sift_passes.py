@@ -3,8 +3,9 @@ against one pass per threshold of the ladder (what it did), on images of every s
 
     cd bench && python sift_passes.py [--every 25]
 
-For each image: are the features identical (keypoints and descriptors), how many passes the
-ladder needed, and both times, measured interleaved in one run. Prints the totals, the median
+For each image: are the features identical (keypoints and descriptors; the images that are not
+are listed with both feature counts), how many passes the ladder needed, and both times,
+measured interleaved in one run. Prints the totals, the median
 per ie-tower query image, and the ladder's pass counts on ie-tower.
 """
 
@@ -68,7 +69,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     totals = np.zeros(3)
     for name, paths in sets.items():
-        same, before, after, passes = 0, [], [], []
+        same, before, after, passes, differing = 0, [], [], [], []
         for path in paths:
             gray = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2GRAY)
             started = time.perf_counter()
@@ -78,15 +79,20 @@ def main() -> None:
             before.append(middle - started)
             after.append(time.perf_counter() - middle)
             passes.append(needed)
-            same += np.array_equal(old.keypoints, new.keypoints) and np.array_equal(
+            identical = np.array_equal(old.keypoints, new.keypoints) and np.array_equal(
                 old.descriptors, new.descriptors
             )
+            same += identical
+            if not identical:
+                differing.append(f"{path.name} ({len(old)} / {len(new)} features)")
         totals += (len(paths), same, 0)
         print(
             f"| {name} | {len(paths)} | {same} | {sum(before):.1f} | {sum(after):.1f} | "
             f"{np.median(before) * 1000:.0f} / {np.median(after) * 1000:.0f} |",
             flush=True,
         )
+        if differing:
+            print(f"  not identical (ladder / floor pass): {', '.join(differing)}")
         if name == "ie-tower queries":
             counts = np.bincount(passes, minlength=5)[1:]
             print(

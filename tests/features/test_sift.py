@@ -18,9 +18,12 @@ def test_sift_returns_uint8_descriptors_strongest_first():
     assert len(features) > 100
     assert features.descriptors.dtype == np.uint8
     assert features.keypoints.dtype == np.float32
-    strongest = extract_sift(gray, SiftOptions(n_features=50))
-    # OpenCV's own top-50 by response are the first 50 of the full, response-sorted list.
-    assert np.allclose(features.keypoints[:50, :2], strongest.keypoints[:50, :2], atol=1e-3)
+    for budget in (50, 333):
+        # OpenCV's budget keeps its strongest responses before describing them: the same
+        # features, in the same order, as describing everything and keeping the first ones.
+        strongest = extract_sift(gray, SiftOptions(n_features=budget))
+        assert np.array_equal(strongest.keypoints, features.keypoints[:budget])
+        assert np.array_equal(strongest.descriptors, features.descriptors[:budget])
 
 
 def _one_pass(gray, options, threshold):

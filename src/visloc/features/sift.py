@@ -12,8 +12,9 @@ from visloc.types import Features
 
 
 def sift_detector(options: SiftOptions, n_features: int = 0) -> cv2.SIFT:
-    """OpenCV's SIFT with the given parameters (also ASIFT's backend, where ``n_features``
-    caps each simulated view; plain SIFT applies its budget after sorting by response)."""
+    """OpenCV's SIFT with the given parameters; ``n_features`` > 0 keeps that many of the
+    strongest responses (ties at the cut included) before describing them (ASIFT's backend
+    caps each simulated view this way)."""
     return cv2.SIFT_create(
         nfeatures=n_features,
         nOctaveLayers=options.n_octave_layers,
@@ -43,22 +44,22 @@ def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"extract_sift needs a uint8 grey image, got {gray.dtype} {gray.shape}")
     thresholds = contrast_thresholds(options)
-    keypoints, descriptors = sift_detector(options).detectAndCompute(gray, None)
-    table = keypoint_table(keypoints)
-    if len(table) < options.target_features and len(thresholds) > 1:
-        # One pass at the floor holds every lower threshold's features: OpenCV keeps an
-        # extremum when |contrast| x layers >= the threshold and reports |contrast| as its
-        # response, so each threshold of the ladder is a filter of that pass (the same
-        # keypoints and descriptors as a pass of its own, at one pass's cost instead of three).
-        floor = dataclasses.replace(options, contrast_threshold=thresholds[-1])
-        keypoints, descriptors = sift_detector(floor).detectAndCompute(gray, None)
-        table = keypoint_table(keypoints)
-        contrast = table[:, 4] * np.float32(options.n_octave_layers)
-        for threshold in thresholds[1:]:
-            kept = contrast >= np.float32(threshold)
-            if kept.sum() >= options.target_features or threshold == thresholds[-1]:
-                table, descriptors = table[kept], descriptors[kept]
-                break
+    # One pass at the lowest threshold holds every threshold's features: OpenCV keeps an
+    # extremum when |contrast| x layers >= the threshold and reports |contrast| as its
+    # response, so each threshold's features are a response prefix of that pass (the same
+    # keypoints and descriptors as a pass of their own, but for the rare extremum whose
+    # sampled value misses OpenCV's pre-filter at the higher threshold while its interpolated
+    # contrast passes: docs/benchmarks.md). OpenCV's budget keeps the strongest responses
+    # before describing them, so the budgeted pass describes only what is kept.
+    floor = dataclasses.replace(options, contrast_threshold=thresholds[-1])
+    detector = sift_detector(floor, options.n_features)
+    table, descriptors = keypoints_to_arrays(*detector.detectAndCompute(gray, None))
+    contrast = table[:, 4] * np.float32(options.n_octave_layers)
+    for threshold in thresholds:
+        kept = contrast >= np.float32(threshold)
+        if kept.sum() >= options.target_features or threshold == thresholds[-1]:
+            table, descriptors = table[kept], descriptors[kept]
+            break
     return features_from_table(table, descriptors).subset(options.n_features or None)
 
 
@@ -75,12 +76,24 @@ def keypoints_to_features(keypoints, descriptors) -> Features:
     return features_from_table(keypoint_table(keypoints), descriptors)
 
 
+def keypoints_to_arrays(keypoints, descriptors) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's keypoints and descriptors as a keypoint table and a (N, 128) array (empty
+    ones when nothing was found)."""
+    if descriptors is None:
+        return np.zeros((0, 5), np.float32), np.zeros((0, 128), np.float32)
+    return keypoint_table(keypoints), descriptors
+
+
 def features_from_table(table: np.ndarray, descriptors: np.ndarray | None) -> Features:
     """A keypoint table (x, y, size, angle, response) and its descriptors as Features,
-    strongest response first."""
+    strongest response first.
+
+    Ties are ordered by position, size and angle: one extremum gives a keypoint per dominant
+    orientation, all with its response, and OpenCV's budget reorders them.
+    """
     if len(table) == 0 or descriptors is None:
         return Features(np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8))
-    order = np.argsort(-table[:, 4], kind="stable")
+    order = np.lexsort((table[:, 3], table[:, 2], table[:, 1], table[:, 0], -table[:, 4]))
     return Features(
         keypoints=np.ascontiguousarray(table[order, :4]),
         descriptors=np.clip(np.rint(descriptors[order]), 0, 255).astype(np.uint8),
