@@ -127,3 +127,26 @@ def test_a_stored_shard_regroups_its_cache_when_the_vocabulary_is_retrained(tmp_
         np.testing.assert_array_equal(
             shard.nearest(query, ids, cells), fresh.nearest(query, ids, cells)
         )
+
+
+def test_a_query_is_shared_once_for_its_matching_and_its_verification(tmp_path):
+    db = _rooms(tmp_path)
+    shards = [StoredShard(db, "rooms", k, 2, cache_mb=64) for k in range(2)]
+    shared = []
+
+    def share(value):
+        shared.append(value)
+        return value
+
+    together = ShardSet(2, call_directly(shards), [s.owned() for s in shards], share=share)
+    with MapStore.open(db) as store:
+        _, index, map_data = _whole_map_shard(store)
+    features, query = _query_of_room(map_data, 3)
+    ids = np.sort(np.concatenate([s.owned() for s in shards]))
+    for _ in range(2):  # matching, then verification, and the same query asked again
+        together.nearest(query, ids, index.tree.top_cells(query, 2))
+        together.verify(query, features.keypoints, [int(i) for i in ids[:3]], VerificationOptions())
+    assert sum(value is query for value in shared) == 1
+    other = query.copy()
+    together.nearest(other, ids, None)
+    assert sum(value is other for value in shared) == 1

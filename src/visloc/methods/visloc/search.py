@@ -384,8 +384,20 @@ class ShardSet:
         self._call = call
         self._share = share
         self._on_close = on_close
+        self._last_query: tuple[np.ndarray, Any] | None = None
         self._learn_owners(owned)
         self.indexed = len(self.owner)
+
+    def _shared_query(self, query: np.ndarray) -> Any:
+        """The query's descriptors shared once for both rounds of one query (place-level
+        matching, then verification, given the same array unchanged): the object store holds
+        them until the next query (and holding the array keeps its identity from reuse)."""
+        last = self._last_query
+        if last is not None and last[0] is query:
+            return last[1]
+        shared = self._share(query)
+        self._last_query = (query, shared)
+        return shared
 
     def _learn_owners(self, owned: list[np.ndarray]) -> None:
         self.owner: dict[int, int] = {int(i): k for k, ids in enumerate(owned) for i in ids}
@@ -423,7 +435,7 @@ class ShardSet:
     ) -> np.ndarray:
         """Each owner's columns, assembled in the order asked."""
         ids = [int(i) for i in image_ids]
-        shared_query, shared_cells = self._share(query), self._share(query_cells)
+        shared_query, shared_cells = self._shared_query(query), self._share(query_cells)
         groups, parts = self._ask_owners(
             ids, lambda own: ("nearest", (shared_query, np.array(own), shared_cells))
         )
@@ -440,7 +452,7 @@ class ShardSet:
         options: VerificationOptions,
     ) -> list[ImageMatches]:
         """Each image verified on the shard that holds it; results in the order asked."""
-        shared_query, shared_keypoints = self._share(query), self._share(keypoints)
+        shared_query, shared_keypoints = self._shared_query(query), self._share(keypoints)
         groups, parts = self._ask_owners(
             [int(i) for i in image_ids],
             lambda own: (
@@ -465,4 +477,5 @@ class ShardSet:
 
     def close(self) -> None:
         """Let go of the shards (they stay up for other callers)."""
+        self._last_query = None
         self._on_close()
