@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 from rich.progress import Progress
 from study_args import study_parser, study_queries
 
@@ -59,6 +60,15 @@ def main() -> None:
         distractors=runs["distractors"].outcomes,
     )
     print(f"map {args.map}: {len(queries)} queries, {len(strangers)} distractors")
+    # The chance level the inlier floor must clear (what images of other buildings verify),
+    # beside what the map's own queries verify.
+    for name, run in runs.items():
+        best = np.array([o.evidence.get("evidence_inliers", 0.0) for o in run.outcomes])
+        if len(best):
+            print(
+                f"{name}' best verified image, inliers: median {np.median(best):.0f}, "
+                f"99th percentile {np.percentile(best, 99):.0f}, max {best.max():.0f}"
+            )
     print(
         "| place_ratio | min_inliers | localized | precision | confident and wrong | "
         "distractors confident |"
