@@ -125,6 +125,7 @@ def test_grouping_by_cell_keeps_the_feature_order_recoverable():
     grouped = group_by_cell(quantize(rows), np.array([2, 0, 2, 1, 0, 2]), 4)
     assert grouped.bounds.tolist() == [0, 2, 3, 6, 6]
     assert grouped.order.tolist() == [1, 4, 3, 0, 2, 5]  # stable within a cell
+    assert grouped.rows.dtype == np.int16  # half the memory of float32, the same integers
     assert np.array_equal(grouped.rows, quantize(rows[grouped.order]))
     np.testing.assert_allclose(grouped.in_feature_order(), rows, atol=0.5 / SCALE)
 

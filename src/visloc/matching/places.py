@@ -76,7 +76,7 @@ def nearest_in_images(
             stop += 1
         present = [j for j in range(start, stop) if sizes[j]]
         if present and n:
-            products = q @ np.concatenate([images[j] for j in present]).T
+            products = q @ np.concatenate([images[j] for j in present], dtype=np.float32).T
             offsets = np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
             best[:, present] = np.maximum.reduceat(products, offsets, axis=1)
         start = stop
@@ -91,7 +91,8 @@ class CellRows:
     Grouped once when an image enters a cache, so that a query gathers a cell's rows from
     every shortlisted image by slicing instead of sorting the shortlist's rows again."""
 
-    #: Integer-valued float32 rows (:func:`quantize`, :func:`matchable_sift`).
+    #: The integer rows of :func:`quantize` / :func:`matchable_sift` as int16 (every value is
+    #: at most SCALE): half the memory of float32, turned back into float32 cell by cell.
     rows: np.ndarray
     bounds: np.ndarray
     order: np.ndarray
@@ -103,9 +104,9 @@ class CellRows:
 
     def in_feature_order(self) -> np.ndarray:
         """The unit descriptors (as quantized) in the image's own order (row i = feature i)."""
-        restored = np.empty_like(self.rows)
+        restored = np.empty(self.rows.shape, np.float32)
         restored[self.order] = self.rows
-        return restored / np.float32(SCALE)
+        return np.divide(restored, np.float32(SCALE), out=restored)
 
 
 def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows:
@@ -115,7 +116,7 @@ def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows
     order = np.argsort(cells, kind="stable")
     bounds = np.searchsorted(cells[order], np.arange(n_cells + 1))
     return CellRows(
-        np.ascontiguousarray(rows[order], np.float32),
+        np.ascontiguousarray(rows[order], np.int16),
         bounds.astype(np.int64),
         order.astype(np.int32),
     )
@@ -148,7 +149,8 @@ def nearest_in_images_by_cells(
         present = np.flatnonzero(counts[:, cell])
         lows, highs = bounds[present, cell].tolist(), bounds[present, cell + 1].tolist()
         rows = np.concatenate(
-            [images[j].rows[a:b] for j, a, b in zip(present.tolist(), lows, highs, strict=True)]
+            [images[j].rows[a:b] for j, a, b in zip(present.tolist(), lows, highs, strict=True)],
+            dtype=np.float32,
         )
         products = rows @ q[members].T  # (|M_c|, |Q_c|), exact (see SCALE)
         starts = np.concatenate([[0], np.cumsum(counts[present, cell])[:-1]])

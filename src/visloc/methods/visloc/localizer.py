@@ -141,7 +141,7 @@ def decide(
 class MemoryOptions:
     """What the localizer keeps in memory besides the index."""
 
-    #: Matchable (RootSIFT, float32) descriptors of recently shortlisted images, by LRU.
+    #: Matchable descriptors (quantized RootSIFT, int16) of recently shortlisted images, by LRU.
     matchable_cache_mb: int = bounded(256, 0, 1_000_000)
 
 
