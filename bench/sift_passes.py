@@ -5,8 +5,8 @@ against one pass per threshold of the ladder (what it did), on images of every s
 
 For each image: are the features identical (keypoints and descriptors; the images that are not
 are listed with both feature counts), how many passes the ladder needed, and both times,
-measured interleaved in one run. Prints the totals, the median
-per ie-tower query image, and the ladder's pass counts on ie-tower.
+measured interleaved in one run. Prints the totals, the median per ie-tower query image, and
+the ladder's pass counts on ie-tower.
 """
 
 from __future__ import annotations
