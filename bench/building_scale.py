@@ -2,7 +2,7 @@
 queries against each — build throughput, query latency against its own feature extraction,
 accuracy, and the resident memory of a process holding the map.
 
-    cd bench && python building_scale.py [--every 10]
+    cd bench && python building_scale.py [--every 10] [--sizes 1k,3k,10k] [--reuse] [--set K=V ...]
 
 Maps (CSV layout, absolute paths, default feature settings, SQLite under ../out/bench/scale):
 10k = the ie-tower gallery + every 7-Scenes frame + both corridor passes + the loop + the 6,000
@@ -35,17 +35,18 @@ from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 
 db, csv_path, every = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
+settings = sys.argv[4:]
 queries = get_reader("csv").queries(csv_path.parent, CsvOptions(index=csv_path.name), None)
 chosen = queries[::every]
 with visloc.Map.open(db) as m:
     started = time.perf_counter()
-    m.localizer()
+    m.localizer(settings=settings)
     prepare_s = time.perf_counter() - started
     total, extraction, right, confident_wrong, localized = [], [], 0, 0, 0
     stages = {}
     for q in chosen:
         t0 = time.perf_counter()
-        a = m.locate(q.path)
+        a = m.locate(q.path, settings=settings)
         total.append((time.perf_counter() - t0) * 1000)
         extraction.append(a.timings.get("features_ms", 0.0))
         for stage, ms in a.timings.items():
@@ -138,6 +139,9 @@ def main() -> None:
     parser.add_argument(
         "--reuse", action="store_true", help="Locate against maps built before (no build)."
     )
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], help="A query option, K=V."
+    )
     args = parser.parse_args()
     rows = image_rows(data_root())
     maps = {
@@ -167,7 +171,7 @@ def main() -> None:
         else:
             seconds, images = build_scale_map(db, index, size)
         run = subprocess.run(
-            [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every)],
+            [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every), *args.overrides],
             capture_output=True,
             text=True,
             check=True,
