@@ -31,10 +31,6 @@ def _confident(outcome: QueryOutcome, options: DecisionOptions) -> bool:
     return status == "localized"
 
 
-def _right(outcome: QueryOutcome) -> bool:
-    return bool(outcome.correct_at[:1] and outcome.correct_at[0])
-
-
 def sweep(
     outcomes: Sequence[QueryOutcome],
     place_ratios: Iterable[float],
@@ -54,7 +50,7 @@ def sweep(
         for floor in inliers:
             options = dataclasses.replace(base, place_ratio=ratio, min_inliers=floor)
             confident = [o for o in outcomes if _confident(o, options)]
-            right = sum(_right(o) for o in confident)
+            right = sum(o.right_at_1 for o in confident)
             row: dict[str, Any] = {
                 "place_ratio": ratio,
                 "min_inliers": floor,

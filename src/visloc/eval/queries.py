@@ -123,6 +123,11 @@ class QueryOutcome:
     #: evidence_inliers), so thresholds can be swept after one run (``visloc.eval.decision``).
     evidence: dict[str, float] = field(default_factory=dict)
 
+    @property
+    def right_at_1(self) -> bool:
+        """Whether the first candidate is correct (recall@1's count, the sweep's "right")."""
+        return bool(self.correct_at[:1] and self.correct_at[0])
+
 
 @dataclass
 class QueryReport:
@@ -237,7 +242,7 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
     n = len(outcomes)
     if n == 0:
         raise DatasetError("no queries to evaluate")
-    top1 = np.array([bool(o.correct_at[:1] and o.correct_at[0]) for o in outcomes])
+    top1 = np.array([o.right_at_1 for o in outcomes])
     top5 = np.array([any(o.correct_at[:5]) for o in outcomes])
     scores = np.array([o.score for o in outcomes])
     status = [o.status for o in outcomes]
