@@ -7,25 +7,54 @@ for visloc's stages without pickling images or maps into worker processes.
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Protocol, TypeVar
 
+import cv2
 from threadpoolctl import threadpool_limits
 
 T = TypeVar("T")
 R = TypeVar("R")
 
 
+#: Holders of :func:`single_threaded_libraries` (several pools may run at once, or nest).
+_holders = 0
+_holders_lock = threading.Lock()
+_released: list[Callable[[], None]] = []
+
+
 @contextmanager
-def single_threaded_blas(enabled: bool = True) -> Iterator[None]:
-    """Hold BLAS (OpenBLAS, MKL) to one thread in this process for the duration."""
+def single_threaded_libraries(enabled: bool = True) -> Iterator[None]:
+    """Hold BLAS (OpenBLAS, MKL) and OpenCV to one thread each in this process for the
+    duration: for a pool whose own threads already fill the CPUs.
+
+    Both limits are process-wide, so the first holder sets them and the last one restores
+    them: pools that overlap (a build's extraction inside a served process, ASIFT's view
+    groups inside a build) do not leave a library at one thread, nor restore it early.
+    """
     if not enabled:
         yield
         return
-    with threadpool_limits(limits=1, user_api="blas"):
+    global _holders
+    with _holders_lock:
+        if _holders == 0:
+            opencv_threads = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+            blas = threadpool_limits(limits=1, user_api="blas")
+            _released[:] = [blas.restore_original_limits, lambda: cv2.setNumThreads(opencv_threads)]
+        _holders += 1
+    try:
         yield
+    finally:
+        with _holders_lock:
+            _holders -= 1
+            if _holders == 0:
+                for restore in _released:
+                    restore()
+                _released.clear()
 
 
 def default_workers() -> int:
@@ -61,11 +90,12 @@ class LocalExecutor:
         """Results of ``fn(item, *shared)`` over ``items`` in order; the first exception is
         re-raised.
 
-        While the results are consumed, BLAS runs single-threaded: the pool's threads already
-        fill the CPUs, and letting each matrix product spawn its own threads as well
-        oversubscribes them (leave-one-out ran 2.25x slower that way; docs/benchmarks.md).
+        While the results are consumed, BLAS and OpenCV run single-threaded: the pool's
+        threads already fill the CPUs, and letting each matrix product or SIFT pass spawn its
+        own threads as well oversubscribes them (leave-one-out ran 2.25x slower that way, a
+        build's extraction 6-17 % slower; docs/benchmarks.md).
         """
-        with single_threaded_blas(self.workers > 1):
+        with single_threaded_libraries(self.workers > 1):
             yield from self._pool.map(lambda item: fn(item, *shared), items)
 
     def close(self) -> None:

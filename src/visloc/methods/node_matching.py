@@ -16,7 +16,7 @@ import numpy as np
 
 from visloc.config import EXTRACTOR, MatchOptions, bounded
 from visloc.engine import default_workers
-from visloc.engine.executor import single_threaded_blas
+from visloc.engine.executor import single_threaded_libraries
 from visloc.errors import IncompatibleMapError
 from visloc.features.sift import descriptors_for_matching
 from visloc.matching.nn import (
@@ -140,7 +140,7 @@ class NodeMatchingLocalizer(FeatureLocalizer):
             for i in self._images.values()
         ):
             query_tree = KdTreeIndex(query, self.options.matching)
-        with single_threaded_blas(self._workers > 1):
+        with single_threaded_libraries(self._workers > 1):
             per_place = list(
                 self._pool.map(
                     lambda imgs: self._match_place(query, query_tree, imgs),
