@@ -26,7 +26,9 @@ def _features(n: int, seed: int, with_3d: bool = False) -> Features:
     )
 
 
-def _write(store: MapStore, name: str = "m", replace: bool = False, n_images: int = 3) -> None:
+def _write(
+    store: MapStore, name: str = "m", replace: bool = False, n_images: int = 3, n_features: int = 30
+) -> None:
     with store.write_map(
         name, layout="folders", source="/data", feature_options=FEATURE_OPTIONS, replace=replace
     ) as writer:
@@ -45,7 +47,7 @@ def _write(store: MapStore, name: str = "m", replace: bool = False, n_images: in
                 width=640,
                 height=480,
                 extractor="sift",
-                features=_features(30 + i, i, with_3d=i == 0),
+                features=_features(n_features + i, i, with_3d=i == 0),
                 pose=pose,
                 intrinsics=np.diag([585.0, 585.0, 1.0]),
             )
@@ -116,6 +118,60 @@ def test_replace_and_duplicate_names(db_target):
             store.load_map()
         store.delete_map("m")
         assert [m.name for m in store.list_maps()] == ["second"]
+
+
+def _pages(path) -> tuple[int, int]:
+    with sqlite3.connect(path) as conn:
+        pages = conn.execute("PRAGMA page_count").fetchone()[0]
+        free = conn.execute("PRAGMA freelist_count").fetchone()[0]
+    return pages, free
+
+
+def test_replacing_or_deleting_most_of_a_sqlite_file_compacts_it(tmp_path, monkeypatch):
+    path = tmp_path / "maps.db"
+    compactions = []
+    monkeypatch.setattr(
+        MapStore, "compact", lambda self, _real=MapStore.compact: compactions.append(_real(self))
+    )
+    with MapStore.open(str(path), create=True) as store:
+        _write(store, "small")
+        _write(store, "big", n_images=40, n_features=2000)
+        big_pages, _ = _pages(path)
+        assert compactions == []
+        _write(store, "big", replace=True, n_images=8, n_features=2000)  # most freed, reused
+        assert compactions == [True]
+        pages, free = _pages(path)
+        assert free == 0 and pages < big_pages / 3, "the file is rewritten without the old map"
+        _write(store, "small", replace=True)  # a small share freed: no rewrite
+        assert compactions == [True]
+        assert store.map_info("small").n_images == 3 and store.map_info("big").n_images == 8
+        store.delete_map("big")
+        assert compactions == [True, True]
+
+
+def test_compacting_a_busy_file_is_skipped_and_loses_nothing(tmp_path):
+    path = tmp_path / "maps.db"
+    with MapStore.open(str(path), create=True) as store:
+        _write(store)
+        reader = sqlite3.connect(path, timeout=0.1)
+        reader.execute("BEGIN IMMEDIATE")  # another process holds the write lock
+        store.engine.dispose()
+        with store.engine.connect() as conn:
+            conn.exec_driver_sql("PRAGMA busy_timeout=100")
+        assert store.compact() is False
+        reader.rollback()
+        reader.close()
+        assert store.map_info("m").n_images == 3
+
+
+def test_compact_leaves_a_server_database_to_the_server(db_target):
+    with MapStore.open(db_target, create=True) as store:
+        _write(store)
+        if store.engine.dialect.name == "sqlite":
+            assert store.compact() is True
+        else:
+            assert store.compact() is False
+        assert store.map_info("m").n_images == 3
 
 
 def test_missing_sqlite_file_is_not_created(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,6 +27,7 @@ from visloc.store.records import (
 )
 from visloc.store.writer import (
     FEATURE_BLOBS,
+    FREED_SHARE,
     MapWriter,
     delete_artefacts,
     delete_map,
@@ -36,6 +38,12 @@ from visloc.types import Features, MapInfo
 
 #: Bytes of per-image features a lazily loaded map keeps in memory by default.
 DEFAULT_CACHE_BYTES = 256 * 1024 * 1024
+
+#: A write transaction whose deletions left at least this share of a SQLite file free (a map
+#: replaced, deleted, or an index rebuilt) is followed by :meth:`MapStore.compact`.
+COMPACT_SHARE = 0.1
+
+_log = logging.getLogger(__name__)
 
 
 def database_url(target: str) -> str:
@@ -120,13 +128,40 @@ class MapStore:
     @contextmanager
     def _transaction(self) -> Iterator[Connection]:
         """One write transaction; the database refusing it (read-only, disk full, the server
-        gone) is a :class:`DatabaseError`, and nothing of it lands."""
+        gone) is a :class:`DatabaseError`, and nothing of it lands. A committed transaction
+        that freed much of a SQLite file is followed by :meth:`compact`."""
         try:
-            with self.engine.connect() as conn, conn.begin():
-                yield conn
+            with self.engine.connect() as conn:
+                try:
+                    with conn.begin():
+                        yield conn
+                    freed = conn.info.get(FREED_SHARE, 0.0)
+                finally:
+                    conn.info.pop(FREED_SHARE, None)
         except sa_exc.DBAPIError as exc:
             reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
             raise DatabaseError(f"cannot write to {self.description}: {reason}") from exc
+        if freed >= COMPACT_SHARE:
+            self.compact()
+
+    def compact(self) -> bool:
+        """Rewrite a SQLite file in table order (``VACUUM``) and empty its write-ahead log:
+        each image's features become contiguous again, and freed space goes back to the disk.
+        Whether it did; another database, or one it cannot compact now (busy, no room for
+        the copy ``VACUUM`` writes), stays as it is — ``VACUUM`` is atomic, nothing is lost."""
+        if self.engine.dialect.name != "sqlite":
+            return False
+        try:
+            with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+                conn.exec_driver_sql("VACUUM")
+                conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+        except sa_exc.DBAPIError as exc:
+            reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+            _log.warning(
+                "could not compact %s (%s); the maps in it are intact", self.description, reason
+            )
+            return False
+        return True
 
     def _initialise(self, create: bool) -> None:
         with self.engine.begin() as conn:

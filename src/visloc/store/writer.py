@@ -179,6 +179,26 @@ def refuse_existing(conn: Connection, name: str, replace: bool, description: str
     return existing
 
 
+#: ``Connection.info`` key: the largest share of a SQLite file a transaction's deletions left
+#: free (read by the store after commit, see ``MapStore._transaction``).
+FREED_SHARE = "visloc_freed_share"
+
+
+def note_freed(conn: Connection) -> None:
+    """On SQLite, remember how much of the file is free after a deletion in this transaction.
+
+    SQLite reuses freed pages for whatever the transaction writes next in the order its free
+    list holds them, scattered over the file: a map written over a replaced one reads back
+    about 3x slower from a cold page cache (docs/benchmarks.md), so the store compacts the
+    file after such a transaction."""
+    if conn.dialect.name != "sqlite":
+        return
+    free = conn.exec_driver_sql("PRAGMA freelist_count").scalar_one()
+    pages = conn.exec_driver_sql("PRAGMA page_count").scalar_one()
+    share = free / pages if pages else 0.0
+    conn.info[FREED_SHARE] = max(conn.info.get(FREED_SHARE, 0.0), share)
+
+
 def delete_artefacts(conn: Connection, artefact_ids: Any) -> None:
     """Remove artefacts (a list of ids or a select of them) with their arrays."""
     conn.execute(
@@ -187,12 +207,14 @@ def delete_artefacts(conn: Connection, artefact_ids: Any) -> None:
         )
     )
     conn.execute(schema.artefacts.delete().where(schema.artefacts.c.id.in_(artefact_ids)))
+    note_freed(conn)
 
 
 def delete_images(conn: Connection, image_ids: Any) -> None:
     """Remove images (a list of ids or a select of them) with their features."""
     conn.execute(schema.features.delete().where(schema.features.c.image_id.in_(image_ids)))
     conn.execute(schema.images.delete().where(schema.images.c.id.in_(image_ids)))
+    note_freed(conn)
 
 
 def delete_map(conn: Connection, map_id: int) -> None:
@@ -203,3 +225,4 @@ def delete_map(conn: Connection, map_id: int) -> None:
     for table in (schema.images, schema.edges, schema.places):
         conn.execute(table.delete().where(table.c.map_id == map_id))
     conn.execute(schema.maps.delete().where(schema.maps.c.id == map_id))
+    note_freed(conn)
