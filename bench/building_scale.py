@@ -2,7 +2,8 @@
 queries against each — build throughput, query latency against its own feature extraction,
 accuracy, and the resident memory of a process holding the map.
 
-    cd bench && python building_scale.py [--every 10] [--sizes 1k,3k,10k] [--reuse] [--set K=V ...]
+    cd bench && python building_scale.py [--every 10] [--sizes 1k,3k,10k] [--reuse] [--cold]
+        [--set K=V ...]
 
 Maps (CSV layout, absolute paths, default feature settings, SQLite under ../out/bench/scale):
 10k = the ie-tower gallery + every 7-Scenes frame + both corridor passes + the loop + the 6,000
@@ -22,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import data_root, machine
+from common import data_root, drop_page_cache, machine
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
 
@@ -140,6 +141,9 @@ def main() -> None:
         "--reuse", action="store_true", help="Locate against maps built before (no build)."
     )
     parser.add_argument(
+        "--cold", action="store_true", help="Drop the map file from the page cache first."
+    )
+    parser.add_argument(
         "--set", dest="overrides", action="append", default=[], help="A query option, K=V."
     )
     args = parser.parse_args()
@@ -170,6 +174,8 @@ def main() -> None:
             seconds, images = float("nan"), None
         else:
             seconds, images = build_scale_map(db, index, size)
+        if args.cold:
+            drop_page_cache(db)
         run = subprocess.run(
             [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every), *args.overrides],
             capture_output=True,

@@ -42,3 +42,15 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
         fn()
         times.append((time.perf_counter() - start) * 1000.0)
     return float(np.median(times))
+
+
+def drop_page_cache(path: Path) -> None:
+    """Ask the kernel to forget a file's cached pages (and its SQLite write-ahead log's), so the
+    next reads come from the disk: ``posix_fadvise(DONTNEED)``, no root needed."""
+    for part in (path, path.with_name(path.name + "-wal")):
+        if part.exists():
+            fd = os.open(part, os.O_RDONLY)
+            try:
+                os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+            finally:
+                os.close(fd)

@@ -12,7 +12,6 @@ round (``posix_fadvise(DONTNEED)``: no root needed); rounds alternate the two fi
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import sqlite3
 import tempfile
@@ -21,21 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common import machine
+from common import drop_page_cache, machine
 from visloc.store import MapStore
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
-
-
-def drop_cache(path: Path) -> None:
-    """Ask the kernel to forget the file's cached pages (and its write-ahead log's)."""
-    for part in (path, path.with_name(path.name + "-wal")):
-        if part.exists():
-            fd = os.open(part, os.O_RDONLY)
-            try:
-                os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-            finally:
-                os.close(fd)
 
 
 def cold_reads_ms(
@@ -44,7 +32,7 @@ def cold_reads_ms(
     """Times of ``batches`` reads of ``images`` random images' features right after the file
     left the page cache (the store's own read, as a query's cache misses do it)."""
     rng = np.random.default_rng(seed)
-    drop_cache(path)
+    drop_page_cache(path)
     times = []
     with MapStore.open(str(path)) as store:
         for _ in range(batches):
