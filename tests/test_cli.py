@@ -73,6 +73,24 @@ def test_map_info(built):
     assert info["name"] == "rooms" and info["n_images"] == 9
 
 
+def test_map_compact_after_a_delete_and_on_request(built, tmp_path):
+    root, db = built
+    copy = tmp_path / "map.db"
+    copy.write_bytes(db.read_bytes())
+    args = ("--db", str(copy))
+    run = visloc("map", "build", str(root / "data"), *args, "--name", "again", "--json")
+    assert run.returncode == 0, run.stderr
+    grown = copy.stat().st_size
+    run = visloc("map", "delete", "again", *args)  # half of the file freed: compacted at once
+    assert run.returncode == 0 and run.stderr == "", run.stderr
+    assert copy.stat().st_size < 0.75 * grown
+    run = visloc("map", "compact", *args, "--json")
+    assert run.returncode == 0, run.stderr
+    sizes = json.loads(run.stdout)
+    assert sizes["compacted"] and sizes["bytes_after"] == copy.stat().st_size
+    assert_clean_failure(visloc("map", "compact", "--db", str(tmp_path / "no.db")), 4, "no map")
+
+
 def test_eval_loo_writes_tables_plots_and_report(built, tmp_path):
     _, db = built
     run = visloc("eval", "loo", "--db", str(db), "--report", str(tmp_path), "--json")

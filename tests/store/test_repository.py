@@ -1,4 +1,5 @@
 import json
+import logging
 import sqlite3
 
 import numpy as np
@@ -139,38 +140,56 @@ def test_replacing_or_deleting_most_of_a_sqlite_file_compacts_it(tmp_path, monke
         big_pages, _ = _pages(path)
         assert compactions == []
         _write(store, "big", replace=True, n_images=8, n_features=2000)  # most freed, reused
-        assert compactions == [True]
+        assert len(compactions) == 1
         pages, free = _pages(path)
         assert free == 0 and pages < big_pages / 3, "the file is rewritten without the old map"
         _write(store, "small", replace=True)  # a small share freed: no rewrite
-        assert compactions == [True]
+        assert len(compactions) == 1
         assert store.map_info("small").n_images == 3 and store.map_info("big").n_images == 8
         store.delete_map("big")
-        assert compactions == [True, True]
+        assert len(compactions) == 2
 
 
-def test_compacting_a_busy_file_is_skipped_and_loses_nothing(tmp_path):
+def test_compacting_a_busy_file_fails_clearly_and_loses_nothing(tmp_path):
     path = tmp_path / "maps.db"
     with MapStore.open(str(path), create=True) as store:
         _write(store)
+        _write(store, "big", n_images=20, n_features=2000)
         reader = sqlite3.connect(path, timeout=0.1)
         reader.execute("BEGIN IMMEDIATE")  # another process holds the write lock
         store.engine.dispose()
         with store.engine.connect() as conn:
             conn.exec_driver_sql("PRAGMA busy_timeout=100")
-        assert store.compact() is False
+        with pytest.raises(DatabaseError, match="could not compact"):
+            store.compact()
         reader.rollback()
         reader.close()
-        assert store.map_info("m").n_images == 3
+        assert store.map_info("m").n_images == 3 and store.map_info("big").n_images == 20
+
+
+def test_a_failed_automatic_compaction_warns_and_keeps_the_change(tmp_path, monkeypatch, caplog):
+    with MapStore.open(str(tmp_path / "maps.db"), create=True) as store:
+        _write(store)
+        _write(store, "big", n_images=20, n_features=2000)
+
+        def refuse(self):
+            raise DatabaseError(f"could not compact {self.description}: database is locked")
+
+        monkeypatch.setattr(MapStore, "compact", refuse)
+        with caplog.at_level(logging.WARNING, logger="visloc.store.repository"):
+            store.delete_map("big")
+        assert "could not compact" in caplog.text and "intact" in caplog.text
+        assert [m.name for m in store.list_maps()] == ["m"]
 
 
 def test_compact_leaves_a_server_database_to_the_server(db_target):
     with MapStore.open(db_target, create=True) as store:
         _write(store)
+        sizes = store.compact()
         if store.engine.dialect.name == "sqlite":
-            assert store.compact() is True
+            assert sizes is not None and sizes[1] <= sizes[0]
         else:
-            assert store.compact() is False
+            assert sizes is None
         assert store.map_info("m").n_images == 3
 
 

@@ -284,6 +284,22 @@ def delete(db: str, map_name: str) -> Outcome:
     return Outcome({"deleted": map_name}, lines=[f"deleted map {map_name}"])
 
 
+def compact(db: str) -> Outcome:
+    """Rewrite a SQLite map file in order (the store also does it after large deletions)."""
+    with MapStore.open(db) as store:
+        sizes = store.compact()
+    if sizes is None:
+        return Outcome(
+            {"compacted": False},
+            lines=["a database server reclaims and orders its own storage: nothing to do"],
+        )
+    before, after = sizes
+    return Outcome(
+        {"compacted": True, "bytes_before": before, "bytes_after": after},
+        lines=[f"compacted {db}: {before / 2**20:,.1f} MiB -> {after / 2**20:,.1f} MiB"],
+    )
+
+
 def export_colmap(db: str, map_name: str | None, folder: Path) -> Outcome:
     """Write a map's poses, cameras and 3-D points as a COLMAP text model."""
     from visloc.io.colmap import export_model

@@ -271,6 +271,13 @@ def delete(
     emit(maps.delete(db, map_name), False)
 
 
+@app.command("compact")
+def compact(db: DbOption = "visloc.db", as_json: JsonOption = False) -> None:
+    """Rewrite a SQLite map file in order and give freed space back to the disk (done
+    automatically after a replace or delete that frees >= 10 % of the file)."""
+    emit(maps.compact(db), as_json)
+
+
 @app.command("export")
 def export(
     colmap: Annotated[Path, typer.Option(help="Folder for the COLMAP text model.")],

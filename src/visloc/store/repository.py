@@ -60,6 +60,12 @@ def _describe(url: str) -> str:
         return url
 
 
+def _sqlite_bytes(conn: Connection) -> int:
+    """The size of a SQLite database (its pages, the write-ahead log's included)."""
+    pages = conn.exec_driver_sql("PRAGMA page_count").scalar_one()
+    return int(pages) * int(conn.exec_driver_sql("PRAGMA page_size").scalar_one())
+
+
 def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
     cursor = dbapi_connection.cursor()
     cursor.execute("PRAGMA journal_mode=WAL")
@@ -142,26 +148,28 @@ class MapStore:
             reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
             raise DatabaseError(f"cannot write to {self.description}: {reason}") from exc
         if freed >= COMPACT_SHARE:
-            self.compact()
+            try:
+                self.compact()
+            except DatabaseError as exc:
+                _log.warning("%s; the maps in it are intact", exc)
 
-    def compact(self) -> bool:
+    def compact(self) -> tuple[int, int] | None:
         """Rewrite a SQLite file in table order (``VACUUM``) and empty its write-ahead log:
         each image's features become contiguous again, and freed space goes back to the disk.
-        Whether it did; another database, or one it cannot compact now (busy, no room for
-        the copy ``VACUUM`` writes), stays as it is — ``VACUUM`` is atomic, nothing is lost."""
+        The file's bytes before and after; None for a server database (it vacuums its own).
+        A file it cannot compact now (busy, no room for the copy ``VACUUM`` writes) is a
+        :class:`DatabaseError` and stays as it was: ``VACUUM`` is atomic."""
         if self.engine.dialect.name != "sqlite":
-            return False
+            return None
         try:
             with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+                before = _sqlite_bytes(conn)
                 conn.exec_driver_sql("VACUUM")
                 conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+                return before, _sqlite_bytes(conn)
         except sa_exc.DBAPIError as exc:
             reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
-            _log.warning(
-                "could not compact %s (%s); the maps in it are intact", self.description, reason
-            )
-            return False
-        return True
+            raise DatabaseError(f"could not compact {self.description}: {reason}") from exc
 
     def _initialise(self, create: bool) -> None:
         with self.engine.begin() as conn:
