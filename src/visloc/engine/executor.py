@@ -92,8 +92,8 @@ class LocalExecutor:
 
         While the results are consumed, BLAS and OpenCV run single-threaded: the pool's
         threads already fill the CPUs, and letting each matrix product or SIFT pass spawn its
-        own threads as well oversubscribes them (leave-one-out ran 2.25x slower that way, a
-        build's extraction 6-17 % slower; docs/benchmarks.md).
+        own threads as well oversubscribes them (leave-one-out ran 2.25x slower that way; a
+        build's extraction gains a few per cent, inside the machine's noise; docs/benchmarks.md).
         """
         with single_threaded_libraries(self.workers > 1):
             yield from self._pool.map(lambda item: fn(item, *shared), items)
