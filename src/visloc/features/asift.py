@@ -16,7 +16,7 @@ import numpy as np
 
 from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine.executor import Executor
-from visloc.features.sift import features_from_table, keypoint_table, sift_detector
+from visloc.features.sift import features_from_table, keypoints_to_arrays, sift_detector
 from visloc.types import Features
 
 
@@ -56,10 +56,7 @@ def detect_views(
     """
     detector = cv2.AffineFeature_create(sift_detector(sift, per_view))
     detector.setViewParams([t for t, _ in views], [r for _, r in views])
-    keypoints, descriptors = detector.detectAndCompute(gray, None)
-    if descriptors is None:
-        descriptors = np.zeros((0, 128), np.float32)
-    return keypoint_table(keypoints), descriptors
+    return keypoints_to_arrays(*detector.detectAndCompute(gray, None))
 
 
 def _detect_group(

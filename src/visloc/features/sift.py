@@ -71,17 +71,17 @@ def keypoint_table(keypoints) -> np.ndarray:
     ).reshape(-1, 5)
 
 
-def keypoints_to_features(keypoints, descriptors) -> Features:
-    """OpenCV keypoints and descriptors as Features, sorted by decreasing response."""
-    return features_from_table(keypoint_table(keypoints), descriptors)
-
-
 def keypoints_to_arrays(keypoints, descriptors) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV's keypoints and descriptors as a keypoint table and a (N, 128) array (empty
     ones when nothing was found)."""
     if descriptors is None:
         return np.zeros((0, 5), np.float32), np.zeros((0, 128), np.float32)
     return keypoint_table(keypoints), descriptors
+
+
+def keypoints_to_features(keypoints, descriptors) -> Features:
+    """OpenCV keypoints and descriptors as Features, sorted by decreasing response."""
+    return features_from_table(*keypoints_to_arrays(keypoints, descriptors))
 
 
 def features_from_table(table: np.ndarray, descriptors: np.ndarray | None) -> Features:
