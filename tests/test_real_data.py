@@ -113,6 +113,43 @@ def test_corridor_recall(corridor):
     assert default["recall_at_5"] >= 0.85
 
 
+def test_corridor_neighbourhood_spans_the_frames_that_look_alike(corridor):
+    map_data, _ = corridor
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    # Frames 3 apart still share words at twice the rate of distant ones (docs/results.md §6).
+    assert localizer.hops == 3
+
+
+@pytest.fixture(scope="module")
+def loop(shared_data, tmp_path_factory):
+    """The loop's first traversal (images 1-40) as the map, its revisits as the queries."""
+    samples = shared_data / "rtabmap-loop" / "samples"
+    first_pass = tmp_path_factory.mktemp("loop") / "first-pass"
+    first_pass.mkdir()
+    for number in range(1, 41):
+        (first_pass / f"{number}.jpg").symlink_to(samples / f"{number}.jpg")
+    db = str(first_pass.parent / "map.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor() as executor:
+        build_map(read_dataset("sequence", first_pass), store, executor, name="loop")
+        map_data = store.load_map()
+    truth = shared_data / "rtabmap-loop" / "loop_closures.csv"
+    return map_data, load_queries("sequence", samples, None, truth, map_data)
+
+
+def test_loop_revisits(loop):
+    map_data, queries = loop
+    assert len(queries) == 44
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    # The loop's samples share words only with the next one: its neighbours are 1 hop away.
+    assert localizer.hops == 1
+    metrics = _query_metrics(map_data, queries, "visloc")
+    # 0.977 on five vocabularies (0.909-0.932 with the 2 hops the image count gave).
+    assert metrics["recall_at_1"] >= 0.95
+    assert metrics["false_positive_rate"] <= 0.03
+
+
 @pytest.fixture(scope="module")
 def kitchen_hierarchical(shared_data, tmp_path_factory):
     """Every 10th 7-Scenes frame with colour-derived Places and per-Place vocabularies."""

@@ -228,6 +228,23 @@ def test_real_7scenes_cross_pass_queries_equal_the_local_ones(shared_data, tmp_p
     stop_shards(cluster.address, "half")
 
 
+def test_a_front_end_picks_the_neighbourhood_as_a_local_localizer_does(
+    shared_data, tmp_path, cluster
+):
+    from visloc.io.images import load_image
+
+    corridor = shared_data / "corridor" / "ref"
+    if not corridor.is_dir():
+        pytest.skip(f"no corridor images at {corridor}")
+    db = _build(tmp_path, corridor, "corridor", layout="sequence")
+    local, sharded = _localizers(db, "corridor", cluster, 2)
+    # The front end holds neither features nor the index: it reads the inverted file once.
+    assert local.hops == sharded.hops == 3
+    query = sorted((shared_data / "corridor" / "query").iterdir())[40]
+    _same(local, sharded, load_image(query))
+    stop_shards(cluster.address, "corridor")
+
+
 def test_a_build_on_the_cluster_serves_like_a_local_build(tmp_path, cluster):
     from visloc.engine import create_executor
 

@@ -57,3 +57,14 @@ def test_a_subset_scores_its_images_exactly_as_the_whole():
         np.testing.assert_array_equal(part.idf, whole.idf)
         for image_id, score in zip(part.image_ids, part.scores(query), strict=True):
             assert score == full[int(image_id)]  # bit-identical, not approximately
+
+
+def test_pair_similarity_is_the_score_of_one_image_as_the_others_query():
+    rng = np.random.default_rng(4)
+    words = [rng.integers(0, 40, rng.integers(3, 25)) for _ in range(6)]
+    index = InvertedFile.build(words, np.arange(200, 206), 40)
+    a, b = np.array([0, 1, 2, 5, 3]), np.array([3, 1, 4, 0, 3])
+    expected = [index.scores(words[i])[j] for i, j in zip(a, b, strict=True)]
+    np.testing.assert_allclose(index.pair_similarity(a, b), expected, rtol=1e-5)
+    np.testing.assert_allclose(index.pair_similarity(np.array([4]), np.array([4])), [1.0])
+    assert index.pair_similarity(np.zeros(0), np.zeros(0)).shape == (0,)

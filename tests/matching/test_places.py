@@ -10,6 +10,7 @@ from visloc.matching.places import (
     nearest_in_images,
     nearest_in_images_by_cells,
     neighbourhoods,
+    place_distances,
     place_votes,
     quantize,
 )
@@ -74,6 +75,23 @@ def test_neighbouring_places_do_not_compete():
     best = np.array([[0.05, 0.06, 0.9]], np.float32)
     votes = place_votes(best, np.array([0, 1, 2]), competes, ratio_squared=0.64)
     assert votes.voter_place.tolist() == [0]
+
+
+def test_place_distances_are_exact_hops_and_stop_at_the_cap():
+    # A chain 0-1-2-3 with a branch 1-4.
+    edges = [(0, 1), (1, 2), (2, 3), (1, 4)]
+    levels = place_distances(5, edges, 3)
+    as_sets = [set(zip(lo.tolist(), hi.tolist(), strict=True)) for lo, hi in levels]
+    assert as_sets == [
+        {(0, 1), (1, 2), (2, 3), (1, 4)},
+        {(0, 2), (0, 4), (1, 3), (2, 4)},
+        {(0, 3), (3, 4)},
+    ]
+    assert place_distances(5, edges, 10)[3:] == []  # nothing is further than 3 hops
+    # Reach after one step: 5 places with themselves and 4 edges both ways = 13 entries.
+    assert len(place_distances(5, edges, 3, max_pairs=13)) == 1
+    assert place_distances(5, edges, 3, max_pairs=12) == []
+    assert place_distances(3, [], 2) == []
 
 
 def test_cell_restricted_search_agrees_where_the_cells_hold_the_neighbours():

@@ -22,7 +22,12 @@ from visloc.io.images import centred_camera
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
 from visloc.methods import configure, get_method
-from visloc.methods.visloc.localizer import DecisionOptions, decide
+from visloc.methods.visloc.localizer import (
+    DecisionOptions,
+    auto_hops,
+    decide,
+    neighbour_likeness,
+)
 from visloc.store import MapStore
 
 INDEX = [IndexRequest(get_method("visloc").indexer, get_method("visloc").indexer.options)]
@@ -140,3 +145,35 @@ def test_a_map_without_the_index_is_refused(tmp_path):
         data = store.load_map()
     with pytest.raises(IncompatibleMapError, match="map index --map bare --method visloc"):
         configure("visloc").create().prepare(data)
+
+
+def _chain_alike_within(hops: int, n_places: int = 40, per_place: int = 1):
+    """A chain of places, and the likeness of its images when a pair up to ``hops`` apart
+    has similarity 0.5 and any other 0.1."""
+    row_place = np.repeat(np.arange(n_places), per_place)
+    edges = [(p, p + 1) for p in range(n_places - 1)]
+
+    def similarity(a, b):
+        return np.where(np.abs(row_place[a] - row_place[b]) <= hops, 0.5, 0.1)
+
+    return row_place, edges, neighbour_likeness(row_place, edges, n_places, similarity)
+
+
+@pytest.mark.parametrize(("alike", "picked"), [(0, 1), (1, 1), (3, 3), (5, 5), (9, 5)])
+def test_the_neighbourhood_reaches_as_far_as_images_look_alike(alike, picked):
+    row_place, edges, likeness = _chain_alike_within(alike)
+    assert likeness.far == pytest.approx(0.1)  # most pairs beyond 5 hops are beyond 9 too
+    assert auto_hops(row_place, edges, 40, likeness) == picked
+    # Alike means `factor` times the far pairs' median: 0.5 is only 5x 0.1.
+    assert auto_hops(row_place, edges, 40, likeness, factor=6.0) == 1
+
+
+def test_without_far_pairs_the_neighbourhood_holds_about_five_images():
+    # Five places of 4 images: every pair is within 4 hops, so nothing to compare with.
+    row_place, edges, likeness = _chain_alike_within(3, n_places=5, per_place=4)
+    assert likeness is None
+    assert auto_hops(row_place, edges, 5, likeness) == 1
+    # A corridor of one-image places takes 2 hops (5 images); no edges, 0.
+    one_image_places, chain, _ = _chain_alike_within(3)
+    assert auto_hops(one_image_places, chain, 40) == 2
+    assert auto_hops(one_image_places, [], 40) == 0

@@ -80,6 +80,7 @@ class InvertedFile:
         vectors = vectors.multiply(self.idf[None, :]).tocsr()
         norms = np.sqrt(np.asarray(vectors.multiply(vectors).sum(axis=1)).ravel())
         inverse = np.where(norms > 0, 1.0 / np.maximum(norms, 1e-30), 0.0).astype(np.float32)
+        self._inverse_norm = inverse
         self._inverted = (sparse.diags(inverse) @ vectors).T.tocsr()  # (n_words, n_images)
 
     def scores(self, words: np.ndarray) -> np.ndarray:
@@ -93,6 +94,21 @@ class InvertedFile:
             return np.zeros(len(self.image_ids), np.float32)
         # Only the rows (words) the query holds are touched: the inverted-file lookup.
         return np.asarray(self._inverted[present].T @ (query / norm)).ravel()
+
+    def pair_similarity(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Cosine similarity of the images at rows ``a[k]`` and ``b[k]`` of this file (the
+        score one would get as the other's query), for every k."""
+        a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+        if len(a) == 0:
+            return np.zeros(0, np.float32)
+
+        def weighted(rows: np.ndarray) -> sparse.csr_matrix:
+            picked = self.counts[rows].astype(np.float32)
+            picked.data = np.sqrt(picked.data)
+            return picked.multiply(self.idf[None, :]).tocsr()
+
+        dots = np.asarray(weighted(a).multiply(weighted(b)).sum(axis=1)).ravel()
+        return (dots * self._inverse_norm[a] * self._inverse_norm[b]).astype(np.float32)
 
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` best images (ids) and their scores, best first (ties: lower id first)."""

@@ -218,6 +218,42 @@ def neighbourhoods(n_places: int, edges: list[tuple[int, int]], hops: int) -> li
     return found
 
 
+def place_distances(
+    n_places: int, edges: list[tuple[int, int]], max_hops: int, *, max_pairs: int = 2_000_000
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The place pairs (a, b), a < b, exactly h edges apart, for h = 1, 2, ... (entry h - 1):
+    sparse breadth-first steps of the whole graph at once. Stops before ``max_hops`` (fewer
+    entries) where the pairs within reach, both ways and each place with itself, would exceed
+    ``max_pairs`` (a densely linked graph has up to n² of them), and where nothing is further."""
+    from scipy import sparse
+
+    if n_places == 0 or not edges:
+        return []
+    a, b = np.asarray(edges, np.int64).T
+    step = sparse.coo_matrix(
+        (
+            np.ones(2 * len(a) + n_places, np.int32),
+            (np.r_[a, b, :n_places], np.r_[b, a, :n_places]),
+        ),
+        shape=(n_places, n_places),
+    ).tocsr()
+    step.data[:] = 1
+    reach = sparse.identity(n_places, dtype=np.int32, format="csr")
+    found = []
+    for _ in range(max_hops):
+        wider = reach @ step
+        wider.data[:] = 1
+        if wider.nnz > max_pairs:
+            break
+        new = (wider - reach).tocoo()
+        keep = (new.data > 0) & (new.row < new.col)
+        if not keep.any():
+            break  # nothing is further away
+        found.append((new.row[keep].astype(np.int64), new.col[keep].astype(np.int64)))
+        reach = wider
+    return found
+
+
 def competitors(places: np.ndarray, near: list[frozenset[int]]) -> np.ndarray:
     """(P, P) bool for candidate places (map place numbers ``places``): True where place j
     competes with place i, i.e. is not within i's neighbourhood."""

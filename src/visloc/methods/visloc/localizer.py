@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -29,9 +30,16 @@ from visloc.errors import IncompatibleMapError
 from visloc.features.sift import rootsift
 from visloc.geometry.places import assign_to_places
 from visloc.geometry.pose import estimate_pose_colmap
+from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary_tree import VocabularyTree
-from visloc.matching.places import competitors, neighbourhoods, place_votes
-from visloc.methods.base import FeatureLocalizer, elapsed_ms, stored_artefact, view_of
+from visloc.matching.places import competitors, neighbourhoods, place_distances, place_votes
+from visloc.methods.base import (
+    ARTEFACT_NAME,
+    FeatureLocalizer,
+    elapsed_ms,
+    stored_artefact,
+    view_of,
+)
 from visloc.methods.visloc.index import KEY, RetrievalIndex
 from visloc.methods.visloc.search import (
     ImageMatches,
@@ -83,10 +91,14 @@ class VotingOptions:
     #: 256 answered as exhaustively on ie-tower, the corridor and 7-Scenes, 20-28 % faster
     #: (docs/results.md §7).
     cells: int = bounded(8, 0, 1024)
-    #: Places within this many edges of each other do not compete; -1: at least 1 where the
-    #: map has edges, more until a neighbourhood holds about 5 images (a corridor of
-    #: one-image places).
+    #: Places within this many edges of each other do not compete; -1: chosen from the map,
+    #: the most hops (up to 5, at least 1 where the map has edges) at which images still look
+    #: alike — see :func:`auto_hops`.
     hops: int = bounded(-1, -1, 20)
+    #: With ``hops = -1``: images h hops apart look alike when their median retrieval
+    #: similarity is at least this many times that of images far apart in the same part of
+    #: the graph (docs/results.md §6).
+    neighbour_similarity: float = bounded(2.0, 1.0, 1000.0)
 
 
 @dataclass(frozen=True)
@@ -178,16 +190,124 @@ class VislocOptions:
     decision: DecisionOptions = field(default_factory=DecisionOptions)
 
 
-def auto_hops(image_place: np.ndarray, edges: list[tuple[int, int]], n_places: int) -> int:
-    """The neighbourhood radius (see :attr:`VotingOptions.hops`)."""
+def stored_inverted_file(map_data: MapData) -> InvertedFile:
+    """The index's inverted file read on its own from the map's store (a front end of shards
+    on a cluster holds only the tree)."""
+    from visloc.store import MapStore
+
+    with MapStore.open(map_data.source) as store:
+        found = store.load_artefact(map_data.info.name, KEY, ARTEFACT_NAME, prefix="inverted.")
+    if found is None:
+        raise IncompatibleMapError(
+            f"map {map_data.info.name!r} has no visloc index: run 'visloc map index'"
+        )
+    return InvertedFile.from_arrays(found[1], "inverted.")
+
+
+#: The most hops ``voting.hops = -1`` picks.
+MAX_AUTO_HOPS = 5
+#: Image pairs compared at each distance (and far apart) to pick it: a fixed sample, so the
+#: choice costs the same on any map.
+HOP_SAMPLES = 500
+
+
+def auto_hops(
+    row_place: np.ndarray,
+    edges: list[tuple[int, int]],
+    n_places: int,
+    likeness: Likeness | None = None,
+    *,
+    factor: float = 2.0,
+) -> int:
+    """The neighbourhood radius for ``voting.hops = -1``; ``row_place[r]`` is the place of
+    indexed image r.
+
+    With the map's :class:`Likeness`, the largest h ≤ :data:`MAX_AUTO_HOPS` such that images
+    1..h hops apart still look alike (:meth:`Likeness.radius`): a dense corridor's images
+    share words for several frames, a sparse loop's only with the next one. At least 1 where
+    the map has edges. Without it (too few image pairs far apart to compare with): the
+    smallest radius whose neighbourhood holds about 5 images.
+    """
     if not edges:
         return 0
-    sizes = np.bincount(image_place, minlength=n_places)
-    for hops in range(1, 6):
+    if likeness is not None:
+        return likeness.radius(factor)
+    sizes = np.bincount(row_place, minlength=n_places)
+    for hops in range(1, MAX_AUTO_HOPS + 1):
         near = neighbourhoods(n_places, edges, hops)
         if np.median([sizes[list(n)].sum() for n in near]) >= 5:
             return hops
-    return 5
+    return MAX_AUTO_HOPS
+
+
+@dataclass(frozen=True)
+class Likeness:
+    """How alike a map's images look by their distance in the place graph."""
+
+    #: Median retrieval similarity of image pairs in the same part of the graph further
+    #: apart than any distance measured (:data:`MAX_AUTO_HOPS` hops on all but dense graphs)...
+    far: float
+    #: ...and of pairs exactly 1, 2, ... hops apart.
+    by_hops: list[float]
+
+    def radius(self, factor: float) -> int:
+        """The most hops h at which images 1..h apart have at least ``factor`` times the far
+        pairs' similarity (at least 1)."""
+        radius = 1
+        for hops, alike in enumerate(self.by_hops, start=1):
+            if alike <= 0 or alike < factor * self.far:
+                break
+            radius = hops
+        return radius
+
+
+def neighbour_likeness(
+    row_place: np.ndarray,
+    edges: list[tuple[int, int]],
+    n_places: int,
+    similarity: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    *,
+    seed: int = 0,
+) -> Likeness | None:
+    """:class:`Likeness` from :data:`HOP_SAMPLES` random image pairs at each distance and
+    as many far apart; None where too few image pairs lie far apart."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    levels = place_distances(n_places, edges, MAX_AUTO_HOPS)
+    if not levels or len(row_place) < 2:
+        return None
+    rng = np.random.default_rng(seed)
+    a, b = np.asarray(edges, np.int64).T
+    graph = sparse.coo_matrix((np.ones(len(a)), (a, b)), shape=(n_places, n_places))
+    _, component = connected_components(graph, directed=False)
+    near = np.concatenate([lo * n_places + hi for lo, hi in levels])
+    first = rng.integers(0, len(row_place), 20 * HOP_SAMPLES)
+    second = rng.integers(0, len(row_place), 20 * HOP_SAMPLES)
+    pa, pb = row_place[first], row_place[second]
+    far = (
+        (pa != pb)
+        & (component[pa] == component[pb])
+        & ~np.isin(np.minimum(pa, pb) * n_places + np.maximum(pa, pb), near)
+    )
+    if far.sum() < HOP_SAMPLES // 5:
+        return None
+    far_alike = float(np.median(similarity(first[far][:HOP_SAMPLES], second[far][:HOP_SAMPLES])))
+    order = np.argsort(row_place, kind="stable")
+    counts = np.bincount(row_place, minlength=n_places)
+    starts = np.cumsum(counts) - counts
+    by_hops = []
+    for lo, hi in levels:
+        held = (counts[lo] > 0) & (counts[hi] > 0)
+        lo, hi = lo[held], hi[held]
+        if len(lo) == 0:
+            break
+        chosen = rng.choice(len(lo), min(HOP_SAMPLES, len(lo)), replace=False)
+        # One random image of each place of a chosen pair.
+        at_a = order[starts[lo[chosen]] + rng.integers(0, counts[lo[chosen]])]
+        at_b = order[starts[hi[chosen]] + rng.integers(0, counts[hi[chosen]])]
+        by_hops.append(float(np.median(similarity(at_a, at_b))))
+    return Likeness(far_alike, by_hops)
 
 
 @dataclass
@@ -213,6 +333,7 @@ class VislocLocalizer(FeatureLocalizer):
         self._map = map_data
         self._images = {i.id: i for i in map_data.images}
         self.search: ImageSearch
+        inverted: InvertedFile | None = None
         if self.options.shards.executor == "ray":
             from visloc.engine.ray_shards import attach_shards
 
@@ -220,6 +341,7 @@ class VislocLocalizer(FeatureLocalizer):
             indexed = set(self.search.owner)
         else:
             index = stored_artefact(map_data, KEY, RetrievalIndex, self.name)
+            inverted = index.inverted
             self.tree = index.tree
             self.search = Shard(
                 map_data.features_of,
@@ -239,9 +361,25 @@ class VislocLocalizer(FeatureLocalizer):
         self._place_names = [p.name for p in map_data.places]
         self._place_of = {i.id: number[i.place_id] for i in map_data.images}
         edges = [(number[a], number[b]) for a, b, _ in map_data.edges]
-        image_place = np.array([self._place_of[i.id] for i in map_data.images], np.int64)
-        hops = self.options.voting.hops
-        self.hops = auto_hops(image_place, edges, len(number)) if hops < 0 else hops
+        self.hops = self.options.voting.hops
+        #: How alike the map's images look by graph distance (where it chose the hops).
+        self.likeness: Likeness | None = None
+        if self.hops < 0:
+            if inverted is None and edges:
+                inverted = stored_inverted_file(map_data)
+            ids = inverted.image_ids if inverted is not None else sorted(indexed)
+            row_place = np.array([self._place_of[int(i)] for i in ids], np.int64)
+            if inverted is not None and edges:
+                self.likeness = neighbour_likeness(
+                    row_place, edges, len(number), inverted.pair_similarity
+                )
+            self.hops = auto_hops(
+                row_place,
+                edges,
+                len(number),
+                self.likeness,
+                factor=self.options.voting.neighbour_similarity,
+            )
         self._near = neighbourhoods(len(number), edges, self.hops)
         centres = [p.attributes.get("centre") for p in map_data.places]
         # Places clustered from poses: a metric answer names the place by the same rule.
