@@ -180,8 +180,9 @@ def main() -> None:
             [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every), *args.overrides],
             capture_output=True,
             text=True,
-            check=True,
         )
+        if run.returncode != 0:
+            sys.exit(f"locating on the {size} map failed:\n{run.stderr.strip()}")
         r = json.loads(run.stdout.strip().splitlines()[-1])
         images = images or r["images"]
         cells = [

@@ -32,3 +32,15 @@ def test_branching_grows_with_the_map_and_is_capped():
     assert tree_branching(100, 8.0, 256) == 4
     assert tree_branching(1_000_000, 8.0, 256) == 256
     assert tree_branching(0, 8.0, 256) == 2
+
+
+def test_sets_assigned_in_batches_get_the_words_of_one_by_one():
+    points, _ = _clusters(seed=2)
+    tree = train_tree(points, branching=4, seed=0)
+    sets = [points[:7], points[7:7], points[7:100], points[100:101], points[101:]]
+    for batch_rows in (1, 50, 10_000):  # every set alone, some together, all at once
+        found = list(tree.assign_each(iter(sets), batch_rows=batch_rows))
+        assert [len(w) for w in found] == [len(s) for s in sets]
+        for words, descriptors in zip(found, sets, strict=True):
+            np.testing.assert_array_equal(words, tree.assign(descriptors))
+    assert list(tree.assign_each([])) == []

@@ -11,6 +11,7 @@ neighbour is another one are almost always in the same or a neighbouring top cel
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import faiss
@@ -24,6 +25,10 @@ def tree_branching(n_descriptors: int, features_per_word: float, max_branching: 
     descriptors, at least 2 and at most ``max_branching``."""
     words = n_descriptors / max(features_per_word, 1e-9)
     return int(min(max_branching, max(2, math.ceil(math.sqrt(max(words, 1.0))))))
+
+
+#: Descriptors assigned at once by :meth:`VocabularyTree.assign_each` (32 MiB of RootSIFT).
+BATCH_ROWS = 65_536
 
 
 def _flat_index(words: np.ndarray) -> faiss.IndexFlatL2:
@@ -77,6 +82,28 @@ class VocabularyTree:
             _, leaf = self._leaf_indexes[cell].search(data[rows], 1)
             words[rows] = self.leaf_starts[cell] + leaf[:, 0]
         return words
+
+    def assign_each(
+        self, descriptor_sets: Iterable[np.ndarray], *, batch_rows: int = BATCH_ROWS
+    ) -> Iterator[np.ndarray]:
+        """The leaf words of each descriptor set in turn, as :meth:`assign` gives them, from
+        batches of about ``batch_rows`` descriptors: one small search per top cell costs the
+        same for 10 rows as for 1,000, so a build's images are assigned together (3x faster
+        than one by one on ie-tower's; docs/benchmarks.md) in bounded memory."""
+        pending: list[np.ndarray] = []
+        rows = 0
+        for descriptors in descriptor_sets:
+            pending.append(np.ascontiguousarray(descriptors, np.float32))
+            rows += len(descriptors)
+            if rows >= batch_rows:
+                yield from self._assign_batch(pending)
+                pending, rows = [], 0
+        if pending:
+            yield from self._assign_batch(pending)
+
+    def _assign_batch(self, sets: list[np.ndarray]) -> list[np.ndarray]:
+        words = self.assign(np.concatenate(sets)) if sum(map(len, sets)) else np.zeros(0, np.int64)
+        return np.split(words, np.cumsum([len(d) for d in sets])[:-1])
 
     def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
         """The tree as raw arrays."""

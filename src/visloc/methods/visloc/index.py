@@ -69,7 +69,9 @@ class RetrievalIndex:
 
     def add_images(self, image_ids: list[int], descriptors: list[np.ndarray]) -> None:
         """Index more images with the trained vocabulary (no retraining)."""
-        words = [self.tree.assign(rootsift(d)).astype(np.int32) for d in descriptors]
+        words = [
+            w.astype(np.int32) for w in self.tree.assign_each(rootsift(d) for d in descriptors)
+        ]
         self.inverted.add(words, np.asarray(image_ids, np.int64))
         self.feature_words.update(dict(zip(image_ids, words, strict=True)))
 
@@ -141,10 +143,9 @@ class RetrievalIndexer:
             {},
         )
         words = []
-        for done, image_id in enumerate(ids, start=1):
-            words.append(
-                tree.assign(rootsift(source.features(image_id).descriptors)).astype(np.int32)
-            )
+        each = (rootsift(source.features(image_id).descriptors) for image_id in ids)
+        for done, image_words in enumerate(tree.assign_each(each), start=1):
+            words.append(image_words.astype(np.int32))
             if progress is not None:
                 progress(done, len(ids))
         index.inverted = InvertedFile.build(words, np.asarray(ids, np.int64), tree.n_words)
