@@ -76,7 +76,17 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         "...ji,...jk->...ik", nearest_rotation(a[..., :3, :3]), nearest_rotation(b[..., :3, :3])
     )
     cos = (np.trace(relative, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    # sin from the skew part: arccos alone resolves nothing below ~1e-6° (1 - cos underflows).
+    skew = np.stack(
+        [
+            relative[..., 2, 1] - relative[..., 1, 2],
+            relative[..., 0, 2] - relative[..., 2, 0],
+            relative[..., 1, 0] - relative[..., 0, 1],
+        ],
+        axis=-1,
+    )
+    sin = np.linalg.norm(skew, axis=-1) / 2.0
+    return np.degrees(np.arctan2(sin, cos))
 
 
 def top_view_basis(
