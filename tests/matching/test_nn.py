@@ -34,6 +34,20 @@ def test_two_nearest_exact_on_hand_made_descriptors():
     assert np.array_equal(d, [[1, 9, 104], [81, 49, 4]]), "the matrix is restored"
 
 
+@pytest.mark.parametrize(("n_a", "n_b"), [(0, 5), (5, 0), (1, 1), (700, 200), (3, 70_000)])
+def test_squared_distances_in_blocks_are_the_plain_formula(n_a, n_b):
+    # 700 x 200 is three row blocks (the last one short); 3 x 70,000 is one row per block.
+    rng = np.random.default_rng(n_a + n_b)
+    a = rng.integers(0, 256, (n_a, 16)).astype(np.uint8)
+    b = rng.integers(0, 256, (n_b, 16)).astype(np.uint8)
+    fa, fb = a.astype(np.float32), b.astype(np.float32)
+    plain = (fa * fa).sum(1)[:, None] + (fb * fb).sum(1)[None, :]
+    plain -= 2.0 * (fa @ fb.T)
+    found = squared_distances(a, b)
+    assert found.shape == (n_a, n_b) and found.dtype == np.float32
+    np.testing.assert_array_equal(found, np.maximum(plain, 0.0))  # integers: exact
+
+
 def test_ratio_test_is_strict_on_squared_distances():
     a = _points([0, 0])
     b = _points([7, 0], [10, 0])  # (7/10)^2 = 0.49 exactly: not kept

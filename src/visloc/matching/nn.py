@@ -57,14 +57,30 @@ class KdTreeIndex:
         return Neighbours(index[:, 0].astype(np.int64), sqdist.astype(np.float32))
 
 
+#: Entries of the row blocks :func:`squared_distances` finishes at a time (256 KiB of float32).
+_BLOCK_ENTRIES = 65_536
+
+
 def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Exact squared Euclidean distances between rows of a (N, D) and b (M, D): (N, M)."""
+    """Exact squared Euclidean distances between rows of a (N, D) and b (M, D): (N, M),
+    computed as ``|a|² + |b|² - 2 a·b`` in that order."""
     a = a.astype(np.float32, copy=False)
     b = b.astype(np.float32, copy=False)
-    d = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :]
-    d -= 2.0 * (a @ b.T)
-    np.maximum(d, 0.0, out=d)
-    return d
+    distances = a @ b.T
+    a_norms = np.einsum("ij,ij->i", a, a)
+    b_norms = np.einsum("ij,ij->i", b, b)
+    # Finished in place a block of rows at a time: a second (N, M) temporary is a fresh
+    # allocation of megabytes, page-faulted in on every call, and cost twice the product.
+    block = max(1, _BLOCK_ENTRIES // max(len(b), 1))
+    sums = np.empty((min(block, len(a)), len(b)), np.float32)
+    for start in range(0, len(a), block):
+        rows = distances[start : start + block]
+        norm_sums = sums[: len(rows)]
+        np.add(a_norms[start : start + block, None], b_norms[None, :], out=norm_sums)
+        rows *= 2.0
+        np.subtract(norm_sums, rows, out=rows)
+    np.maximum(distances, 0.0, out=distances)
+    return distances
 
 
 def two_nearest(distances: np.ndarray, axis: int) -> Neighbours:
