@@ -110,6 +110,10 @@ class PoseOptions:
     #: The 2D-3D matches pooled: the verified images' geometric "inliers", or all their
     #: "mutual" matches (the pose's own RANSAC sorts them).
     matches: Literal["inliers", "mutual"] = "inliers"
+    #: The neighbourhood's best-voted images pooled: beyond those the decision verified, more
+    #: are verified for the pose alone. Views further apart see the scene from more sides,
+    #: and their depth errors average out (docs/results.md §9).
+    images: int = bounded(6, 1, 100)
     #: Fewer inliers: "pose unknown" (the chance level on images of other buildings).
     min_inliers: int = bounded(30, 4, 100_000)
     #: A query camera that is not known: "map" (the view's intrinsics, the same sensor) or
@@ -466,7 +470,9 @@ class VislocLocalizer(FeatureLocalizer):
         camera_pose = None
         if options.pose.enabled and self._has_points and evidence >= decision.min_inliers:
             started = time.perf_counter()
-            camera_pose = self._pose(features, rgb.shape, camera, verified, ids, view)
+            more = [k for k in by_votes[: options.pose.images].tolist() if k not in inliers]
+            pooled = verified + self._verify(query, features, ids, more) if more else verified
+            camera_pose = self._pose(features, rgb.shape, camera, pooled, ids, view)
             timings["pose_ms"] = elapsed_ms(started)
         candidates = self._candidates(ids, image_votes, verified, view.position)
         place_scores = [
