@@ -177,3 +177,18 @@ def test_without_far_pairs_the_neighbourhood_holds_about_five_images():
     one_image_places, chain, _ = _chain_alike_within(3)
     assert auto_hops(one_image_places, chain, 40) == 2
     assert auto_hops(one_image_places, [], 40) == 0
+
+
+def test_places_without_edges_do_not_hide_a_linked_part_of_the_map():
+    # A corridor of 40 one-image places beside 2,000 images in places of their own (as the
+    # distractors of a building-scale map): the far pairs come from the corridor alone.
+    corridor, edges, _ = _chain_alike_within(3)
+    row_place = np.concatenate([corridor, 40 + np.arange(2000)])
+
+    def similarity(a, b):
+        in_corridor = (row_place[a] < 40) & (row_place[b] < 40)
+        close = np.abs(row_place[a] - row_place[b]) <= 3
+        return np.where(in_corridor & close, 0.5, 0.1)
+
+    likeness = neighbour_likeness(row_place, edges, 2040, similarity)
+    assert likeness is not None and auto_hops(row_place, edges, 2040, likeness) == 3

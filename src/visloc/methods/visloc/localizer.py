@@ -286,14 +286,20 @@ def neighbour_likeness(
     graph = sparse.coo_matrix((np.ones(len(a)), (a, b)), shape=(n_places, n_places))
     _, component = connected_components(graph, directed=False)
     near = np.concatenate([lo * n_places + hi for lo, hi in levels])
-    first = rng.integers(0, len(row_place), 20 * HOP_SAMPLES)
-    second = rng.integers(0, len(row_place), 20 * HOP_SAMPLES)
+    # Far pairs: a random image of a linked part of the graph and another of the same part
+    # (a map can be mostly places without edges, which say nothing about distance).
+    row_component = component[row_place]
+    linked = np.flatnonzero(np.bincount(component[np.unique(row_place)])[row_component] > 1)
+    if len(linked) < 2:
+        return None
+    by_component = linked[np.argsort(row_component[linked], kind="stable")]
+    sizes = np.bincount(row_component[by_component], minlength=component.max() + 1)
+    offsets = np.cumsum(sizes) - sizes
+    first = by_component[rng.integers(0, len(by_component), 20 * HOP_SAMPLES)]
+    part = row_component[first]
+    second = by_component[offsets[part] + rng.integers(0, sizes[part])]
     pa, pb = row_place[first], row_place[second]
-    far = (
-        (pa != pb)
-        & (component[pa] == component[pb])
-        & ~np.isin(np.minimum(pa, pb) * n_places + np.maximum(pa, pb), near)
-    )
+    far = (pa != pb) & ~np.isin(np.minimum(pa, pb) * n_places + np.maximum(pa, pb), near)
     if far.sum() < HOP_SAMPLES // 5:
         return None
     far_alike = float(np.median(similarity(first[far][:HOP_SAMPLES], second[far][:HOP_SAMPLES])))
