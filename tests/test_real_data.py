@@ -117,8 +117,10 @@ def test_corridor_neighbourhood_spans_the_frames_that_look_alike(corridor):
     map_data, _ = corridor
     localizer = configure("visloc").create()
     localizer.prepare(map_data)
-    # Frames 3 apart still share words at twice the rate of distant ones (docs/results.md §6).
-    assert localizer.hops == 3
+    # Frames 2 apart share words at 2.85x the rate of distant ones, 3 apart at 2.12x
+    # (docs/results.md §6): 2 hops at the default 2.5x, 3 at 2x.
+    assert localizer.hops == 2
+    assert localizer.likeness.radius(2.0) == 3
 
 
 @pytest.fixture(scope="module")

@@ -238,8 +238,10 @@ def test_a_front_end_picks_the_neighbourhood_as_a_local_localizer_does(
         pytest.skip(f"no corridor images at {corridor}")
     db = _build(tmp_path, corridor, "corridor", layout="sequence")
     local, sharded = _localizers(db, "corridor", cluster, 2)
-    # The front end holds neither features nor the index: it reads the inverted file once.
-    assert local.hops == sharded.hops == 3
+    # The front end holds neither features nor the index: it reads the inverted file once
+    # and measures the same likeness (3 hops at 2x; the image-count rule alone gives 2).
+    assert local.likeness == sharded.likeness
+    assert local.likeness.radius(2.0) == 3
     query = sorted((shared_data / "corridor" / "query").iterdir())[40]
     _same(local, sharded, load_image(query))
     stop_shards(cluster.address, "corridor")

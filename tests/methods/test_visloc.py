@@ -166,6 +166,7 @@ def test_the_neighbourhood_reaches_as_far_as_images_look_alike(alike, picked):
     assert auto_hops(row_place, edges, 40, likeness) == picked
     # Alike means `factor` times the far pairs' median: 0.5 is only 5x 0.1.
     assert auto_hops(row_place, edges, 40, likeness, factor=6.0) == 1
+    assert auto_hops(row_place, edges, 40, likeness, factor=5.0) == picked
 
 
 def test_without_far_pairs_the_neighbourhood_holds_about_five_images():

@@ -98,7 +98,7 @@ class VotingOptions:
     #: With ``hops = -1``: images h hops apart look alike when their median retrieval
     #: similarity is at least this many times that of images far apart in the same part of
     #: the graph (docs/results.md §6).
-    neighbour_similarity: float = bounded(2.0, 1.0, 1000.0)
+    neighbour_similarity: float = bounded(2.5, 1.0, 1000.0)
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,7 @@ def auto_hops(
     n_places: int,
     likeness: Likeness | None = None,
     *,
-    factor: float = 2.0,
+    factor: float = 2.5,
 ) -> int:
     """The neighbourhood radius for ``voting.hops = -1``; ``row_place[r]`` is the place of
     indexed image r.
