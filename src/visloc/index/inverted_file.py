@@ -75,9 +75,7 @@ class InvertedFile:
             n_images = max(counts.shape[0], 1)
             document_frequency = np.bincount(counts.indices, minlength=counts.shape[1])
             self.idf = np.log(n_images / np.maximum(document_frequency, 1)).astype(np.float32)
-        vectors = counts.astype(np.float32)
-        vectors.data = np.sqrt(vectors.data)
-        vectors = vectors.multiply(self.idf[None, :]).tocsr()
+        vectors = self._weighted(counts)
         norms = np.sqrt(np.asarray(vectors.multiply(vectors).sum(axis=1)).ravel())
         inverse = np.where(norms > 0, 1.0 / np.maximum(norms, 1e-30), 0.0).astype(np.float32)
         self._inverse_norm = inverse
@@ -101,14 +99,15 @@ class InvertedFile:
         a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
         if len(a) == 0:
             return np.zeros(0, np.float32)
-
-        def weighted(rows: np.ndarray) -> sparse.csr_matrix:
-            picked = self.counts[rows].astype(np.float32)
-            picked.data = np.sqrt(picked.data)
-            return picked.multiply(self.idf[None, :]).tocsr()
-
-        dots = np.asarray(weighted(a).multiply(weighted(b)).sum(axis=1)).ravel()
+        rows_a, rows_b = self._weighted(self.counts[a]), self._weighted(self.counts[b])
+        dots = np.asarray(rows_a.multiply(rows_b).sum(axis=1)).ravel()
         return (dots * self._inverse_norm[a] * self._inverse_norm[b]).astype(np.float32)
+
+    def _weighted(self, counts: sparse.csr_matrix) -> sparse.csr_matrix:
+        """Rows of word counts as unnormalised tf-idf vectors: sqrt(count) x idf."""
+        vectors = counts.astype(np.float32)
+        vectors.data = np.sqrt(vectors.data)
+        return vectors.multiply(self.idf[None, :]).tocsr()
 
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` best images (ids) and their scores, best first (ties: lower id first)."""

@@ -102,7 +102,7 @@ class VocabularyTree:
             yield from self._assign_batch(pending)
 
     def _assign_batch(self, sets: list[np.ndarray]) -> list[np.ndarray]:
-        words = self.assign(np.concatenate(sets)) if sum(map(len, sets)) else np.zeros(0, np.int64)
+        words = self.assign(np.concatenate(sets))
         return np.split(words, np.cumsum([len(d) for d in sets])[:-1])
 
     def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:

@@ -374,15 +374,16 @@ class VislocLocalizer(FeatureLocalizer):
         self.hops = self.options.voting.hops
         #: How alike the map's images look by graph distance (where it chose the hops).
         self.likeness: Likeness | None = None
-        if self.hops < 0:
-            if inverted is None and edges:
+        if self.hops < 0 and not edges:
+            self.hops = 0
+        elif self.hops < 0:
+            if inverted is None:
                 inverted = stored_inverted_file(map_data)
-            ids = inverted.image_ids if inverted is not None else sorted(indexed)
+            ids = inverted.image_ids
             row_place = np.array([self._place_of[int(i)] for i in ids], np.int64)
-            if inverted is not None and edges:
-                self.likeness = neighbour_likeness(
-                    row_place, edges, len(number), inverted.pair_similarity
-                )
+            self.likeness = neighbour_likeness(
+                row_place, edges, len(number), inverted.pair_similarity
+            )
             self.hops = auto_hops(
                 row_place,
                 edges,
