@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from visloc.features.sift import rootsift
 from visloc.matching.places import (
@@ -9,8 +10,8 @@ from visloc.matching.places import (
     matchable_sift,
     nearest_in_images,
     nearest_in_images_by_cells,
-    neighbourhoods,
     place_distances,
+    place_reach,
     place_votes,
     quantize,
 )
@@ -59,16 +60,18 @@ def test_repeated_structure_votes_for_no_place():
     # matches nothing well.
     best = np.array([[0.05, 0.9], [0.8, 0.1], [0.10, 0.11], [1.5, 1.6]], np.float32)
     image_place = np.array([0, 1])
-    competes = competitors(np.array([0, 1]), neighbourhoods(2, [], 0))
+    competes = competitors(np.array([0, 1]), place_reach(2, [], 0)[0])
     votes = place_votes(best, image_place, competes, ratio_squared=0.64)
     assert votes.voter_place.tolist() == [0, 1, -1, -1]
     np.testing.assert_allclose(votes.votes, [np.log(0.9 / 0.05), np.log(0.8 / 0.1)], rtol=1e-5)
 
 
 def test_neighbouring_places_do_not_compete():
-    near = neighbourhoods(4, [(0, 1), (1, 2), (2, 3)], hops=1)
-    assert near[1] == {0, 1, 2} and near[3] == {2, 3}
-    assert neighbourhoods(4, [(0, 1), (1, 2), (2, 3)], hops=2)[0] == {0, 1, 2}
+    chain = [(0, 1), (1, 2), (2, 3)]
+    near, covered = place_reach(4, chain, hops=1)
+    assert covered == 1
+    assert near.toarray().tolist() == [[1, 1, 0, 0], [1, 1, 1, 0], [0, 1, 1, 1], [0, 0, 1, 1]]
+    assert place_reach(4, chain, hops=2)[0][0].toarray().tolist() == [[1, 1, 1, 0]]
     competes = competitors(np.array([0, 1, 3]), near)
     assert competes.tolist() == [[False, False, True], [False, False, True], [True, True, False]]
     # A feature seen alike in places 0 and 1 (neighbours) still votes, against place 3.
@@ -92,6 +95,39 @@ def test_place_distances_are_exact_hops_and_stop_at_the_cap():
     assert len(place_distances(5, edges, 3, max_pairs=13)) == 1
     assert place_distances(5, edges, 3, max_pairs=12) == []
     assert place_distances(3, [], 2) == []
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_place_reach_is_the_graph_distance(seed):
+    from scipy import sparse
+    from scipy.sparse.csgraph import shortest_path
+
+    rng = np.random.default_rng(seed)
+    n = 60
+    # A chain with random shortcuts and an isolated tail: several components and cycles.
+    edges = [(i, i + 1) for i in range(45)] + [
+        tuple(sorted(p)) for p in rng.integers(0, 50, (8, 2)).tolist() if p[0] != p[1]
+    ]
+    a, b = np.array(edges).T
+    graph = sparse.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+    distance = shortest_path(graph, directed=False, unweighted=True)
+    for hops in (0, 1, 2, 3, 7, 30):
+        reach, covered = place_reach(n, edges, hops)
+        assert covered == hops
+        np.testing.assert_array_equal(reach.toarray() > 0, distance <= hops)
+        places = rng.choice(n, 12, replace=False)
+        np.testing.assert_array_equal(
+            competitors(places, reach), distance[np.ix_(places, places)] > hops
+        )
+
+
+def test_place_reach_stops_short_of_its_cap():
+    edges = [(0, 1), (1, 2), (2, 3), (1, 4)]
+    # 13 entries within one hop (5 places with themselves, 4 edges both ways), 21 within two.
+    reach, covered = place_reach(5, edges, 3, max_pairs=18)
+    assert covered == 1 and reach.nnz == 13
+    assert place_reach(5, edges, 3, max_pairs=12)[1] == 0
+    assert place_reach(5, edges, 3, max_pairs=25)[1] == 3
 
 
 def test_cell_restricted_search_agrees_where_the_cells_hold_the_neighbours():

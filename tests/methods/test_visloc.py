@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import visloc.methods.visloc.localizer as localizer_module
 from tests.synthetic import (
     RGBD_K,
     look_pose,
@@ -117,12 +118,17 @@ def test_one_scene_in_two_places_is_ambiguous(tmp_path):
     assert localizer.locate(_query(1)).status == "localized"
 
 
-def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
+def _wall_map(root):
+    """Five posed RGB-D frames of one wall, their places clustered from the poses."""
     poses = [look_pose((0.15 * k - 0.3, 0.0, 0.0), 3.0 * k - 6) for k in range(5)]
-    root = write_rgbd_frames(tmp_path / "scene", poses)
-    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(2) as ex:
-        build_map(read_dataset("7scenes", root), store, ex, name="wall", indexes=INDEX)
-        map_data = store.load_map(features="lazy")
+    frames = write_rgbd_frames(root / "scene", poses)
+    with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        build_map(read_dataset("7scenes", frames), store, ex, name="wall", indexes=INDEX)
+        return store.load_map(features="lazy")
+
+
+def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
+    map_data = _wall_map(tmp_path)
     truth = look_pose((0.05, 0.05, 0.2), -1.0)
     rgb, _ = render_wall(wall_texture(), truth)
     localizer = configure("visloc").create()
@@ -135,6 +141,21 @@ def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
         assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.02
         assert rotation_angle_deg(estimate, truth) < 0.5
         assert 0 < pose.confidence <= 1
+
+
+def test_a_neighbourhood_beyond_the_reach_cap_is_cut_to_it(tmp_path, monkeypatch, caplog):
+    map_data = _wall_map(tmp_path)
+    assert map_data.edges
+    localizer = configure("visloc", ["voting.hops=20"]).create()
+    localizer.prepare(map_data)
+    assert localizer.hops == 20  # a small graph: all of it within reach
+    # A cap that holds each place with itself only: no neighbours, and the log says so.
+    monkeypatch.setattr(localizer_module, "MAX_REACH_PAIRS", len(map_data.places))
+    localizer = configure("visloc", ["voting.hops=20"]).create()
+    localizer.prepare(map_data)
+    assert localizer.hops == 0
+    assert "voting.hops=20 reaches more than" in caplog.text
+    assert localizer.locate(render_wall(wall_texture(), look_pose((0, 0, 0.2), 0))[0]).place
 
 
 def test_a_map_without_the_index_is_refused(tmp_path):

@@ -14,12 +14,17 @@ of a corridor, the next pose cluster of a room) do not compete: they show the sa
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from visloc.features.sift import rootsift
+
+if TYPE_CHECKING:
+    from scipy import sparse
 
 #: The largest squared distance between two RootSIFT descriptors (unit, non-negative).
 MAX_SQDIST = 2.0
@@ -202,33 +207,18 @@ def place_votes(
     return PlaceVotes(votes, voter, np.where(passed, nearest, np.nan))
 
 
-def neighbourhoods(n_places: int, edges: list[tuple[int, int]], hops: int) -> list[frozenset[int]]:
-    """For each place, the places within ``hops`` edges of it (itself included)."""
-    adjacent: list[set[int]] = [set() for _ in range(n_places)]
-    for a, b in edges:
-        adjacent[a].add(b)
-        adjacent[b].add(a)
-    found = []
-    for place in range(n_places):
-        reached, frontier = {place}, {place}
-        for _ in range(hops):
-            frontier = {n for p in frontier for n in adjacent[p]} - reached
-            reached |= frontier
-        found.append(frozenset(reached))
-    return found
+#: Place pairs within reach (both ways, each place with itself) a neighbourhood may hold:
+#: a densely linked graph has up to n² of them.
+MAX_REACH_PAIRS = 2_000_000
 
 
-def place_distances(
-    n_places: int, edges: list[tuple[int, int]], max_hops: int, *, max_pairs: int = 2_000_000
-) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The place pairs (a, b), a < b, exactly h edges apart, for h = 1, 2, ... (entry h - 1):
-    sparse breadth-first steps of the whole graph at once. Stops before ``max_hops`` (fewer
-    entries) where the pairs within reach, both ways and each place with itself, would exceed
-    ``max_pairs`` (a densely linked graph has up to n² of them), and where nothing is further."""
+def _reach_steps(n_places: int, edges: list[tuple[int, int]]) -> Iterator[sparse.csr_matrix]:
+    """The places within 1, 2, ... edges of each place (itself included), as 0/1 sparse
+    matrices: one sparse product of the whole graph per step, until nothing new is reached."""
     from scipy import sparse
 
     if n_places == 0 or not edges:
-        return []
+        return
     a, b = np.asarray(edges, np.int64).T
     step = sparse.coo_matrix(
         (
@@ -239,22 +229,56 @@ def place_distances(
     ).tocsr()
     step.data[:] = 1
     reach = sparse.identity(n_places, dtype=np.int32, format="csr")
-    found = []
-    for _ in range(max_hops):
+    while True:
         wider = reach @ step
         wider.data[:] = 1
+        if wider.nnz == reach.nnz:
+            return
+        yield wider
+        reach = wider
+
+
+def place_reach(
+    n_places: int, edges: list[tuple[int, int]], hops: int, *, max_pairs: int = MAX_REACH_PAIRS
+) -> tuple[sparse.csr_matrix, int]:
+    """Which places lie within ``hops`` edges of each other (itself included): an (n, n) 0/1
+    sparse matrix, and the hops it covers — fewer than asked where reaching further would
+    hold more than ``max_pairs`` entries."""
+    from scipy import sparse
+
+    reach = sparse.identity(n_places, dtype=np.int32, format="csr")
+    for covered, wider in enumerate(itertools.islice(_reach_steps(n_places, edges), hops)):
+        if wider.nnz > max_pairs:
+            return reach, covered
+        reach = wider
+    return reach, hops
+
+
+def place_distances(
+    n_places: int,
+    edges: list[tuple[int, int]],
+    max_hops: int,
+    *,
+    max_pairs: int = MAX_REACH_PAIRS,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The place pairs (a, b), a < b, exactly h edges apart, for h = 1, 2, ... (entry h - 1).
+    Stops before ``max_hops`` (fewer entries) where the pairs within reach, both ways and
+    each place with itself, would exceed ``max_pairs``, and where nothing is further."""
+    from scipy import sparse
+
+    found = []
+    reach = sparse.identity(n_places, dtype=np.int32, format="csr")
+    for wider in itertools.islice(_reach_steps(n_places, edges), max_hops):
         if wider.nnz > max_pairs:
             break
         new = (wider - reach).tocoo()
         keep = (new.data > 0) & (new.row < new.col)
-        if not keep.any():
-            break  # nothing is further away
         found.append((new.row[keep].astype(np.int64), new.col[keep].astype(np.int64)))
         reach = wider
     return found
 
 
-def competitors(places: np.ndarray, near: list[frozenset[int]]) -> np.ndarray:
-    """(P, P) bool for candidate places (map place numbers ``places``): True where place j
-    competes with place i, i.e. is not within i's neighbourhood."""
-    return np.array([[int(b) not in near[int(a)] for b in places] for a in places], dtype=bool)
+def competitors(places: np.ndarray, reach: sparse.csr_matrix) -> np.ndarray:
+    """(P, P) bool for candidate places (distinct map place numbers ``places``): True where
+    place j competes with place i, i.e. is not within reach of i (:func:`place_reach`)."""
+    return reach[places][:, places].toarray() == 0

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,7 +33,13 @@ from visloc.geometry.places import assign_to_places
 from visloc.geometry.pose import estimate_pose_colmap
 from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary_tree import VocabularyTree
-from visloc.matching.places import competitors, neighbourhoods, place_distances, place_votes
+from visloc.matching.places import (
+    MAX_REACH_PAIRS,
+    competitors,
+    place_distances,
+    place_reach,
+    place_votes,
+)
 from visloc.methods.base import (
     ARTEFACT_NAME,
     FeatureLocalizer,
@@ -58,6 +65,8 @@ from visloc.types import (
     Localization,
     PlaceScore,
 )
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -238,8 +247,10 @@ def auto_hops(
         return likeness.radius(factor)
     sizes = np.bincount(row_place, minlength=n_places)
     for hops in range(1, MAX_AUTO_HOPS + 1):
-        near = neighbourhoods(n_places, edges, hops)
-        if np.median([sizes[list(n)].sum() for n in near]) >= 5:
+        reach, covered = place_reach(n_places, edges, hops)
+        if covered < hops:
+            return covered
+        if np.median(reach @ sizes) >= 5:
             return hops
     return MAX_AUTO_HOPS
 
@@ -391,7 +402,18 @@ class VislocLocalizer(FeatureLocalizer):
                 self.likeness,
                 factor=self.options.voting.neighbour_similarity,
             )
-        self._near = neighbourhoods(len(number), edges, self.hops)
+        self._reach, covered = place_reach(
+            len(number), edges, self.hops, max_pairs=MAX_REACH_PAIRS
+        )
+        if covered < self.hops:
+            _log.warning(
+                "map %r: voting.hops=%d reaches more than %d place pairs; using %d hops",
+                map_data.info.name,
+                self.hops,
+                MAX_REACH_PAIRS,
+                covered,
+            )
+            self.hops = covered
         centres = [p.attributes.get("centre") for p in map_data.places]
         # Places clustered from poses: a metric answer names the place by the same rule.
         self._centres = np.array(centres, np.float64) if centres and None not in centres else None
@@ -439,7 +461,7 @@ class VislocLocalizer(FeatureLocalizer):
         started = time.perf_counter()
         map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
         places, image_place = np.unique(map_places, return_inverse=True)
-        competes = competitors(places, self._near)
+        competes = competitors(places, self._reach)
         votes = place_votes(best, image_place, competes, options.voting.ratio_squared)
         near = ~competes  # a place's neighbourhood among the candidates (itself included)
         scores = near.astype(np.float64) @ votes.votes
