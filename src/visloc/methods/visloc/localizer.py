@@ -402,9 +402,7 @@ class VislocLocalizer(FeatureLocalizer):
                 self.likeness,
                 factor=self.options.voting.neighbour_similarity,
             )
-        self._reach, covered = place_reach(
-            len(number), edges, self.hops, max_pairs=MAX_REACH_PAIRS
-        )
+        self._reach, covered = place_reach(len(number), edges, self.hops, max_pairs=MAX_REACH_PAIRS)
         if covered < self.hops:
             _log.warning(
                 "map %r: voting.hops=%d reaches more than %d place pairs; using %d hops",
