@@ -174,6 +174,36 @@ def test_cell_search_per_query_row_sees_only_its_cells():
             assert abs(found[r, j] - want) < 1e-6
 
 
+def test_cell_search_equals_the_exact_search_of_each_rows_cells():
+    # Skewed cells (one image has 60 rows in cell 2: many levels), empty images first, last
+    # and between, and query cells the map does not have (6, 9): every distance bit-identical
+    # to the plain search of the rows in the query row's cells.
+    rng = np.random.default_rng(11)
+    n_cells, query = 6, _unit(rng.random((50, 16)))
+    images = [_unit(rng.random((m, 16))) for m in (0, 9, 60, 0, 3, 25, 1, 0)]
+    cells = [rng.integers(0, n_cells, len(i)) for i in images]
+    cells[2][:] = 2
+    cells[5][:20] = 4
+    query_cells = np.stack([rng.choice(n_cells + 4, 3, replace=False) for _ in range(50)])
+    # Query rows whose nearest row is the long image's last (its cell's deepest level).
+    query[:4] = images[2][-1]
+    query_cells[:4, 0] = 2
+    grouped = [group_by_cell(quantize(i), c, n_cells) for i, c in zip(images, cells, strict=True)]
+    found = nearest_in_images_by_cells(query, query_cells, grouped)
+    per_cell = np.stack(
+        [
+            nearest_in_images(
+                query, [quantize(i)[c == cell] for i, c in zip(images, cells, strict=True)]
+            )
+            for cell in range(n_cells + 4)
+        ]
+    )  # (cells, N, K)
+    want = per_cell[query_cells.T, np.arange(50)].min(axis=0)
+    assert np.array_equal(found, want)
+    assert (found[:4, 2] < 1e-3).all()
+    assert (found[:, [0, 3, 7]] == MAX_SQDIST).all()
+
+
 def test_grouping_by_cell_keeps_the_feature_order_recoverable():
     rows = _unit(np.arange(1, 13, dtype=np.float32).reshape(6, 2))
     grouped = group_by_cell(quantize(rows), np.array([2, 0, 2, 1, 0, 2]), 4)

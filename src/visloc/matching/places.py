@@ -127,43 +127,101 @@ def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows
     )
 
 
+@dataclass(frozen=True)
+class _CellArena:
+    """Shortlisted images' rows laid out for one query: cell by cell, and within a cell level
+    by level (every image's first row in the cell, then every second row, ...), the images in
+    the cell's rank order (most rows first). The images with more than l rows in cell c are
+    then the first ``widths[c, l]`` of its order, so a level is one contiguous block."""
+
+    #: (R, D): every image's rows once.
+    rows: np.ndarray
+    #: (C, L): how many images have more than l rows in cell c.
+    widths: np.ndarray
+    #: (C,): the cell's first row.
+    cell_start: np.ndarray
+    #: (K, C): each image's place in the cell's order.
+    rank: np.ndarray
+
+
+def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
+    """:class:`_CellArena` of the images (one scatter of each image's rows, no sort of rows)."""
+    bounds = np.stack([image.bounds for image in images])  # (K, C + 1)
+    counts = np.diff(bounds, axis=1)
+    n_images, n_cells = counts.shape
+    by_count = np.argsort(-counts, axis=0, kind="stable")
+    rank = np.empty_like(by_count)
+    np.put_along_axis(rank, by_count, np.arange(n_images)[:, None], axis=0)
+    longest = int(counts.max())
+    histogram = np.zeros((n_cells, longest + 2), np.int64)
+    np.add.at(histogram, (np.tile(np.arange(n_cells), n_images), counts.ravel()), 1)
+    widths = (n_images - np.cumsum(histogram, axis=1))[:, :longest]
+    level_start = np.cumsum(widths, axis=1) - widths
+    cell_start = np.concatenate([[0], np.cumsum(widths.sum(axis=1))[:-1]])
+    # Each image's rows are already by cell: row i of segment (image, cell) is its level i.
+    lengths = counts.ravel()
+    level = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    row_cell = np.repeat(np.tile(np.arange(n_cells), n_images), lengths)
+    position = (
+        cell_start[row_cell] + level_start[row_cell, level] + np.repeat(rank.ravel(), lengths)
+    )
+    width = images[0].rows.shape[1]
+    # One opaque item per row: a fancy-indexed copy of 256-byte items is ~2x faster than of
+    # 128-column rows.
+    row_item = np.dtype((np.void, width * images[0].rows.itemsize))
+    arena = np.empty(len(position), row_item)
+    image_rows = np.cumsum(bounds[:, -1])
+    for image, low, high in zip(images, image_rows - bounds[:, -1], image_rows, strict=True):
+        if high > low:
+            arena[position[low:high]] = np.ascontiguousarray(image.rows).view(row_item).ravel()
+    rows = arena.view(images[0].rows.dtype).reshape(len(position), width)
+    return _CellArena(rows, widths, cell_start, rank)
+
+
 def nearest_in_images_by_cells(
     query: np.ndarray, query_cells: np.ndarray, images: Sequence[CellRows]
 ) -> np.ndarray:
     """Like :func:`nearest_in_images` (the (N, K) smallest squared distances), but each query
     row is compared only with the map rows in one of its ``query_cells`` (N, m): the m nearest
     top words of a vocabulary tree, whose partition keeps almost every true nearest neighbour
-    in one of them. One small matrix product per cell instead of one over every row."""
+    in one of them. One small matrix product per cell instead of one over every row; an
+    image's best row in the cell is a running maximum over the cell's levels
+    (:class:`_CellArena`), each a contiguous block."""
     n, k = len(query), len(images)
-    if n == 0 or k == 0:
+    if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
-    best = np.full((k, n), -1.0, np.float32)  # by image: a cell's answer is (images, rows)
-    bounds = np.stack([image.bounds for image in images])  # (K, C + 1)
-    counts = np.diff(bounds, axis=1)
-    n_cells = counts.shape[1]
-    # Query rows grouped by the cells they search (cells the map does not have are ignored).
-    flat_rows = np.repeat(np.arange(n), query_cells.shape[1])
+    arena = _cell_arena(images)
+    n_cells, m = len(arena.widths), query_cells.shape[1]
+    # (query row, cell) entries grouped by cell; cells the map does not have are ignored.
     flat_cells = np.asarray(query_cells, np.int64).ravel()
     by_cell = np.argsort(flat_cells, kind="stable")
-    flat_rows, flat_cells = flat_rows[by_cell], flat_cells[by_cell]
-    q_bounds = np.searchsorted(flat_cells, np.arange(n_cells + 1))
-    searched = (np.diff(q_bounds) > 0) & (counts.sum(axis=0) > 0)
+    entry_cells = flat_cells[by_cell]
+    entry_rows = by_cell // m
+    q_bounds = np.searchsorted(entry_cells, np.arange(n_cells + 1))
+    searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
     q = quantize(query)
+    # Per entry, the largest product with each image (columns in the cell's rank order).
+    found = np.full((n * m, k), -1.0, np.float32)
     for cell in np.flatnonzero(searched).tolist():
-        members = flat_rows[q_bounds[cell] : q_bounds[cell + 1]]
-        present = np.flatnonzero(counts[:, cell])
-        lows, highs = bounds[present, cell].tolist(), bounds[present, cell + 1].tolist()
-        rows = np.concatenate(
-            [images[j].rows[a:b] for j, a, b in zip(present.tolist(), lows, highs, strict=True)],
-            dtype=np.float32,
-        )
-        products = rows @ q[members].T  # (|M_c|, |Q_c|), exact (see SCALE)
-        starts = np.concatenate([[0], np.cumsum(counts[present, cell])[:-1]])
-        nearest = np.maximum.reduceat(products, starts, axis=0)
-        # A query row searches a cell once and an image appears in it once: plain indexing.
-        cross = np.ix_(present, members)
-        best[cross] = np.maximum(best[cross], nearest)
-    return _sqdist(best.T)
+        low, high = q_bounds[cell], q_bounds[cell + 1]
+        widths = arena.widths[cell]
+        start = arena.cell_start[cell]
+        block = arena.rows[start : start + int(widths.sum())]
+        products = block.astype(np.float32) @ q[entry_rows[low:high]].T  # exact (see SCALE)
+        present = int(widths[0])
+        nearest, at = products[:present], present
+        for width in widths[1:].tolist():
+            if width == 0:
+                break
+            np.maximum(nearest[:width], products[at : at + width], out=nearest[:width])
+            at += width
+        found[low:high, :present] = nearest.T
+    # Columns back from rank to image, then each query row's best over its m cells.
+    ranks = arena.rank.T[np.minimum(entry_cells, n_cells - 1)]
+    by_image = np.take_along_axis(found, ranks, axis=1)
+    per_entry = np.empty_like(by_image)
+    per_entry[by_cell] = by_image
+    return _sqdist(per_entry.reshape(n, m, k).max(axis=1))
 
 
 @dataclass(frozen=True)
