@@ -140,8 +140,8 @@ class _CellArena:
     widths: np.ndarray
     #: (C,): the cell's first row.
     cell_start: np.ndarray
-    #: (K, C): each image's place in the cell's order.
-    rank: np.ndarray
+    #: (K, C): the images of cell c in its order (column c).
+    by_count: np.ndarray
 
 
 def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
@@ -153,8 +153,9 @@ def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
     rank = np.empty_like(by_count)
     np.put_along_axis(rank, by_count, np.arange(n_images)[:, None], axis=0)
     longest = int(counts.max())
-    histogram = np.zeros((n_cells, longest + 2), np.int64)
-    np.add.at(histogram, (np.tile(np.arange(n_cells), n_images), counts.ravel()), 1)
+    histogram = np.bincount(
+        (np.arange(n_cells) * (longest + 2) + counts).ravel(), minlength=n_cells * (longest + 2)
+    ).reshape(n_cells, longest + 2)  # (cell, rows an image has in it)
     widths = (n_images - np.cumsum(histogram, axis=1))[:, :longest]
     level_start = np.cumsum(widths, axis=1) - widths
     cell_start = np.concatenate([[0], np.cumsum(widths.sum(axis=1))[:-1]])
@@ -175,7 +176,7 @@ def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
         if high > low:
             arena[position[low:high]] = np.ascontiguousarray(image.rows).view(row_item).ravel()
     rows = arena.view(images[0].rows.dtype).reshape(len(position), width)
-    return _CellArena(rows, widths, cell_start, rank)
+    return _CellArena(rows, widths, cell_start, by_count)
 
 
 def nearest_in_images_by_cells(
@@ -200,13 +201,14 @@ def nearest_in_images_by_cells(
     q_bounds = np.searchsorted(entry_cells, np.arange(n_cells + 1))
     searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
     q = quantize(query)
-    # Per entry, the largest product with each image (columns in the cell's rank order).
+    # Per entry, the largest product with each image.
     found = np.full((n * m, k), -1.0, np.float32)
+    sizes = arena.widths.sum(axis=1).tolist()
     for cell in np.flatnonzero(searched).tolist():
         low, high = q_bounds[cell], q_bounds[cell + 1]
         widths = arena.widths[cell]
         start = arena.cell_start[cell]
-        block = arena.rows[start : start + int(widths.sum())]
+        block = arena.rows[start : start + sizes[cell]]
         products = block.astype(np.float32) @ q[entry_rows[low:high]].T  # exact (see SCALE)
         present = int(widths[0])
         nearest, at = products[:present], present
@@ -215,12 +217,10 @@ def nearest_in_images_by_cells(
                 break
             np.maximum(nearest[:width], products[at : at + width], out=nearest[:width])
             at += width
-        found[low:high, :present] = nearest.T
-    # Columns back from rank to image, then each query row's best over its m cells.
-    ranks = arena.rank.T[np.minimum(entry_cells, n_cells - 1)]
-    by_image = np.take_along_axis(found, ranks, axis=1)
-    per_entry = np.empty_like(by_image)
-    per_entry[by_cell] = by_image
+        found[low:high, arena.by_count[:present, cell]] = nearest.T
+    # Each query row's best over its m cells.
+    per_entry = np.empty_like(found)
+    per_entry[by_cell] = found
     return _sqdist(per_entry.reshape(n, m, k).max(axis=1))
 
 
