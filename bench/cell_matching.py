@@ -1,0 +1,102 @@
+"""The default's place matching on real shortlists: each query feature's nearest row in each of
+the ~100 shortlisted images, searched within the feature's vocabulary cells
+(``nearest_in_images_by_cells``, the default) and over every row (``nearest_in_images``,
+``voting.cells=0``), timed on the very calls a building-scale map's queries make.
+
+    cd bench && python cell_matching.py [--db DB] [--index CSV] [--every N] [--rounds R]
+
+The queries of the CSV layout (every N-th) are located once through the Python API, capturing
+the inputs and output of each cell search; then both searches run on the captured inputs,
+alternating, R rounds. The script uses only functions that exist since 2026-12-15, so the
+same command on an older checkout times that code on the same calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+import visloc.api as visloc
+import visloc.methods.visloc.search as search
+from common import machine
+from visloc.io.layouts import get_reader
+from visloc.io.layouts.csv_index import CsvOptions
+from visloc.matching.places import nearest_in_images
+
+SCALE_DIR = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
+
+
+def capture(db: Path, index: Path, every: int) -> list[tuple]:
+    """(query, query_cells, images, output) of every cell search the queries make."""
+    queries = get_reader("csv").queries(index.parent, CsvOptions(index=index.name), None)
+    captured = []
+    searched = search.nearest_in_images_by_cells
+
+    def spy(query, query_cells, images):
+        found = searched(query, query_cells, images)
+        captured.append((query, query_cells, list(images), found))
+        return found
+
+    search.nearest_in_images_by_cells = spy
+    try:
+        with visloc.Map.open(str(db)) as m:
+            for q in queries[::every]:
+                m.locate(q.path)
+    finally:
+        search.nearest_in_images_by_cells = searched
+    return captured
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--db", type=Path, default=SCALE_DIR / "map-10k.db")
+    parser.add_argument("--index", type=Path, default=SCALE_DIR / "map-10k.csv")
+    parser.add_argument("--every", type=int, default=25)
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    if not args.db.is_file() or not args.index.is_file():
+        raise SystemExit(f"{args.db} or {args.index} is missing: run building_scale.py first")
+    calls = capture(args.db, args.index, args.every)
+    if not calls:
+        raise SystemExit("no query reached the place matching")
+    print(f"machine: {machine()}")
+    rows = [len(c[0]) for c in calls]
+    map_rows = [sum(len(i.rows) for i in c[2]) for c in calls]
+    print(
+        f"{len(calls)} calls; query rows median {np.median(rows):.0f}, shortlisted map rows "
+        f"median {np.median(map_rows):.0f}, {calls[0][1].shape[1]} cells per query row"
+    )
+    print("| round | within cells ms | every row ms | ratio |")
+    print("|---|---|---|---|")
+    cells_ms, full_ms = [], []
+    for round_number in range(1, args.rounds + 1):
+        spent_cells = spent_full = 0.0
+        for query, query_cells, images, found in calls:
+            started = time.perf_counter()
+            again = search.nearest_in_images_by_cells(query, query_cells, images)
+            spent_cells += time.perf_counter() - started
+            if not np.array_equal(again, found):
+                raise SystemExit("the cell search gave another answer on a captured call")
+            started = time.perf_counter()
+            nearest_in_images(query, [image.rows.astype(np.float32) for image in images])
+            spent_full += time.perf_counter() - started
+        cells_ms.append(spent_cells / len(calls) * 1000)
+        full_ms.append(spent_full / len(calls) * 1000)
+        print(
+            f"| {round_number} | {cells_ms[-1]:.1f} | {full_ms[-1]:.1f} | "
+            f"{cells_ms[-1] / full_ms[-1]:.2f} |",
+            flush=True,
+        )
+    rss = psutil.Process().memory_info().rss / 2**20
+    print(
+        f"median per call: within cells {np.median(cells_ms):.1f} ms, every row "
+        f"{np.median(full_ms):.1f} ms; RSS {rss:.0f} MiB (the captured calls held in memory)"
+    )
+
+
+if __name__ == "__main__":
+    main()
