@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+import visloc.matching.places as places_module
 from visloc.features.sift import rootsift
 from visloc.matching.places import (
     MAX_SQDIST,
@@ -174,7 +175,7 @@ def test_cell_search_per_query_row_sees_only_its_cells():
             assert abs(found[r, j] - want) < 1e-6
 
 
-def test_cell_search_equals_the_exact_search_of_each_rows_cells():
+def test_cell_search_equals_the_exact_search_of_each_rows_cells(monkeypatch):
     # Skewed cells (one image has 60 rows in cell 2: many levels), empty images first, last
     # and between, and query cells the map does not have (6, 9): every distance bit-identical
     # to the plain search of the rows in the query row's cells.
@@ -202,6 +203,9 @@ def test_cell_search_equals_the_exact_search_of_each_rows_cells():
     assert np.array_equal(found, want)
     assert (found[:4, 2] < 1e-3).all()
     assert (found[:, [0, 3, 7]] == MAX_SQDIST).all()
+    # A table budget of 7 query rows a block: the same distances, block by block.
+    monkeypatch.setattr(places_module, "CELL_TABLE_BYTES", 7 * 8 * 3 * len(images))
+    assert np.array_equal(nearest_in_images_by_cells(query, query_cells, grouped), want)
 
 
 def test_grouping_by_cell_keeps_the_feature_order_recoverable():

@@ -179,6 +179,11 @@ def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
     return _CellArena(rows, widths, cell_start, by_count)
 
 
+#: At most this many bytes of (query row, cell) tables at once: a longer query (or more cells
+#: per row, a longer shortlist) is searched in blocks of rows over the same arena.
+CELL_TABLE_BYTES = 64 * 2**20
+
+
 def nearest_in_images_by_cells(
     query: np.ndarray, query_cells: np.ndarray, images: Sequence[CellRows]
 ) -> np.ndarray:
@@ -192,16 +197,29 @@ def nearest_in_images_by_cells(
     if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
     arena = _cell_arena(images)
-    n_cells, m = len(arena.widths), query_cells.shape[1]
+    q = quantize(query)
+    # Two float32 tables of (rows x m, K) per block: the one filled by cell and its reordering.
+    block = max(1, CELL_TABLE_BYTES // (8 * max(query_cells.shape[1], 1) * k))
+    best = np.empty((n, k), np.float32)
+    for start in range(0, n, block):
+        rows = slice(start, start + block)
+        best[rows] = _largest_products(q[rows], query_cells[rows], arena, k)
+    return _sqdist(best)
+
+
+def _largest_products(
+    q: np.ndarray, query_cells: np.ndarray, arena: _CellArena, k: int
+) -> np.ndarray:
+    """(N, K): each quantized query row's largest product with each image's rows in the row's
+    cells (-1: none there)."""
+    n, m = len(q), query_cells.shape[1]
+    n_cells = len(arena.widths)
     # (query row, cell) entries grouped by cell; cells the map does not have are ignored.
     flat_cells = np.asarray(query_cells, np.int64).ravel()
     by_cell = np.argsort(flat_cells, kind="stable")
-    entry_cells = flat_cells[by_cell]
     entry_rows = by_cell // m
-    q_bounds = np.searchsorted(entry_cells, np.arange(n_cells + 1))
+    q_bounds = np.searchsorted(flat_cells[by_cell], np.arange(n_cells + 1))
     searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
-    q = quantize(query)
-    # Per entry, the largest product with each image.
     found = np.full((n * m, k), -1.0, np.float32)
     sizes = arena.widths.sum(axis=1).tolist()
     for cell in np.flatnonzero(searched).tolist():
@@ -221,7 +239,7 @@ def nearest_in_images_by_cells(
     # Each query row's best over its m cells.
     per_entry = np.empty_like(found)
     per_entry[by_cell] = found
-    return _sqdist(per_entry.reshape(n, m, k).max(axis=1))
+    return per_entry.reshape(n, m, k).max(axis=1)
 
 
 @dataclass(frozen=True)
