@@ -199,10 +199,10 @@ def nearest_in_images_by_cells(
     arena = _cell_arena(images)
     q = quantize(query)
     # Two float32 tables of (rows x m, K) per block: the one filled by cell and its reordering.
-    block = max(1, CELL_TABLE_BYTES // (8 * max(query_cells.shape[1], 1) * k))
+    rows_per_pass = max(1, CELL_TABLE_BYTES // (8 * max(query_cells.shape[1], 1) * k))
     best = np.empty((n, k), np.float32)
-    for start in range(0, n, block):
-        rows = slice(start, start + block)
+    for start in range(0, n, rows_per_pass):
+        rows = slice(start, start + rows_per_pass)
         best[rows] = _largest_products(q[rows], query_cells[rows], arena, k)
     return _sqdist(best)
 
@@ -226,8 +226,8 @@ def _largest_products(
         low, high = q_bounds[cell], q_bounds[cell + 1]
         widths = arena.widths[cell]
         start = arena.cell_start[cell]
-        block = arena.rows[start : start + sizes[cell]]
-        products = block.astype(np.float32) @ q[entry_rows[low:high]].T  # exact (see SCALE)
+        cell_rows = arena.rows[start : start + sizes[cell]]
+        products = cell_rows.astype(np.float32) @ q[entry_rows[low:high]].T  # exact (see SCALE)
         present = int(widths[0])
         nearest, at = products[:present], present
         for width in widths[1:].tolist():
