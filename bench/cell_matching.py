@@ -7,8 +7,9 @@ the ~100 shortlisted images, searched within the feature's vocabulary cells
 
 The queries of the CSV layout (every N-th) are located once through the Python API, capturing
 the inputs and output of each cell search; then both searches run on the captured inputs,
-alternating, R rounds. The script uses only functions that exist since 2026-12-15, so the
-same command on an older checkout times that code on the same calls.
+alternating, R rounds; and ``group_by_cell`` (what a cache miss does after RootSIFT) on the
+shortlisted images' rows in their feature order. The script uses only functions that exist
+since 2026-12-15, so the same command on an older checkout times that code on the same calls.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import visloc.methods.visloc.search as search
 from common import machine
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
-from visloc.matching.places import nearest_in_images
+from visloc.matching.places import group_by_cell, nearest_in_images
 
 SCALE_DIR = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
 
@@ -91,6 +92,29 @@ def main() -> None:
             f"{cells_ms[-1] / full_ms[-1]:.2f} |",
             flush=True,
         )
+    grouping_ms = []
+    images = {id(i): i for c in calls for i in c[2]}.values()
+    ungrouped = []
+    for image in images:
+        n_cells = len(image.bounds) - 1
+        rows = np.empty(image.rows.shape, np.float32)
+        rows[image.order] = image.rows
+        cells = np.empty(len(image.order), np.int64)
+        cells[image.order] = np.repeat(np.arange(n_cells), np.diff(image.bounds))
+        ungrouped.append((rows, cells, n_cells, image))
+    for _ in range(args.rounds):
+        started = time.perf_counter()
+        for rows, cells, n_cells, _image in ungrouped:
+            group_by_cell(rows, cells, n_cells)
+        grouping_ms.append((time.perf_counter() - started) / len(ungrouped) * 1000)
+    for rows, cells, n_cells, image in ungrouped[:50]:
+        again = group_by_cell(rows, cells, n_cells)
+        if not np.array_equal(again.rows, image.rows):
+            raise SystemExit("group_by_cell gave other rows")
+    print(
+        f"group_by_cell: {np.median(grouping_ms):.3f} ms per image (median of {args.rounds} "
+        f"rounds over {len(ungrouped)} images)"
+    )
     rss = psutil.Process().memory_info().rss / 2**20
     print(
         f"median per call: within cells {np.median(cells_ms):.1f} ms, every row "

@@ -120,11 +120,15 @@ def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows
     cells = np.asarray(cells, np.int64)
     order = np.argsort(cells, kind="stable")
     bounds = np.searchsorted(cells[order], np.arange(n_cells + 1))
-    return CellRows(
-        np.ascontiguousarray(rows[order], np.int16),
-        bounds.astype(np.int64),
-        order.astype(np.int32),
-    )
+    as_int = np.ascontiguousarray(rows, np.int16)  # exact: integers up to SCALE
+    grouped = _row_items(as_int)[order].view(np.int16).reshape(as_int.shape)
+    return CellRows(grouped, bounds.astype(np.int64), order.astype(np.int32))
+
+
+def _row_items(rows: np.ndarray) -> np.ndarray:
+    """A C-contiguous (M, D) array as M opaque items, one per row: fancy indexing copies a
+    256-byte item about twice as fast as a row of 128 columns."""
+    return rows.view(np.dtype((np.void, rows.shape[1] * rows.itemsize))).reshape(len(rows))
 
 
 @dataclass(frozen=True)
@@ -166,16 +170,12 @@ def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
     position = (
         cell_start[row_cell] + level_start[row_cell, level] + np.repeat(rank.ravel(), lengths)
     )
-    width = images[0].rows.shape[1]
-    # One opaque item per row: a fancy-indexed copy of 256-byte items is ~2x faster than of
-    # 128-column rows.
-    row_item = np.dtype((np.void, width * images[0].rows.itemsize))
-    arena = np.empty(len(position), row_item)
+    rows = np.empty((len(position), images[0].rows.shape[1]), images[0].rows.dtype)
+    items = _row_items(rows)
     image_rows = np.cumsum(bounds[:, -1])
     for image, low, high in zip(images, image_rows - bounds[:, -1], image_rows, strict=True):
         if high > low:
-            arena[position[low:high]] = np.ascontiguousarray(image.rows).view(row_item).ravel()
-    rows = arena.view(images[0].rows.dtype).reshape(len(position), width)
+            items[position[low:high]] = _row_items(np.ascontiguousarray(image.rows))
     return _CellArena(rows, widths, cell_start, by_count)
 
 
