@@ -134,9 +134,9 @@ def _row_items(rows: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class _CellArena:
     """Shortlisted images' rows laid out for one query: cell by cell, and within a cell level
-    by level (every image's first row in the cell, then every second row, ...), the images in
-    the cell's rank order (most rows first). The images with more than l rows in cell c are
-    then the first ``widths[c, l]`` of its order, so a level is one contiguous block."""
+    by level (each image's first row in the cell, then each image's second row, ...), the
+    images in the cell's order (most rows first). The images with more than l rows in cell c
+    are then the first ``widths[c, l]`` of that order, so a level is one contiguous block."""
 
     #: (R, D): every image's rows once.
     rows: np.ndarray
