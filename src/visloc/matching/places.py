@@ -288,14 +288,16 @@ def place_votes(
 MAX_REACH_PAIRS = 2_000_000
 
 
-def _reach_steps(n_places: int, edges: list[tuple[int, int]]) -> Iterator[sparse.csr_matrix]:
+def reach_steps(
+    n_places: int, edges: list[tuple[int, int]], *, max_pairs: int = MAX_REACH_PAIRS
+) -> Iterator[sparse.csr_matrix]:
     """The places within 1, 2, ... edges of each place (itself included), as 0/1 sparse
-    matrices: one sparse product of the whole graph per step, until nothing new is reached."""
+    matrices: one sparse product of the whole graph per step, the same matrix again once
+    nothing new is reached (take as many as wanted). Ends where the next would hold more than
+    ``max_pairs`` entries (a densely linked graph has up to n² of them)."""
     from scipy import sparse
 
-    if n_places == 0 or not edges:
-        return
-    a, b = np.asarray(edges, np.int64).T
+    a, b = np.asarray(edges, np.int64).reshape(-1, 2).T
     step = sparse.coo_matrix(
         (
             np.ones(2 * len(a) + n_places, np.int32),
@@ -305,13 +307,16 @@ def _reach_steps(n_places: int, edges: list[tuple[int, int]]) -> Iterator[sparse
     ).tocsr()
     step.data[:] = 1
     reach = sparse.identity(n_places, dtype=np.int32, format="csr")
+    saturated = False
     while True:
-        wider = reach @ step
-        wider.data[:] = 1
-        if wider.nnz == reach.nnz:
-            return
-        yield wider
-        reach = wider
+        if not saturated:
+            wider = reach @ step
+            wider.data[:] = 1
+            saturated = wider.nnz == reach.nnz
+            if wider.nnz > max_pairs:
+                return
+            reach = wider
+        yield reach
 
 
 def place_reach(
@@ -323,11 +328,10 @@ def place_reach(
     from scipy import sparse
 
     reach = sparse.identity(n_places, dtype=np.int32, format="csr")
-    for covered, wider in enumerate(itertools.islice(_reach_steps(n_places, edges), hops)):
-        if wider.nnz > max_pairs:
-            return reach, covered
-        reach = wider
-    return reach, hops
+    covered = 0
+    for wider in itertools.islice(reach_steps(n_places, edges, max_pairs=max_pairs), hops):
+        reach, covered = wider, covered + 1
+    return reach, covered
 
 
 def place_distances(
@@ -344,9 +348,10 @@ def place_distances(
 
     found = []
     reach = sparse.identity(n_places, dtype=np.int32, format="csr")
-    for wider in itertools.islice(_reach_steps(n_places, edges), max_hops):
-        if wider.nnz > max_pairs:
-            break
+    steps = reach_steps(n_places, edges, max_pairs=max_pairs)
+    for wider in itertools.islice(steps, max_hops):
+        if wider.nnz == reach.nnz:
+            break  # nothing is further away
         new = (wider - reach).tocoo()
         keep = (new.data > 0) & (new.row < new.col)
         found.append((new.row[keep].astype(np.int64), new.col[keep].astype(np.int64)))

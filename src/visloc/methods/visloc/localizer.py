@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from collections.abc import Callable
@@ -39,6 +40,7 @@ from visloc.matching.places import (
     place_distances,
     place_reach,
     place_votes,
+    reach_steps,
 )
 from visloc.methods.base import (
     ARTEFACT_NAME,
@@ -246,13 +248,13 @@ def auto_hops(
     if likeness is not None:
         return likeness.radius(factor)
     sizes = np.bincount(row_place, minlength=n_places)
-    for hops in range(1, MAX_AUTO_HOPS + 1):
-        reach, covered = place_reach(n_places, edges, hops)
-        if covered < hops:
-            return covered
+    covered = 0
+    for covered, reach in enumerate(
+        itertools.islice(reach_steps(n_places, edges), MAX_AUTO_HOPS), start=1
+    ):
         if np.median(reach @ sizes) >= 5:
-            return hops
-    return MAX_AUTO_HOPS
+            return covered
+    return covered  # MAX_AUTO_HOPS, or fewer where the reach hit its cap
 
 
 @dataclass(frozen=True)
