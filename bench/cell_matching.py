@@ -19,11 +19,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import psutil
 
 import visloc.api as visloc
 import visloc.methods.visloc.search as search
-from common import machine
+from common import machine, resident_mib
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 from visloc.matching.places import group_by_cell, nearest_in_images
@@ -115,7 +114,7 @@ def main() -> None:
         f"group_by_cell: {np.median(grouping_ms):.3f} ms per image (median of {args.rounds} "
         f"rounds over {len(ungrouped)} images)"
     )
-    rss = psutil.Process().memory_info().rss / 2**20
+    rss = resident_mib()
     print(
         f"median per call: within cells {np.median(cells_ms):.1f} ms, every row "
         f"{np.median(full_ms):.1f} ms; RSS {rss:.0f} MiB (the captured calls held in memory)"

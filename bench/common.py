@@ -33,6 +33,13 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
 
 
+def resident_mib() -> float:
+    """This process's resident memory now, in MiB."""
+    import psutil
+
+    return psutil.Process().memory_info().rss / 2**20
+
+
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
     """Median wall time of fn in milliseconds over repeats (after one warm-up call)."""
     fn()

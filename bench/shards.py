@@ -24,7 +24,7 @@ import numpy as np
 import psutil
 import ray
 
-from common import machine
+from common import machine, resident_mib
 from visloc.engine.ray_shards import connect, shard_status, stop_shards
 from visloc.io.images import load_image
 from visloc.io.layouts import get_reader
@@ -121,7 +121,7 @@ def main() -> None:
                 "qps": qps,
                 "shard_rss_mib": [s["rss_bytes"] / 2**20 for s in stats],
                 "shard_feature_mib": [s["feature_bytes"] / 2**20 for s in stats],
-                "front_end_rss_mib": psutil.Process().memory_info().rss / 2**20,
+                "front_end_rss_mib": resident_mib(),
             }
             rows.append(row)
             print(json.dumps(row), flush=True)

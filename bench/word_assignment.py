@@ -14,9 +14,8 @@ import argparse
 import time
 
 import numpy as np
-import psutil
 
-from common import machine
+from common import machine, resident_mib
 from visloc.features.sift import rootsift
 from visloc.methods.base import stored_artefact
 from visloc.methods.visloc.index import KEY, RetrievalIndex
@@ -51,7 +50,7 @@ def main() -> None:
         ratios.append(single_s / batched_s)
         print(f"| {round_number} | {single_s:.2f} | {batched_s:.2f} | {ratios[-1]:.2f} |")
     differ = int(sum((a != b).sum() for a, b in zip(single, batched, strict=True)))
-    rss = psutil.Process().memory_info().rss / 2**20
+    rss = resident_mib()
     print(
         f"median ratio {np.median(ratios):.2f}; words differing: {differ} of {rows:,}; "
         f"RSS {rss:.0f} MiB"
