@@ -276,13 +276,18 @@ def test_7scenes_without_poses_is_registered(shared_data, tmp_path):
     assert summary.places == 10 and all(i.pose is not None for i in map_data.images)
 
 
-def test_colour_focal_length_from_the_frames(shared_data):
+def test_colour_focal_length_from_the_maps_frames(shared_data):
+    from visloc.errors import DatasetError
     from visloc.eval.calibration import focal_study
 
-    metrics = focal_study(shared_data / "7scenes-redkitchen", stride=40, gap=10)
-    assert metrics["pairs"] >= 15
-    assert 505 <= metrics["estimated_focal"] <= 540  # measured 520.6 px
-    assert metrics["estimated_median_px"] < 0.7 * metrics["shipped_median_px"]  # 1.69 vs 3.21
+    scene = shared_data / "7scenes-redkitchen"
+    metrics = focal_study(scene, stride=20, gap=10, until=400)
+    # Frames 0, 20, ..., 380 each paired with the frame 10 later: all before 400.
+    assert metrics["pairs"] == 20
+    assert 500 <= metrics["estimated_focal"] <= 530  # measured 512.4 px
+    assert metrics["estimated_median_px"] < 0.7 * metrics["shipped_median_px"]  # 1.55 vs 3.26
+    with pytest.raises(DatasetError, match="no frame pairs"):
+        focal_study(scene, stride=20, gap=10, until=10)
 
 
 def test_map3d_study_scores_hits_and_poses(shared_data, tmp_path):

@@ -37,6 +37,8 @@ SCENE = "7scenes-redkitchen"
 TOWER = "ie-tower"
 #: The 3-D map: the half map of docs/results.md; queries from the second pass.
 HALF_STRIDE, HALF_UNTIL = 10, 400
+#: Every 20th frame of the map's 400 starts a focal-length pair: 20 pairs.
+CALIBRATION_STRIDE = 20
 CROSS_STRIDE, CROSS_FROM, CROSS_UNTIL = 20, 400, 800
 #: ie-tower: every 2nd gallery image in the map, every 10th published query.
 TOWER_MAP_EVERY, TOWER_QUERY_EVERY = 2, 10
@@ -61,11 +63,12 @@ def run_demo(
         tower_map, tower_build, tower_queries = _tower(tower, store, console, progress_bar)
         tower_report = run_methods(tower_map, tower_queries, [configure(DEFAULT_METHOD)], bars)
         _summary(console, f"{TOWER}: {len(tower_queries)} published queries", tower_report)
-        calibration = focal_study(scene)
+        # The map's own frames only: no query frame calibrates the camera it is scored with.
+        calibration = focal_study(scene, stride=CALIBRATION_STRIDE, until=HALF_UNTIL)
         focal = round(calibration["estimated_focal"], 1)
         console.print(
-            f"colour focal length from {calibration['pairs']} posed frame pairs: {focal} px "
-            f"(the shipped K says {calibration['shipped_focal']:g})"
+            f"colour focal length from {calibration['pairs']} posed pairs of the map's frames: "
+            f"{focal} px (the shipped K says {calibration['shipped_focal']:g})"
         )
         room_map, room_build, room_queries = _room(scene, focal, store, console, progress_bar)
         room_reports = run_methods(

@@ -269,11 +269,11 @@ def map3d(
     return _finish(metrics, [section], report, "visloc 3D feature map", tables)
 
 
-def focal(data: Path, stride: int, gap: int) -> Outcome:
-    """The colour camera's focal length from posed RGB-D frames."""
+def focal(data: Path, stride: int, gap: int, until: int | None = None) -> Outcome:
+    """The colour camera's focal length from posed RGB-D frames (before ``until``)."""
     from visloc.eval.calibration import focal_study
 
-    metrics = focal_study(data, stride, gap)
+    metrics = focal_study(data, stride, gap, until)
     return Outcome(
         metrics,
         lines=[

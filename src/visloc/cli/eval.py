@@ -219,7 +219,10 @@ def focal(
     data: Annotated[Path, typer.Argument(help="7-Scenes folder.")],
     stride: Annotated[int, typer.Option(help="Every N-th frame starts a pair.")] = 40,
     gap: Annotated[int, typer.Option(help="Frames between the two of a pair.")] = 10,
+    until: Annotated[
+        int | None, typer.Option(help="Only frames before this one (a map's own frames).")
+    ] = None,
     as_json: JsonOption = False,
 ) -> None:
     """Estimate the colour camera's focal length from posed RGB-D frames."""
-    emit(evaluate.focal(data, stride, gap), as_json)
+    emit(evaluate.focal(data, stride, gap, until), as_json)

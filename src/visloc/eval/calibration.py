@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from visloc.config import ImageOptions, MatchOptions, SiftOptions
+from visloc.errors import DatasetError
 from visloc.features import extract_features
 from visloc.features.sift import rootsift
 from visloc.geometry.calibration import (
@@ -22,9 +23,12 @@ from visloc.io.layouts.sevenscenes import records as seven_scenes_records
 from visloc.matching.nn import mutual_matches
 
 
-def frame_pairs(root: Path, stride: int, gap: int) -> tuple[list[PairObservations], np.ndarray]:
-    """Observations of frame pairs ``gap`` frames apart (every ``stride``-th frame), and K."""
-    records = seven_scenes_records(root, SevenScenesOptions())
+def frame_pairs(
+    root: Path, stride: int, gap: int, until: int | None = None
+) -> tuple[list[PairObservations], np.ndarray]:
+    """Observations of frame pairs ``gap`` frames apart (every ``stride``-th frame, both
+    before frame ``until`` when given), and K."""
+    records = seven_scenes_records(root, SevenScenesOptions(until=until))
     options = MatchOptions(ratio_squared=0.64)
     # Every feature at OpenCV's contrast threshold: the study's own extraction, which the
     # map's feature budget does not change.
@@ -52,13 +56,22 @@ def frame_pairs(root: Path, stride: int, gap: int) -> tuple[list[PairObservation
     return pairs, records[0].intrinsics
 
 
-def focal_study(root: Path, stride: int = 40, gap: int = 10) -> dict[str, Any]:
-    """The focal length that best explains the frames, against the shipped K's."""
-    pairs, K = frame_pairs(root, stride, gap)
+def focal_study(
+    root: Path, stride: int = 40, gap: int = 10, until: int | None = None
+) -> dict[str, Any]:
+    """The focal length that best explains the frames, against the shipped K's. ``until``
+    keeps the pairs to a map's own frames, so that no query frame calibrates the camera."""
+    pairs, K = frame_pairs(root, stride, gap, until)
+    if not pairs:
+        raise DatasetError(
+            "no frame pairs with depth, poses and 20 matches: lower --stride or --gap, "
+            "or raise --until"
+        )
     focal, median = estimate_focal(pairs, K)
     shipped = float(np.median(reprojection_errors(pairs, K)))
     at_525 = float(np.median(reprojection_errors(pairs, intrinsics_with_focal(K, 525.0))))
     return {
+        "until": until,
         "pairs": len(pairs),
         "matches": int(sum(len(p.pixels_a) for p in pairs)),
         "shipped_focal": float(K[0, 0]),
