@@ -22,6 +22,9 @@ from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.io.layouts.sevenscenes import records as seven_scenes_records
 from visloc.matching.nn import mutual_matches
 
+#: A frame pair with fewer mutual matches says too little about the focal length.
+MIN_PAIR_MATCHES = 20
+
 
 def frame_pairs(
     root: Path, stride: int, gap: int, until: int | None = None
@@ -40,7 +43,7 @@ def frame_pairs(
         fa = extract_features(load_image(a.path), ImageOptions(), sift)
         fb = extract_features(load_image(b.path), ImageOptions(), sift)
         qa, qb = mutual_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
-        if len(qa) < 20:
+        if len(qa) < MIN_PAIR_MATCHES:
             continue
         pairs.append(
             PairObservations(
@@ -64,8 +67,8 @@ def focal_study(
     pairs, K = frame_pairs(root, stride, gap, until)
     if not pairs:
         raise DatasetError(
-            "no frame pairs with depth, poses and 20 matches: lower --stride or --gap, "
-            "or raise --until"
+            f"no frame pairs with depth, poses and {MIN_PAIR_MATCHES} matches: lower --stride "
+            "or --gap, or raise --until"
         )
     focal, median = estimate_focal(pairs, K)
     shipped = float(np.median(reprojection_errors(pairs, K)))

@@ -307,15 +307,14 @@ def reach_steps(
     ).tocsr()
     step.data[:] = 1
     reach = sparse.identity(n_places, dtype=np.int32, format="csr")
-    saturated = False
     while True:
-        if not saturated:
-            wider = reach @ step
-            wider.data[:] = 1
-            saturated = wider.nnz == reach.nnz
-            if wider.nnz > max_pairs:
-                return
-            reach = wider
+        wider = reach @ step
+        wider.data[:] = 1
+        if wider.nnz > max_pairs:
+            return
+        if wider.nnz == reach.nnz:  # the whole graph is covered: no further step changes it
+            yield from itertools.repeat(wider)
+        reach = wider
         yield reach
 
 
