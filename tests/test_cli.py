@@ -458,3 +458,13 @@ def test_a_csv_index_names_the_map_images(built, tmp_path):
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout)
     assert (summary["places"], summary["images"], summary["artefacts"]) == (3, 9, 0)
+
+
+def test_the_command_line_does_not_import_what_only_some_steps_need():
+    # Every command pays its imports before it starts: these four take ~2 s together, and
+    # only pose clustering, colour segmentation, calibration or pose refinement and COLMAP
+    # export use them.
+    slow = ["sklearn", "skimage", "scipy.optimize", "scipy.spatial"]
+    probe = f"import sys, visloc.cli; print([m for m in {slow!r} if m in sys.modules])"
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"

@@ -11,7 +11,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.metrics import roc_auc_score, roc_curve
 
 from visloc.config import MatchOptions
 from visloc.engine import Executor
@@ -115,6 +114,8 @@ def evaluate_loo(
     if y_true.all() or not y_true.any():
         fpr, tpr, auc = np.array([0.0, 1.0]), np.array([0.0, 1.0]), float("nan")
     else:
+        from sklearn.metrics import roc_auc_score, roc_curve  # slow to import: only here
+
         fpr, tpr, _ = roc_curve(y_true, y_score)
         auc = float(roc_auc_score(y_true, y_score))
     return LooResult(score, predicted, place_index.copy(), per_place, fpr, tpr, auc)

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from visloc.eval.queries import QueryOutcome
 from visloc.io.colmap import colmap_pose
@@ -45,6 +44,8 @@ COLUMNS = (
 def query_rows(outcomes: list[QueryOutcome]) -> list[dict[str, Any]]:
     """One dict per query: the answer, the camera-to-world pose (translation and unit
     quaternion, scalar last) where one was estimated, and the errors where truth exists."""
+    from scipy.spatial.transform import Rotation  # half a second to import: only here
+
     rows = []
     for o in outcomes:
         row: dict[str, Any] = dict.fromkeys(COLUMNS)

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from skimage.segmentation import felzenszwalb
 
 from visloc.config import SegmentOptions
 
@@ -95,6 +94,10 @@ def expanded_histograms(
 def segment_signature(rgb: np.ndarray, options: SegmentOptions) -> SegmentSignature:
     """The colour-segment signature of an RGB image (see the module docstring)."""
     working = cv2.resize(rgb, (options.width, options.height), interpolation=cv2.INTER_AREA)
+    # Imported here: scikit-image's import costs every CLI command ~0.4 s, and only the
+    # hierarchical method segments images.
+    from skimage.segmentation import felzenszwalb
+
     labels = felzenszwalb(
         working, scale=options.k, sigma=options.sigma, min_size=options.min_size
     ).astype(np.int64)

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from visloc.geometry.rgbd import back_project, colour_to_depth_pixels, sample_depth, to_world
 
@@ -69,6 +68,8 @@ def estimate_focal(
 
     def cost(focal: float) -> float:
         return float(np.median(reprojection_errors(pairs, intrinsics_with_focal(K, focal))))
+
+    from scipy.optimize import minimize_scalar  # half a second to import: only here
 
     fit = minimize_scalar(cost, bounds=bounds, method="bounded", options={"xatol": 0.1})
     return float(fit.x), float(fit.fun)

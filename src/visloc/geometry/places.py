@@ -9,7 +9,6 @@ trajectory first enters them, and an edge joins two places the trajectory passes
 from __future__ import annotations
 
 import numpy as np
-from sklearn.cluster import KMeans
 
 
 def pose_embedding(poses: np.ndarray, heading_weight: float) -> np.ndarray:
@@ -27,6 +26,10 @@ def cluster_poses(
     if len(poses) == 0:
         raise ValueError("no poses to cluster")
     n_places = max(1, min(n_places, len(poses)))
+    # Imported here: scikit-learn takes over a second to import, and every CLI command would
+    # pay it for the one step that clusters poses.
+    from sklearn.cluster import KMeans
+
     embedding = pose_embedding(poses, heading_weight)
     kmeans = KMeans(n_clusters=n_places, n_init=10, random_state=seed).fit(embedding)
     raw = kmeans.labels_

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 
 from visloc.geometry.rgbd import bearings
 from visloc.geometry.rigid import best_rotation
@@ -225,6 +224,8 @@ def triangulate_centre(
         b = points3d[j] - centre
         cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
         return cos - cos_theta
+
+    from scipy.optimize import least_squares  # half a second to import: only here
 
     fit = least_squares(
         residuals, np.asarray(initial, dtype=np.float64), loss="soft_l1", f_scale=loss_scale

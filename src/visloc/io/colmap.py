@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from visloc.errors import DatasetError, NotFoundError
 
@@ -24,6 +23,8 @@ if TYPE_CHECKING:
 
 def colmap_pose(camera_to_world: np.ndarray) -> str:
     """A camera-to-world pose as COLMAP writes it: world-to-camera ``QW QX QY QZ TX TY TZ``."""
+    from scipy.spatial.transform import Rotation  # half a second to import: only here
+
     world_to_camera = np.linalg.inv(np.asarray(camera_to_world, np.float64))
     x, y, z, w = Rotation.from_matrix(world_to_camera[:3, :3]).as_quat()
     return " ".join(f"{v:.12f}" for v in (w, x, y, z, *world_to_camera[:3, 3]))

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from visloc.config import FeatureSettings
+from visloc.engine.heap import retain_freed_memory
 from visloc.errors import ImageError
 from visloc.features import extract_features
 from visloc.geometry.rgbd import back_project, colour_to_depth_pixels, sample_depth, to_world
@@ -46,6 +47,7 @@ def extract_image(
     per_image: PerImage | None = None,
 ) -> ExtractedImage:
     """Read, decode and describe one image; too few features marks it skipped."""
+    retain_freed_memory()  # in the process that runs it (a pool thread's or a cluster worker's)
     data = read_image_bytes(record.path)
     try:
         rgb = decode_image(data, name=record.name, max_pixels=settings.image.max_pixels)
