@@ -49,4 +49,4 @@ def test_freed_buffers_are_reused_instead_of_faulted_in_again():
 def test_thresholds_are_set_once_per_process():
     assert heap.retain_freed_memory() is True
     assert heap.retain_freed_memory() is True
-    assert heap._applied == [True]
+    assert heap.retain_freed_memory.cache_info().misses <= 1

@@ -16,8 +16,7 @@ good (measured: queries on the 10k map 1.8x slower).
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
-import threading
+import functools
 
 #: ``mallopt`` parameters (malloc.h).
 M_TRIM_THRESHOLD = -1
@@ -27,34 +26,27 @@ MMAP_THRESHOLD_BYTES = 32 * 2**20
 #: At most this much free memory is kept at the top of each arena.
 TRIM_THRESHOLD_BYTES = 128 * 2**20
 
-_lock = threading.Lock()
-_applied: list[bool] = []
-
 
 def _glibc() -> ctypes.CDLL | None:
-    """The process's C library if it is glibc (it has ``mallopt``), else None."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return None
+    """The process's own symbols if its C library is glibc (``mallopt`` and glibc's version
+    call are there), else None."""
     try:
-        libc = ctypes.CDLL(name)
-    except OSError:
+        symbols = ctypes.CDLL(None)
+    except (OSError, TypeError):  # no process-wide symbol table (Windows)
         return None
-    return libc if hasattr(libc, "mallopt") and hasattr(libc, "gnu_get_libc_version") else None
+    glibc = hasattr(symbols, "mallopt") and hasattr(symbols, "gnu_get_libc_version")
+    return symbols if glibc else None
 
 
+@functools.cache  # once per process (two threads racing here set the same values twice)
 def retain_freed_memory() -> bool:
-    """Set the thresholds once in this process (later calls do nothing). True when they are
-    set; False where the C library is not glibc (the allocator is left as it is)."""
-    with _lock:
-        if not _applied:
-            libc = _glibc()
-            done = libc is not None and all(
-                libc.mallopt(parameter, value) == 1
-                for parameter, value in (
-                    (M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES),
-                    (M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES),
-                )
-            )
-            _applied.append(done)
-        return _applied[0]
+    """Set the thresholds in this process; later calls do nothing. True when they are set;
+    False where the C library is not glibc (the allocator is left as it is)."""
+    libc = _glibc()
+    return libc is not None and all(
+        libc.mallopt(parameter, value) == 1
+        for parameter, value in (
+            (M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES),
+            (M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES),
+        )
+    )
