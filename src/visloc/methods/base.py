@@ -11,6 +11,7 @@ from typing import Any, ClassVar, Protocol, Self, TypeVar
 import numpy as np
 
 from visloc.config import FeatureSettings
+from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
 from visloc.io.layouts import Dataset
@@ -177,6 +178,7 @@ class FeatureLocalizer:
 
     def extract(self, rgb: np.ndarray) -> tuple[Features, dict[str, float]]:
         """The query's features and the time they took."""
+        single_thread_blas()  # in the process that answers queries (see visloc.engine.threads)
         started = time.perf_counter()
         features = extract_features(rgb, self.settings.image, self.settings.sift)
         return features, {"features_ms": elapsed_ms(started)}
