@@ -13,13 +13,7 @@ between processes. Prints a Markdown table for docs/benchmarks.md.
 
 from __future__ import annotations
 
-import argparse
-import json
-import statistics
-import subprocess
-import sys
-
-from common import data_root, machine
+from common import ie_tower_variant_runs, medians
 
 RUN = r"""
 import json, sys, time
@@ -65,38 +59,18 @@ VARIANTS = {"default": "as it starts (two threads)", "single": "one thread"}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", type=int, default=40, help="ie-tower gallery images")
-    parser.add_argument("--rounds", type=int, default=3)
-    args = parser.parse_args()
-    root = data_root() / "ie-tower"
-    runs: dict[str, list[dict[str, float]]] = {name: [] for name in VARIANTS}
-    for round_ in range(args.rounds):
-        names = list(VARIANTS) if round_ % 2 == 0 else list(reversed(VARIANTS))
-        for name in names:
-            done = subprocess.run(
-                [sys.executable, "-c", RUN, str(root), str(args.images), name],
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-            runs[name].append(json.loads(done.stdout.strip().splitlines()[-1]))
-    print(f"machine: {machine()}; {args.images} ie-tower gallery images, {args.rounds} rounds\n")
+    _, runs = ie_tower_variant_runs(__doc__, RUN, list(VARIANTS), 40, 3)
     print(
         "| NumPy's BLAS | SIFT alone ms | its CPU ms | SIFT after a product ms | its CPU ms "
         "| after / alone |"
     )
     print("|---|---|---|---|---|---|")
     for name, label in VARIANTS.items():
-        rows = runs[name]
-
-        def median(key: str, rows: list[dict[str, float]] = rows) -> float:
-            return statistics.median(r[key] for r in rows)
-
+        median = medians(runs[name])
         print(
-            f"| {label} | {median('alone_wall'):.1f} | {median('alone_cpu'):.1f}"
-            f" | {median('after_wall'):.1f} | {median('after_cpu'):.1f}"
-            f" | {median('after_wall') / median('alone_wall'):.2f} |"
+            f"| {label} | {median['alone_wall']:.1f} | {median['alone_cpu']:.1f}"
+            f" | {median['after_wall']:.1f} | {median['after_cpu']:.1f}"
+            f" | {median['after_wall'] / median['alone_wall']:.2f} |"
         )
 
 

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import platform
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -61,3 +65,44 @@ def drop_page_cache(path: Path) -> None:
                 os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
             finally:
                 os.close(fd)
+
+
+def alternating_runs(
+    script: str, args: list[str], variants: list[str], rounds: int
+) -> dict[str, list[dict[str, float]]]:
+    """Each variant's results over ``rounds``: ``script`` run in a fresh process per variant
+    and round (``python -c script *args variant``, its last line of output a JSON object),
+    the variants' order reversed every other round so that a machine's drift is shared."""
+    runs: dict[str, list[dict[str, float]]] = {name: [] for name in variants}
+    for round_ in range(rounds):
+        for name in variants if round_ % 2 == 0 else list(reversed(variants)):
+            done = subprocess.run(
+                [sys.executable, "-c", script, *args, name],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            runs[name].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    return runs
+
+
+def ie_tower_variant_runs(
+    doc: str, script: str, variants: list[str], images: int, rounds: int
+) -> tuple[argparse.Namespace, dict[str, list[dict[str, float]]]]:
+    """The command line of a script that compares ``variants`` on the first ``--images``
+    ie-tower gallery images (``--rounds`` of :func:`alternating_runs`, ``script`` given the
+    data folder and the image count), its parsed arguments and its runs; prints the machine
+    line first."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--images", type=int, default=images, help="ie-tower gallery images")
+    parser.add_argument("--rounds", type=int, default=rounds)
+    args = parser.parse_args()
+    root = data_root() / "ie-tower"
+    runs = alternating_runs(script, [str(root), str(args.images)], variants, args.rounds)
+    print(f"machine: {machine()}; {args.images} ie-tower gallery images, {args.rounds} rounds\n")
+    return args, runs
+
+
+def medians(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Each key's median over a variant's runs."""
+    return {key: float(np.median([row[key] for row in rows])) for key in rows[0]}

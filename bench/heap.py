@@ -11,13 +11,7 @@ Markdown table for docs/benchmarks.md.
 
 from __future__ import annotations
 
-import argparse
-import json
-import statistics
-import subprocess
-import sys
-
-from common import data_root, machine
+from common import ie_tower_variant_runs, medians
 
 RUN = r"""
 import dataclasses, json, resource, sys, time
@@ -53,39 +47,19 @@ VARIANTS = {"default": "glibc's defaults", "retain": "visloc's (32 MiB mapping, 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", type=int, default=300, help="ie-tower gallery images")
-    parser.add_argument("--rounds", type=int, default=3)
-    args = parser.parse_args()
-    root = data_root() / "ie-tower"
-    runs: dict[str, list[dict[str, float]]] = {name: [] for name in VARIANTS}
-    for round_ in range(args.rounds):
-        names = list(VARIANTS) if round_ % 2 == 0 else list(reversed(VARIANTS))
-        for name in names:
-            done = subprocess.run(
-                [sys.executable, "-c", RUN, str(root), str(args.images), name],
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-            runs[name].append(json.loads(done.stdout.strip().splitlines()[-1]))
-    print(f"machine: {machine()}; {args.images} ie-tower gallery images, {args.rounds} rounds\n")
+    _, runs = ie_tower_variant_runs(__doc__, RUN, list(VARIANTS), 300, 3)
     print(
         "| allocator thresholds | images/s (each round) | median | user s | kernel s "
         "| page faults | peak RSS MiB |"
     )
     print("|---|---|---|---|---|---|---|")
     for name, label in VARIANTS.items():
-        rows = runs[name]
-        rates = [r["images_per_s"] for r in rows]
-
-        def median(key: str, rows: list[dict[str, float]] = rows) -> float:
-            return statistics.median(r[key] for r in rows)
-
+        rates = [r["images_per_s"] for r in runs[name]]
+        median = medians(runs[name])
         print(
-            f"| {label} | {' / '.join(f'{v:.1f}' for v in rates)} | {statistics.median(rates):.1f}"
-            f" | {median('user_s'):.1f} | {median('system_s'):.1f}"
-            f" | {median('page_faults'):,.0f} | {median('peak_rss_mib'):.0f} |"
+            f"| {label} | {' / '.join(f'{v:.1f}' for v in rates)} | {median['images_per_s']:.1f}"
+            f" | {median['user_s']:.1f} | {median['system_s']:.1f}"
+            f" | {median['page_faults']:,.0f} | {median['peak_rss_mib']:.0f} |"
         )
 
 

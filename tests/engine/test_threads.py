@@ -3,8 +3,9 @@ import subprocess
 import sys
 import textwrap
 
-# Matrix products, each followed by 50 ms asleep (after a first product and a pause): the CPU the process burns while its main
-# thread sleeps is what BLAS worker threads spend spinning for the next product.
+# Matrix products, each followed by 50 ms asleep (after a first product and a pause): the CPU
+# the process burns while its main thread sleeps is what BLAS worker threads spend spinning
+# for the next product.
 PROBE = textwrap.dedent(
     """
     import sys, time
