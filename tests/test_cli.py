@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tests.io.test_images import huge_png_header
+from tests.subprocess_probe import fresh_python
 from tests.synthetic import (
     random_homography,
     textured_scene,
@@ -466,5 +467,4 @@ def test_the_command_line_does_not_import_what_only_some_steps_need():
     # export use them.
     slow = ["sklearn", "skimage", "scipy.optimize", "scipy.spatial"]
     probe = f"import sys, visloc.cli; print([m for m in {slow!r} if m in sys.modules])"
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "[]"
+    assert fresh_python(probe) == "[]"

@@ -1,9 +1,8 @@
-import subprocess
-import sys
 import textwrap
 
 import pytest
 
+from tests.subprocess_probe import fresh_python
 from visloc.engine import heap
 
 # Three 10 MiB buffers made and freed 20 times, as a SIFT pass does with its scale space; the
@@ -30,10 +29,7 @@ glibc_only = pytest.mark.skipif(heap._glibc() is None, reason="the C library is 
 
 
 def _page_faults(mode: str) -> int:
-    done = subprocess.run(
-        [sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True
-    )
-    return int(done.stdout.strip())
+    return int(fresh_python(PROBE, mode))
 
 
 @glibc_only

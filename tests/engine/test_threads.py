@@ -1,7 +1,7 @@
 import json
-import subprocess
-import sys
 import textwrap
+
+from tests.subprocess_probe import fresh_python
 
 # Matrix products, each followed by 50 ms asleep (after a first product and a pause): the CPU
 # the process burns while its main thread sleeps is what BLAS worker threads spend spinning
@@ -28,10 +28,7 @@ PROBE = textwrap.dedent(
 
 
 def _cpu_while_asleep(mode: str) -> float:
-    done = subprocess.run(
-        [sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True
-    )
-    return float(done.stdout.strip())
+    return float(fresh_python(PROBE, mode))
 
 
 def test_no_blas_worker_spins_after_a_product():
@@ -58,10 +55,7 @@ LIMITS = textwrap.dedent(
 
 
 def test_only_libraries_with_spinning_threads_are_limited():
-    done = subprocess.run(
-        [sys.executable, "-c", LIMITS], capture_output=True, text=True, check=True
-    )
-    found = json.loads(done.stdout)
+    found = json.loads(fresh_python(LIMITS))
     spinning = [p for p, lib in found["before"].items() if lib.get("threading_layer") == "pthreads"]
     assert found["limited"] == found["again"] == len(spinning) >= 1
     for path, lib in found["after"].items():
