@@ -59,7 +59,7 @@ VARIANTS = {"default": "as it starts (two threads)", "single": "one thread"}
 
 
 def main() -> None:
-    _, runs = ie_tower_variant_runs(__doc__, RUN, list(VARIANTS), 40, 3)
+    runs = ie_tower_variant_runs(__doc__, RUN, list(VARIANTS), 40, 3)
     print(
         "| NumPy's BLAS | SIFT alone ms | its CPU ms | SIFT after a product ms | its CPU ms "
         "| after / alone |"

@@ -88,11 +88,10 @@ def alternating_runs(
 
 def ie_tower_variant_runs(
     doc: str, script: str, variants: list[str], images: int, rounds: int
-) -> tuple[argparse.Namespace, dict[str, list[dict[str, float]]]]:
-    """The command line of a script that compares ``variants`` on the first ``--images``
-    ie-tower gallery images (``--rounds`` of :func:`alternating_runs`, ``script`` given the
-    data folder and the image count), its parsed arguments and its runs; prints the machine
-    line first."""
+) -> dict[str, list[dict[str, float]]]:
+    """The runs of a script that compares ``variants`` on the first ``--images`` ie-tower
+    gallery images (its command line: ``--images``, ``--rounds`` of :func:`alternating_runs`;
+    ``script`` is given the data folder and the image count); prints the machine line first."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--images", type=int, default=images, help="ie-tower gallery images")
     parser.add_argument("--rounds", type=int, default=rounds)
@@ -100,7 +99,7 @@ def ie_tower_variant_runs(
     root = data_root() / "ie-tower"
     runs = alternating_runs(script, [str(root), str(args.images)], variants, args.rounds)
     print(f"machine: {machine()}; {args.images} ie-tower gallery images, {args.rounds} rounds\n")
-    return args, runs
+    return runs
 
 
 def medians(rows: list[dict[str, float]]) -> dict[str, float]:

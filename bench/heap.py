@@ -47,7 +47,7 @@ VARIANTS = {"default": "glibc's defaults", "retain": "visloc's (32 MiB mapping, 
 
 
 def main() -> None:
-    _, runs = ie_tower_variant_runs(__doc__, RUN, list(VARIANTS), 300, 3)
+    runs = ie_tower_variant_runs(__doc__, RUN, list(VARIANTS), 300, 3)
     print(
         "| allocator thresholds | images/s (each round) | median | user s | kernel s "
         "| page faults | peak RSS MiB |"
