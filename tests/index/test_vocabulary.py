@@ -4,6 +4,7 @@ import pytest
 from visloc.index.vocabulary import (
     InvertedIndex,
     Quantizer,
+    even_sample,
     presence_matrix,
     train_vocabulary,
     vocabulary_size,
@@ -49,3 +50,16 @@ def test_vocabulary_training_and_quantisation():
     assert vocabulary_size(5400, 10, 50, 1000) == 540
     assert vocabulary_size(100, 10, 50, 1000) == 50
     assert vocabulary_size(30, 10, 50, 1000) == 30
+
+
+def test_even_sample_bounds_the_rows_and_spreads_them_over_images():
+    rng = np.random.default_rng(0)
+    sets = [np.full((n, 2), k, np.float32) for k, n in enumerate([1000, 10, 500, 3])]
+    assert even_sample(sets, 0, rng).shape == (1513, 2)  # 0: every row
+    assert even_sample(sets, 2000, rng).shape == (1513, 2)  # under the limit: every row
+    sample = even_sample(sets, 100, rng)  # at most ceil(100 / 4) = 25 rows of each image
+    assert np.bincount(sample[:, 0].astype(int)).tolist() == [25, 10, 25, 3]
+    rows = np.arange(1000, dtype=np.float32)[:, None]
+    picked = even_sample([rows, rows[:1]], 100, np.random.default_rng(1))[:-1, 0]
+    assert len(np.unique(picked)) == 50 and np.all(np.diff(picked) > 0)  # distinct, in order
+    assert picked.min() < 100 and picked.max() > 900  # spread, not the first rows

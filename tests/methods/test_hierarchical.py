@@ -1,3 +1,4 @@
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -168,3 +169,26 @@ def test_an_index_added_later_equals_one_built_with_the_map(tmp_path, sequence_m
             result = localizer.locate(_query(room))
             answers.append((Path(result.view.image).name, round(result.score, 6)))
         assert answers[0] == answers[1]
+
+
+def test_vocabularies_train_on_a_bounded_sample_and_index_every_feature(monkeypatch):
+    from visloc.methods.hierarchical import index as hierarchical_index
+
+    trained_on = []
+    train = hierarchical_index.train_vocabulary
+
+    def recording_train(descriptors, *args):
+        trained_on.append(len(descriptors))
+        return train(descriptors, *args)
+
+    monkeypatch.setattr(hierarchical_index, "train_vocabulary", recording_train)
+    rng = np.random.default_rng(3)
+    sets = [rng.integers(0, 255, (n, 128)).astype(np.float32) for n in (400, 300, 50)]
+    options = VocabularyOptions(features_per_word=10, min_words=5, training_sample=120)
+    index = hierarchical_index.build_index(sets, [7, 8, 9], 1000, options)
+    # 750 features make 75 words, trained on 40 + 40 + 40 rows; all 750 get their word.
+    assert trained_on == [120] and len(index.words) == 75
+    assert index.n_occurrences == 750 and index.image_ids.tolist() == [7, 8, 9]
+    unbounded = dataclasses.replace(options, training_sample=0)
+    hierarchical_index.build_index(sets, [7, 8, 9], 1000, unbounded)
+    assert trained_on == [120, 750]

@@ -13,6 +13,7 @@ image is one sparse product over the words it contains.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,6 +30,26 @@ def vocabulary_size(
     """Words for a descriptor set: one per ``features_per_word`` features, clamped."""
     k = round(n_descriptors / max(features_per_word, 1e-9))
     return int(max(1, min(n_descriptors, max(min_words, min(max_words, k)))))
+
+
+def training_rows(n_rows: int, per_image: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``per_image`` row indices of one image, spread at random."""
+    if n_rows <= per_image:
+        return np.arange(n_rows)
+    return np.sort(rng.choice(n_rows, per_image, replace=False))
+
+
+def even_sample(
+    descriptor_sets: list[np.ndarray], limit: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Every image's rows stacked, or — past ``limit`` rows (0: no limit) — at most
+    ``ceil(limit / images)`` of each image's, so that a vocabulary's training cost is bounded
+    and no image dominates it."""
+    total = sum(len(d) for d in descriptor_sets)
+    if limit <= 0 or total <= limit:
+        return np.concatenate(descriptor_sets)
+    per_image = max(1, math.ceil(limit / max(len(descriptor_sets), 1)))
+    return np.concatenate([d[training_rows(len(d), per_image, rng)] for d in descriptor_sets])
 
 
 #: k-means++ seeding looks at most this many descriptors (a random sample of larger sets).

@@ -23,7 +23,13 @@ from scipy import sparse
 from visloc.config import ColourClusterOptions, SegmentOptions, VocabularyOptions
 from visloc.features.colour import SegmentSignature, segment_signature
 from visloc.features.sift import descriptors_for_matching
-from visloc.index.vocabulary import InvertedIndex, Quantizer, train_vocabulary, vocabulary_size
+from visloc.index.vocabulary import (
+    InvertedIndex,
+    Quantizer,
+    even_sample,
+    train_vocabulary,
+    vocabulary_size,
+)
 from visloc.io.images import load_image
 from visloc.io.layouts import Dataset
 from visloc.mapping.places import colour_labels, colour_places
@@ -137,10 +143,12 @@ def build_index(
     max_words: int,
     options: VocabularyOptions,
 ) -> InvertedIndex:
-    """Train a vocabulary on the images' descriptors and index the images with it."""
-    stacked = np.concatenate(descriptor_sets)
-    n_words = vocabulary_size(len(stacked), options.features_per_word, options.min_words, max_words)
-    words = train_vocabulary(stacked, n_words, options.seed, options.iterations)
+    """Train a vocabulary on (a sample of) the images' descriptors and index the images."""
+    n_features = sum(len(d) for d in descriptor_sets)
+    n_words = vocabulary_size(n_features, options.features_per_word, options.min_words, max_words)
+    rng = np.random.default_rng(options.seed)
+    training = even_sample(descriptor_sets, options.training_sample, rng)
+    words = train_vocabulary(training, n_words, options.seed, options.iterations)
     quantizer = Quantizer(words)
     return InvertedIndex.build(
         words, [quantizer.assign(d) for d in descriptor_sets], np.asarray(image_ids)

@@ -15,6 +15,7 @@ import numpy as np
 from visloc.config import bounded
 from visloc.features.sift import rootsift
 from visloc.index.inverted_file import InvertedFile
+from visloc.index.vocabulary import training_rows
 from visloc.index.vocabulary_tree import VocabularyTree, train_tree, tree_branching
 from visloc.io.layouts import Dataset
 from visloc.methods.base import IndexInput, ProgressCallback
@@ -80,13 +81,6 @@ class RetrievalIndex:
         self.inverted.remove(np.asarray(image_ids, np.int64))
         for image_id in image_ids:
             self.feature_words.pop(int(image_id), None)
-
-
-def training_rows(n_rows: int, per_image: int, rng: np.random.Generator) -> np.ndarray:
-    """Up to ``per_image`` row indices of one image, spread at random."""
-    if n_rows <= per_image:
-        return np.arange(n_rows)
-    return np.sort(rng.choice(n_rows, per_image, replace=False))
 
 
 class RetrievalIndexer:
