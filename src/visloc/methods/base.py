@@ -11,6 +11,7 @@ from typing import Any, ClassVar, Protocol, Self, TypeVar
 import numpy as np
 
 from visloc.config import FeatureSettings
+from visloc.engine.executor import LocalExecutor
 from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
@@ -73,11 +74,26 @@ class IndexInput:
     #: image id -> {extra name: value}, from :meth:`Indexer.per_image` stages at build time.
     extras: dict[int, dict[str, Any]] = field(default_factory=dict)
 
-    def extra(self, name: str, compute: Callable[[IndexImage], Any]) -> list[Any]:
-        """One extra per image: as the build computed it, else computed now (from the file)."""
+    def extra(
+        self,
+        name: str,
+        compute: Callable[[IndexImage], Any],
+        progress: ProgressCallback | None = None,
+    ) -> list[Any]:
+        """One extra per image: as the build computed it, else computed now (from the file),
+        on a thread per CPU — decoding and the pixel stages release the GIL."""
+        missing = [i for i in self.images if name not in self.extras.get(i.id, {})]
+        computed: dict[int, Any] = {}
+        if missing:
+            with LocalExecutor() as executor:
+                for done, (image, value) in enumerate(
+                    zip(missing, executor.map(compute, missing), strict=True), start=1
+                ):
+                    computed[image.id] = value
+                    if progress is not None:
+                        progress(done, len(missing))
         return [
-            self.extras[i.id][name] if name in self.extras.get(i.id, {}) else compute(i)
-            for i in self.images
+            computed[i.id] if i.id in computed else self.extras[i.id][name] for i in self.images
         ]
 
 

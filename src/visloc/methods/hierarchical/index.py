@@ -187,7 +187,7 @@ class HierarchicalIndexer:
         def from_file(image: IndexImage) -> SegmentSignature:
             return segment_signature(load_image(image.path), options.segments)
 
-        signatures = source.extra(SIGNATURE, from_file)
+        signatures = source.extra(SIGNATURE, from_file, progress)
         image_ids = [i.id for i in source.images]
         if options.cluster_places:
             labels = colour_labels(signatures, options.clustering)
