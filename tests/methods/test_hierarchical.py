@@ -19,6 +19,7 @@ from visloc.mapping.build import IndexRequest, build_map
 from visloc.mapping.index import index_map
 from visloc.methods import configure
 from visloc.methods.hierarchical import INDEXER
+from visloc.methods.hierarchical import index as hierarchical_index
 from visloc.methods.hierarchical.index import HierarchicalIndexOptions
 from visloc.store import MapStore
 
@@ -172,8 +173,6 @@ def test_an_index_added_later_equals_one_built_with_the_map(tmp_path, sequence_m
 
 
 def test_vocabularies_train_on_a_bounded_sample_and_index_every_feature(monkeypatch):
-    from visloc.methods.hierarchical import index as hierarchical_index
-
     trained_on = []
     train = hierarchical_index.train_vocabulary
 
