@@ -3,14 +3,16 @@ queries against each — build throughput, query latency against its own feature
 accuracy, and the resident memory of a process holding the map.
 
     cd bench && python building_scale.py [--every 10] [--sizes 1k,3k,10k] [--reuse] [--cold]
-        [--set K=V ...]
+        [--passes 1] [--set K=V ...]
 
 Maps (CSV layout, absolute paths, default feature settings, SQLite under ../out/bench/scale):
 10k = the ie-tower gallery + every 7-Scenes frame + both corridor passes + the loop + the 6,000
 distractors; 3k = the ie-tower gallery + 627 distractors; 1k = every 3rd ie-tower gallery image
 + 209 distractors. Queries: every N-th ie-tower query (their level is the truth). Each map is
 located from a fresh process through the Python API (features read on demand through the
-default 256 MiB cache), so its RSS is what serving that map costs.
+default 256 MiB cache), so its RSS is what serving that map costs. With ``--passes N`` the
+queries are located N times in that process and the last pass is reported: with a cache as
+large as the map (``--set memory.matchable_cache_mb=...``), a query that misses nothing.
 """
 
 from __future__ import annotations
@@ -35,27 +37,28 @@ from pathlib import Path
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 
-db, csv_path, every = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
-settings = sys.argv[4:]
+db, csv_path, every, passes = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+settings = sys.argv[5:]
 queries = get_reader("csv").queries(csv_path.parent, CsvOptions(index=csv_path.name), None)
 chosen = queries[::every]
 with visloc.Map.open(db) as m:
     started = time.perf_counter()
     m.localizer(settings=settings)
     prepare_s = time.perf_counter() - started
-    total, extraction, right, confident_wrong, localized = [], [], 0, 0, 0
-    stages = {}
-    for q in chosen:
-        t0 = time.perf_counter()
-        a = m.locate(q.path, settings=settings)
-        total.append((time.perf_counter() - t0) * 1000)
-        extraction.append(a.timings.get("features_ms", 0.0))
-        for stage, ms in a.timings.items():
-            stages.setdefault(stage, []).append(ms)
-        top = a.candidates[0].place if a.candidates else None
-        right += top == q.truth_place
-        localized += a.status == "localized"
-        confident_wrong += a.status == "localized" and a.place != q.truth_place
+    for _ in range(passes):
+        total, extraction, right, confident_wrong, localized = [], [], 0, 0, 0
+        stages = {}
+        for q in chosen:
+            t0 = time.perf_counter()
+            a = m.locate(q.path, settings=settings)
+            total.append((time.perf_counter() - t0) * 1000)
+            extraction.append(a.timings.get("features_ms", 0.0))
+            for stage, ms in a.timings.items():
+                stages.setdefault(stage, []).append(ms)
+            top = a.candidates[0].place if a.candidates else None
+            right += top == q.truth_place
+            localized += a.status == "localized"
+            confident_wrong += a.status == "localized" and a.place != q.truth_place
     rss = psutil.Process().memory_info().rss / 2**20
     images = len(m.images)
 print(json.dumps({"queries": len(chosen), "images": images, "prepare_s": prepare_s,
@@ -144,6 +147,9 @@ def main() -> None:
         "--cold", action="store_true", help="Drop the map file from the page cache first."
     )
     parser.add_argument(
+        "--passes", type=int, default=1, help="Locate the queries N times, report the last."
+    )
+    parser.add_argument(
         "--set", dest="overrides", action="append", default=[], help="A query option, K=V."
     )
     args = parser.parse_args()
@@ -176,8 +182,9 @@ def main() -> None:
             seconds, images = build_scale_map(db, index, size)
         if args.cold:
             drop_page_cache(db)
+        arguments = [str(db), str(index), str(args.every), str(args.passes), *args.overrides]
         run = subprocess.run(
-            [sys.executable, "-c", LOCATE, str(db), str(index), str(args.every), *args.overrides],
+            [sys.executable, "-c", LOCATE, *arguments],
             capture_output=True,
             text=True,
         )

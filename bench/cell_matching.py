@@ -10,6 +10,10 @@ the inputs and output of each cell search; then both searches run on the capture
 alternating, R rounds; and ``group_by_cell`` (what a cache miss does after RootSIFT) on the
 shortlisted images' rows in their feature order. The script uses only functions that exist
 since 2026-12-15, so the same command on an older checkout times that code on the same calls.
+
+Last, the arithmetic floor of a query: the matrix products alone — the cell search's, one per
+searched cell with the shapes it uses, and verification's, the query against every row of the
+first ``--verified`` shortlisted images (the default verifies 3-4) — with nothing around them.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import visloc.methods.visloc.search as search
 from common import machine, resident_mib
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
-from visloc.matching.places import group_by_cell, nearest_in_images
+from visloc.matching.places import group_by_cell, nearest_in_images, quantize
 
 SCALE_DIR = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
 
@@ -57,6 +61,7 @@ def main() -> None:
     parser.add_argument("--index", type=Path, default=SCALE_DIR / "map-10k.csv")
     parser.add_argument("--every", type=int, default=25)
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--verified", type=int, default=4, help="Images verification matches.")
     args = parser.parse_args()
     if not args.db.is_file() or not args.index.is_file():
         raise SystemExit(f"{args.db} or {args.index} is missing: run building_scale.py first")
@@ -114,11 +119,57 @@ def main() -> None:
         f"group_by_cell: {np.median(grouping_ms):.3f} ms per image (median of {args.rounds} "
         f"rounds over {len(ungrouped)} images)"
     )
+    cell_products_ms, verification_ms, gflop = arithmetic_floor(calls, args.rounds, args.verified)
+    print(
+        f"products alone per call: within cells {cell_products_ms:.1f} ms ({gflop:.2f} GFLOP, "
+        f"{gflop / cell_products_ms * 1000:.0f} GFLOP/s), verification against "
+        f"{args.verified} images {verification_ms:.1f} ms (medians of {args.rounds} rounds)"
+    )
     rss = resident_mib()
     print(
         f"median per call: within cells {np.median(cells_ms):.1f} ms, every row "
         f"{np.median(full_ms):.1f} ms; RSS {rss:.0f} MiB (the captured calls held in memory)"
     )
+
+
+def arithmetic_floor(calls: list[tuple], rounds: int, verified: int) -> tuple[float, float, float]:
+    """Per call: ms of the cell search's matrix products alone (one per searched cell, the
+    shapes the search uses), ms of verification's products (the query against every row of
+    ``verified`` images), and the cell products' GFLOP; medians over ``rounds``."""
+    prepared = []
+    for query, query_cells, images, _found in calls:
+        quantized, per_row = quantize(query), query_cells.shape[1]
+        by_cell = np.argsort(query_cells.ravel(), kind="stable")
+        entries = np.bincount(query_cells.ravel(), minlength=len(images[0].bounds) - 1)
+        starts = np.cumsum(entries) - entries
+        blocks = []
+        for cell in np.flatnonzero(entries).tolist():
+            rows = np.concatenate(
+                [i.rows[i.bounds[cell] : i.bounds[cell + 1]] for i in images]
+            ).astype(np.float32)
+            if len(rows):
+                chosen = by_cell[starts[cell] : starts[cell] + entries[cell]] // per_row
+                blocks.append((rows, np.ascontiguousarray(quantized[chosen].T)))
+        whole = [i.rows.astype(np.float32) for i in images[:verified]]
+        prepared.append((blocks, quantized, whole))
+    gflop = float(
+        np.median([sum(2 * r.size * e.shape[1] for r, e in b) / 1e9 for b, _q, _w in prepared])
+    )
+    cell_ms, verification_ms = [], []
+    for _ in range(rounds):
+        spent_cells = spent_verification = 0.0
+        for blocks, quantized, whole in prepared:
+            started = time.perf_counter()
+            for rows, entries_t in blocks:
+                rows @ entries_t
+            spent_cells += time.perf_counter() - started
+            started = time.perf_counter()
+            for rows in whole:
+                quantized @ rows.T
+            spent_verification += time.perf_counter() - started
+        cell_ms.append(spent_cells / len(prepared) * 1000)
+        verification_ms.append(spent_verification / len(prepared) * 1000)
+    return float(np.median(cell_ms)), float(np.median(verification_ms)), gflop
 
 
 if __name__ == "__main__":
