@@ -82,6 +82,24 @@ def test_new_views_are_placed_and_verified(rooms):
     assert 0 < map_data.features.stats()["images"] <= 12
 
 
+def test_place_matching_on_the_strongest_features_still_places_every_room(rooms):
+    _, map_data = rooms
+    strongest = ["voting.query_features=80", "voting.map_features=80"]
+    limited = configure("visloc", strongest).create()
+    limited.prepare(map_data)
+    complete = configure("visloc").create()
+    complete.prepare(map_data)
+    for room in range(4):
+        result, everything = limited.locate(_query(room)), complete.locate(_query(room))
+        assert result.n_features > 80
+        assert 0 < result.details["voters"] <= 80 < everything.details["voters"]
+        assert result.status == "localized" and result.place == f"room-{room}"
+        # Verification still matches every feature: the same view, the same inliers.
+        assert result.details["verified"][0] == everything.details["verified"][0] | {
+            "place_score": result.details["verified"][0]["place_score"]
+        }
+
+
 def test_an_unrelated_image_is_not_found(rooms):
     _, map_data = rooms
     localizer = configure("visloc").create()

@@ -11,6 +11,7 @@ from visloc.features import extract_features
 from visloc.features.sift import rootsift
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
+from visloc.matching.places import matchable_sift, nearest_in_images
 from visloc.methods import get_method
 from visloc.methods.visloc.index import KEY, RetrievalIndex
 from visloc.methods.visloc.search import (
@@ -150,3 +151,42 @@ def test_a_query_is_shared_once_for_its_matching_and_its_verification(tmp_path):
     other = query.copy()
     together.nearest(other, ids, None)
     assert sum(value is other for value in shared) == 1
+
+
+def test_place_matching_and_verification_keep_only_the_strongest_features_asked(tmp_path):
+    db = _rooms(tmp_path)
+    store = MapStore.open(db)
+    whole, index, map_data = _whole_map_shard(store)
+    features, query = _query_of_room(map_data, 2)
+    ids = whole.top(index.tree.assign(query), 12)[0]
+    stored = map_data.features_of([int(i) for i in ids])
+    strongest = 60
+    assert min(len(f.descriptors) for f in stored.values()) > strongest
+    # Every row, no cells: exactly the search over each image's first (strongest) rows.
+    expected = nearest_in_images(
+        query, [matchable_sift(stored[int(i)].descriptors[:strongest]) for i in ids]
+    )
+    np.testing.assert_array_equal(whole.nearest(query, ids, None, strongest), expected)
+    everything = whole.nearest(query, ids, None)
+    assert (everything <= expected).all() and (everything < expected).any()
+    # Both kinds are cached side by side, each answering as a fresh shard does.
+    cells = index.tree.top_cells(query, 2)
+    fresh, _, _ = _whole_map_shard(store)
+    np.testing.assert_array_equal(whole.nearest(query, ids, None), everything)
+    for asked in (0, strongest):
+        np.testing.assert_array_equal(
+            whole.nearest(query, ids, cells, asked), fresh.nearest(query, ids, cells, asked)
+        )
+    shards = [StoredShard(db, "rooms", k, 2, cache_mb=64) for k in range(2)]
+    together = ShardSet(2, call_directly(shards), [s.owned() for s in shards])
+    np.testing.assert_array_equal(
+        together.nearest(query, ids, cells, strongest), whole.nearest(query, ids, cells, strongest)
+    )
+    chosen = [int(i) for i in ids[:4]]
+    limited = whole.verify(
+        query, features.keypoints, chosen, VerificationOptions(features=strongest)
+    )
+    complete = whole.verify(query, features.keypoints, chosen, VerificationOptions())
+    assert all(m.query_rows.max() < strongest > m.map_rows.max() for m in limited)
+    assert any(m.query_rows.max() >= strongest for m in complete)
+    store.close()

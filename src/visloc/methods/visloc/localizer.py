@@ -110,6 +110,12 @@ class VotingOptions:
     #: similarity is at least this many times that of images far apart in the same part of
     #: the graph (docs/results.md §6).
     neighbour_similarity: float = bounded(2.5, 1.0, 1000.0)
+    #: Place-level matching compares the query's this many strongest features (0: all of
+    #: them)...
+    query_features: int = bounded(0, 0, 100_000)
+    #: ...with each shortlisted image's this many strongest (0: all). Verification and the
+    #: pose still match every feature of both.
+    map_features: int = bounded(0, 0, 100_000)
 
 
 @dataclass(frozen=True)
@@ -455,8 +461,12 @@ class VislocLocalizer(FeatureLocalizer):
                 )
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
-        cells = query_cells if options.voting.cells > 0 else None
-        best = self.search.nearest(query, ids, cells)
+        voting = options.voting
+        strongest = voting.query_features
+        # The query itself when it is not cut: a cluster shares it once for both rounds.
+        voters = query if not strongest or strongest >= len(query) else query[:strongest]
+        cells = query_cells[: len(voters)] if voting.cells > 0 else None
+        best = self.search.nearest(voters, ids, cells, voting.map_features)
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)

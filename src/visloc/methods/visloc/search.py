@@ -32,6 +32,7 @@ from visloc.errors import IncompatibleMapError
 from visloc.index.inverted_file import InvertedFile, top_k
 from visloc.matching.nn import mutual_matches
 from visloc.matching.places import (
+    SCALE,
     CellRows,
     group_by_cell,
     matchable_sift,
@@ -71,8 +72,10 @@ class VerificationOptions:
     #: The best place's images verified (by their votes).
     images: int = bounded(3, 1, 100)
     threshold_px: float = bounded(3.0, 0.1, 100.0)
-    #: Mutual matching before verification (squared ratio 0.64 = ratio 0.8).
+    #: Mutual matching before verification (squared ratio 0.64 = ratio 0.8)...
     ratio_squared: float = bounded(0.64, 0.0, 1.0)
+    #: ...of the query's and each image's this many strongest features (0: all).
+    features: int = bounded(0, 0, 100_000)
 
 
 class ImageSearch(Protocol):
@@ -85,9 +88,14 @@ class ImageSearch(Protocol):
         """The ``k`` images the inverted file scores highest: ids and scores, best first."""
 
     def nearest(
-        self, query: np.ndarray, image_ids: np.ndarray, query_cells: np.ndarray | None
+        self,
+        query: np.ndarray,
+        image_ids: np.ndarray,
+        query_cells: np.ndarray | None,
+        map_features: int = 0,
     ) -> np.ndarray:
-        """(N, K) each query row's smallest squared distance to each image's features."""
+        """(N, K) each query row's smallest squared distance to each image's features (its
+        ``map_features`` strongest; 0: all)."""
 
     def verify(
         self,
@@ -154,7 +162,8 @@ class Shard:
         self._word_cell = cells
         self._n_cells = _cell_count(cells)
         self._cache_limit = cache_mb * 2**20
-        self._matchable_rows: OrderedDict[int, CellRows] = OrderedDict()
+        #: By (image id, strongest features kept; 0: all).
+        self._matchable_rows: OrderedDict[tuple[int, int], CellRows] = OrderedDict()
         self._cache_bytes = 0
         self._lock = threading.Lock()
         self.label = label
@@ -181,11 +190,15 @@ class Shard:
         return (*self.inverted.top(words, k), self.indexed)
 
     def nearest(
-        self, query: np.ndarray, image_ids: np.ndarray, query_cells: np.ndarray | None
+        self,
+        query: np.ndarray,
+        image_ids: np.ndarray,
+        query_cells: np.ndarray | None,
+        map_features: int = 0,
     ) -> np.ndarray:
         """Each query row's nearest squared distance in each image (see
         :class:`ImageSearch`); with ``query_cells``, only within the features' nearest cells."""
-        images = self._matchable([int(i) for i in image_ids])
+        images = self._matchable([int(i) for i in image_ids], map_features)
         if query_cells is None:
             return nearest_in_images(query, [image.rows for image in images])
         return nearest_in_images_by_cells(query, query_cells, images)
@@ -201,10 +214,14 @@ class Shard:
         matching = MatchOptions(ratio_squared=options.ratio_squared, matcher="brute")
         ids = [int(i) for i in image_ids]
         stored = self._read(ids)
+        strongest = options.features or None
         out = []
-        for image_id, grouped in zip(ids, self._matchable(ids, stored), strict=True):
+        for image_id in ids:
             features = stored[image_id]
-            rows, columns = mutual_matches(query, grouped.in_feature_order(), matching)
+            # Quantized as the place matching quantizes them, whatever it was limited to.
+            quantized = matchable_sift(features.descriptors[:strongest])
+            unit = np.divide(quantized, np.float32(SCALE), out=quantized)
+            rows, columns = mutual_matches(query[:strongest], unit, matching)
             inliers = geometric_inliers(
                 keypoints[rows, :2],
                 features.keypoints[columns, :2],
@@ -237,33 +254,32 @@ class Shard:
     def close(self) -> None:
         """Nothing to release: the features go with the shard."""
 
-    def _matchable(
-        self, image_ids: list[int], stored: Mapping[int, Features] | None = None
-    ) -> list[CellRows]:
-        """Map images' RootSIFT descriptors grouped by cell, from the LRU cache or computed
-        now: only the images it misses are read (unless their ``stored`` features are given)."""
+    def _matchable(self, image_ids: list[int], map_features: int = 0) -> list[CellRows]:
+        """Map images' RootSIFT descriptors (their ``map_features`` strongest; 0: all) grouped
+        by cell, from the LRU cache or computed now: only the images it misses are read."""
         cache = self._matchable_rows
+        keys = [(i, map_features) for i in image_ids]
         with self._lock:
-            found = {i: cache[i] for i in image_ids if i in cache}
-            for image_id in found:
-                cache.move_to_end(image_id)
-        missing = [i for i in image_ids if i not in found]
+            found = {key: cache[key] for key in keys if key in cache}
+            for key in found:
+                cache.move_to_end(key)
+        missing = [key for key in keys if key not in found]
         if missing:
-            features = stored if stored is not None else self._read(missing)
-            for image_id in missing:
-                cells = self._word_cell[self._feature_words[image_id]]
-                rows = matchable_sift(features[image_id].descriptors)
-                found[image_id] = self._remember(
-                    image_id, group_by_cell(rows, cells, self._n_cells)
-                )
-        return [found[i] for i in image_ids]
+            features = self._read([image_id for image_id, _ in missing])
+            strongest = map_features or None
+            for key in missing:
+                image_id = key[0]
+                cells = self._word_cell[self._feature_words[image_id]][:strongest]
+                rows = matchable_sift(features[image_id].descriptors[:strongest])
+                found[key] = self._remember(key, group_by_cell(rows, cells, self._n_cells))
+        return [found[key] for key in keys]
 
-    def _remember(self, image_id: int, grouped: CellRows) -> CellRows:
+    def _remember(self, key: tuple[int, int], grouped: CellRows) -> CellRows:
         """Keep an image's grouped descriptors in the byte-bounded LRU (oldest out first)."""
         cache = self._matchable_rows
         with self._lock:
-            if image_id not in cache and grouped.nbytes <= self._cache_limit:
-                cache[image_id] = grouped
+            if key not in cache and grouped.nbytes <= self._cache_limit:
+                cache[key] = grouped
                 self._cache_bytes += grouped.nbytes
                 while self._cache_bytes > self._cache_limit:
                     _, dropped = cache.popitem(last=False)
@@ -327,13 +343,14 @@ class StoredShard(Shard):
         with self._lock:
             # Cached descriptors are grouped by cell: a retrained vocabulary regroups them.
             retrained = not np.array_equal(cells, self._word_cell)
-            for image_id in list(self._matchable_rows):
+            for key in list(self._matchable_rows):
+                image_id = key[0]
                 if (
                     retrained
                     or image_id not in words
                     or not np.array_equal(words[image_id], self._feature_words[image_id])
                 ):
-                    self._cache_bytes -= self._matchable_rows.pop(image_id).nbytes
+                    self._cache_bytes -= self._matchable_rows.pop(key).nbytes
             self.inverted = index.inverted.subset(mine)
             self._feature_words = words
             self._word_cell = cells
@@ -431,13 +448,18 @@ class ShardSet:
         return groups
 
     def nearest(
-        self, query: np.ndarray, image_ids: np.ndarray, query_cells: np.ndarray | None
+        self,
+        query: np.ndarray,
+        image_ids: np.ndarray,
+        query_cells: np.ndarray | None,
+        map_features: int = 0,
     ) -> np.ndarray:
         """Each owner's columns, assembled in the order asked."""
         ids = [int(i) for i in image_ids]
         shared_query, shared_cells = self._shared_query(query), self._share(query_cells)
         groups, parts = self._ask_owners(
-            ids, lambda own: ("nearest", (shared_query, np.array(own), shared_cells))
+            ids,
+            lambda own: ("nearest", (shared_query, np.array(own), shared_cells, map_features)),
         )
         out = np.empty((len(query), len(ids)), np.float32)
         for positions, part in zip(groups, parts, strict=True):
