@@ -218,7 +218,7 @@ class Shard:
         out = []
         for image_id in ids:
             features = stored[image_id]
-            # Quantized as the place matching quantizes them, whatever it was limited to.
+            # Its features (the strongest ``features``) quantized as place matching does.
             quantized = matchable_sift(features.descriptors[:strongest])
             unit = np.divide(quantized, np.float32(SCALE), out=quantized)
             rows, columns = mutual_matches(query[:strongest], unit, matching)
