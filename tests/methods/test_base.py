@@ -1,5 +1,7 @@
+import textwrap
 import threading
 
+from tests.subprocess_probe import fresh_python
 from visloc.config import FeatureSettings
 from visloc.methods.base import IndexImage, IndexInput
 
@@ -26,3 +28,31 @@ def test_extras_missing_from_the_build_are_computed_on_threads_in_map_order():
     assert threading.get_ident() not in threads  # on the executor's threads
     assert updates == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert source.extra("sig", compute) == values and len(calls) == 8  # without a progress bar
+
+
+# A fresh process's process-wide settings before and after a localizer's first extraction.
+FIRST_QUERY = textwrap.dedent(
+    """
+    import types
+    import numpy as np
+    from visloc.config import FeatureSettings
+    from visloc.engine import heap, threads
+    from visloc.methods import configure
+    def calls():
+        return heap.retain_freed_memory.cache_info().misses + (
+            threads.single_thread_blas.cache_info().misses
+        )
+    localizer = configure("thesis-sift").create()
+    options = FeatureSettings().to_dict()
+    localizer.use_map_settings(types.SimpleNamespace(info=types.SimpleNamespace(feature_options=options)))
+    before = calls()
+    image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    localizer.extract(image)
+    localizer.extract(image)
+    print(before, calls())
+    """
+)
+
+
+def test_the_first_query_sets_the_process_wide_blas_and_allocator_limits_once():
+    assert fresh_python(FIRST_QUERY) == "0 2"

@@ -12,6 +12,7 @@ import numpy as np
 
 from visloc.config import FeatureSettings
 from visloc.engine.executor import LocalExecutor
+from visloc.engine.heap import retain_freed_memory
 from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
@@ -194,7 +195,10 @@ class FeatureLocalizer:
 
     def extract(self, rgb: np.ndarray) -> tuple[Features, dict[str, float]]:
         """The query's features and the time they took."""
-        single_thread_blas()  # in the process that answers queries (see visloc.engine.threads)
+        # In the process that answers queries (see visloc.engine.threads and .heap): no
+        # spinning BLAS workers, and the scale space of the last SIFT pass kept for the next.
+        single_thread_blas()
+        retain_freed_memory()
         started = time.perf_counter()
         features = extract_features(rgb, self.settings.image, self.settings.sift)
         return features, {"features_ms": elapsed_ms(started)}
