@@ -9,6 +9,7 @@ from visloc.matching.places import (
     competitors,
     group_by_cell,
     matchable_sift,
+    matchable_unit,
     nearest_in_images,
     nearest_in_images_by_cells,
     place_distances,
@@ -224,3 +225,9 @@ def test_raw_sift_becomes_the_quantized_rootsift_in_one_pass():
     assert np.array_equal(rows, np.rint(rows))  # integers
     assert np.abs(rows - quantize(rootsift(raw))).max() <= 1.0  # the same up to rounding
     np.testing.assert_allclose(np.linalg.norm(rows, axis=1), SCALE, rtol=1e-3)
+
+
+def test_matchable_unit_rows_are_the_grouped_rows_given_back_in_feature_order():
+    sift = np.random.default_rng(3).integers(0, 256, (50, 128)).astype(np.uint8)
+    grouped = group_by_cell(matchable_sift(sift), np.arange(50) % 7, 7)
+    np.testing.assert_array_equal(matchable_unit(sift), grouped.in_feature_order())

@@ -52,6 +52,13 @@ def matchable_sift(sift: np.ndarray) -> np.ndarray:
     return np.rint(scaled, out=scaled)
 
 
+def matchable_unit(sift: np.ndarray) -> np.ndarray:
+    """Raw SIFT descriptors as unit rows rounded exactly as :func:`matchable_sift` rounds
+    them (the values :meth:`CellRows.in_feature_order` gives back), in feature order."""
+    rows = matchable_sift(sift)
+    return np.divide(rows, np.float32(SCALE), out=rows)
+
+
 def _sqdist(products: np.ndarray) -> np.ndarray:
     """Squared distances from the largest integer products (-1: nothing compared)."""
     similarity = products * _SIMILARITY_PER_UNIT

@@ -32,10 +32,10 @@ from visloc.errors import IncompatibleMapError
 from visloc.index.inverted_file import InvertedFile, top_k
 from visloc.matching.nn import mutual_matches
 from visloc.matching.places import (
-    SCALE,
     CellRows,
     group_by_cell,
     matchable_sift,
+    matchable_unit,
     nearest_in_images,
     nearest_in_images_by_cells,
 )
@@ -218,9 +218,7 @@ class Shard:
         out = []
         for image_id in ids:
             features = stored[image_id]
-            # Its features (the strongest ``features``) quantized as place matching does.
-            quantized = matchable_sift(features.descriptors[:strongest])
-            unit = np.divide(quantized, np.float32(SCALE), out=quantized)
+            unit = matchable_unit(features.descriptors[:strongest])
             rows, columns = mutual_matches(query[:strongest], unit, matching)
             inliers = geometric_inliers(
                 keypoints[rows, :2],
