@@ -18,11 +18,13 @@ install: $(BIN)/visloc
 demo: install
 	$(BIN)/visloc demo --db out/demo.db --report out/demo
 
-## Install (chromium too), start a throw-away PostgreSQL on loopback, lint, run every test
+## Install (chromium too), start a throw-away PostgreSQL on loopback, lint, run every test,
+## stop the PostgreSQL server again (pass or fail)
 test: install
 	$(BIN)/ruff check src tests bench scripts
 	scripts/chromium.sh
-	url="$$(scripts/postgres.sh start)" && VISLOC_TEST_POSTGRES_URL="$$url" $(BIN)/python -m pytest -ra
+	url="$$(scripts/postgres.sh start)" && trap 'scripts/postgres.sh stop' EXIT && \
+		VISLOC_TEST_POSTGRES_URL="$$url" $(BIN)/python -m pytest -ra
 
 lint: install
 	$(BIN)/ruff check src tests bench scripts

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,13 +24,16 @@ from tests.synthetic import (
 )
 
 
-def visloc(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+def visloc(
+    *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "visloc", *args],
         capture_output=True,
         text=True,
         timeout=300,
         cwd=cwd,
+        env=None if env is None else {**os.environ, **env},
     )
 
 
@@ -151,6 +157,42 @@ def test_missing_map_and_bad_databases(tmp_path, built):
         "cannot use database",
     )
     assert_clean_failure(visloc("locate", query, "--db", "bogus://x/y"), 5, "unsupported")
+    # A password never reaches an error, also in a URL that does not parse.
+    for url in (
+        "postgresql+psycopg://u:pw-9f3@127.0.0.1:notaport/x",
+        "postgresql+psycopg://u:pw-9f3@127.0.0.1:1/x",
+    ):
+        run = visloc("map", "info", "--db", url)
+        assert run.returncode == 5 and "pw-9f3" not in run.stderr and "u:***@" in run.stderr
+
+
+def test_the_database_can_come_from_the_environment(built):
+    _, db = built
+    run = visloc("map", "info", "--json", env={"VISLOC_DB": str(db)})
+    assert run.returncode == 0 and json.loads(run.stdout)[0]["name"] == "rooms"
+
+
+def test_ctrl_c_exits_130_with_one_line_and_keeps_nothing(tmp_path):
+    write_places(tmp_path / "data", n_places=8, views=8)
+    db = tmp_path / "map.db"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "visloc", "map", "build", str(tmp_path / "data"), "--db", str(db)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        # A shell's background job would ignore SIGINT; this one gets it as from a terminal.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 120
+    while not db.exists() and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.05)
+    time.sleep(1.0)  # inside the build
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted" in stderr.strip().splitlines()[-1]
+    info = visloc("map", "info", "--db", str(db), "--json")
+    assert info.returncode != 0 or json.loads(info.stdout) == []
 
 
 def test_bad_datasets(tmp_path):
@@ -165,7 +207,7 @@ def test_bad_datasets(tmp_path):
     )
     assert_clean_failure(
         visloc("map", "build", str(tmp_path / "data"), "--db", db, "--layout", "weird"),
-        7,
+        2,  # a bad option (the README's table), not a bad dataset
         "unknown layout",
     )
 
@@ -428,7 +470,7 @@ def test_serve_on_a_port_in_use_exits_9(built):
         run = visloc("serve", "--db", str(db), "--port", str(port))
     assert run.returncode == 9, run.stderr
     assert "cannot listen on" in run.stderr.strip().splitlines()[-1]
-    assert "Traceback" not in run.stderr
+    assert "Traceback" not in run.stderr and "serving" not in run.stderr
 
 
 def test_a_huge_file_is_refused_before_it_is_read(built, tmp_path):

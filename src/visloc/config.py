@@ -13,6 +13,7 @@ import dataclasses
 import json
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -22,6 +23,10 @@ from visloc.errors import IncompatibleMapError, NotFoundError, OptionError
 #: Images wider or taller than this are refused before decoding (decompression bombs).
 DEFAULT_MAX_PIXELS = 50_000_000
 
+#: The environment variable every command (and every service worker) reads the database URL
+#: from when ``--db`` is not given: a password in a URL on a command line is shown by ``ps``.
+DB_ENVIRONMENT = "VISLOC_DB"
+
 #: The local feature extractor every stored map holds.
 EXTRACTOR = "sift"
 
@@ -29,6 +34,19 @@ EXTRACTOR = "sift"
 def bounded(default: Any, low: float | None = None, high: float | None = None) -> Any:
     """A dataclass field whose overrides must lie in [low, high]."""
     return field(default=default, metadata={"low": low, "high": high})
+
+
+def check_bounds(options: Any, names: Callable[[str], str] = lambda name: name) -> None:
+    """Refuse (OptionError) an options dataclass whose :func:`bounded` fields lie outside their
+    range; ``names`` turns a field's name into the one the user typed (a CLI flag, say)."""
+    for spec in dataclasses.fields(options):
+        low, high = spec.metadata.get("low"), spec.metadata.get("high")
+        value = getattr(options, spec.name)
+        if low is None or isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        if value != value or value < low or (high is not None and value > high):
+            upper = "" if high is None else f", {high:g}"
+            raise OptionError(f"{names(spec.name)} must lie in [{low:g}{upper}], got {value:g}")
 
 
 @dataclass(frozen=True)

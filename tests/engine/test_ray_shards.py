@@ -268,3 +268,18 @@ def test_a_build_on_the_cluster_serves_like_a_local_build(tmp_path, cluster):
         assert _same(local, sharded, _room_query(room))["place"] == f"room-{room}"
     assert ray.is_initialized()
     stop_shards(cluster.address, "built")
+
+
+def test_a_shard_reads_its_database_from_its_environment(tmp_path, monkeypatch):
+    """The URL (and any password in it) reaches a shard through its runtime environment, not
+    its arguments, which Ray shows in its dashboard and state API."""
+    from visloc.engine.ray_shards import RayShard
+
+    write_places(tmp_path / "data", n_places=2, views=2)
+    db = _build(tmp_path, tmp_path / "data", "rooms")
+    monkeypatch.setenv("VISLOC_DB", db)
+    shard = RayShard("rooms", 0, 1, 64)
+    assert sorted(shard.owned().tolist()) == [1, 2, 3, 4]
+    monkeypatch.delenv("VISLOC_DB")
+    with pytest.raises(KeyError):
+        RayShard("rooms", 0, 1, 64)

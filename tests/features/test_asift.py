@@ -6,7 +6,7 @@ import pytest
 
 from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine import LocalExecutor
-from visloc.features.asift import affine_views, extract_asift
+from visloc.features.asift import MIN_VIEW_SIDE, affine_views, extract_asift, views_for_size
 from visloc.features.sift import features_from_table, keypoint_table
 from visloc.io.images import to_gray
 
@@ -74,3 +74,14 @@ def test_asift_feature_budget_per_view_and_in_all():
     # The 300 strongest of the uncapped detection.
     np.testing.assert_array_equal(capped.keypoints, free.subset(300).keypoints)
     np.testing.assert_array_equal(capped.descriptors, free.subset(300).descriptors)
+
+
+def test_views_that_would_squeeze_the_image_to_nothing_are_skipped():
+    views = affine_views(AsiftOptions())
+    assert views_for_size(views, (480, 640)) == views  # every view of an ordinary photo
+    kept = views_for_size(views, (40, 4000))
+    assert kept and all(MIN_VIEW_SIDE * tilt <= 40 for tilt, _ in kept) and len(kept) < len(views)
+    assert views_for_size(views, (4000, 1)) == []
+    for shape in ((1, 1), (4000, 1), (1, 4000)):
+        features = extract_asift(np.full(shape, 128, np.uint8), SiftOptions(), AsiftOptions())
+        assert len(features) == 0 and features.descriptors.shape == (0, 128)

@@ -154,5 +154,5 @@ def test_one_reader_per_layout_for_maps_and_queries(tmp_path):
     assert query.truth_images == {"0.jpg", "1.jpg"}
     with pytest.raises(OptionError, match="--truth"):
         sequence.queries(tmp_path / "seq", None, None)
-    with pytest.raises(DatasetError, match="unknown layout"):
+    with pytest.raises(OptionError, match="unknown layout"):
         get_reader("weird")

@@ -1,6 +1,10 @@
 import numpy as np
 
-from visloc.matching.verify import geometric_inliers
+from tests.synthetic import random_homography, textured_scene, warped_view
+from visloc.config import ImageOptions, SiftOptions
+from visloc.features import extract_features
+from visloc.matching.places import matchable_unit
+from visloc.matching.verify import geometric_inliers, verified_inliers
 
 
 def test_matches_that_agree_with_a_homography_survive():
@@ -17,3 +21,29 @@ def test_matches_that_agree_with_a_homography_survive():
             assert not mask[:15].any()
     assert not geometric_inliers(points[:5], mapped[:5], "fundamental").any()  # too few
     assert geometric_inliers(points[:5], mapped[:5], "none").all()
+
+
+def test_verified_inliers_count_mutual_matches_that_agree_with_one_model():
+    scene = textured_scene(11)
+    view = warped_view(scene, random_homography(3, scene.shape[:2]))
+    a, b = (extract_features(rgb, ImageOptions(), SiftOptions()) for rgb in (scene, view))
+    same = verified_inliers(
+        a.keypoints, matchable_unit(a.descriptors), b.keypoints, matchable_unit(b.descriptors)
+    )
+    assert same >= 50
+    # Another scene: hardly a mutual match, and none that agree with one model.
+    other = extract_features(textured_scene(12), ImageOptions(), SiftOptions())
+    scattered = verified_inliers(
+        a.keypoints,
+        matchable_unit(a.descriptors),
+        other.keypoints,
+        matchable_unit(other.descriptors),
+    )
+    assert scattered < 12
+    one = verified_inliers(
+        a.keypoints[:1],
+        matchable_unit(a.descriptors[:1]),
+        b.keypoints,
+        matchable_unit(b.descriptors),
+    )
+    assert one == 0

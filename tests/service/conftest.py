@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import subprocess
 import sys
@@ -41,24 +42,19 @@ class Server:
 
 
 @contextlib.contextmanager
-def running_server(db: Path, *options: str, log: Path) -> Iterator[Server]:
-    """Start ``visloc serve`` on a free port and wait for /health; stop it afterwards."""
+def running_server(
+    db: Path | str | None, *options: str, log: Path, env: dict[str, str] | None = None
+) -> Iterator[Server]:
+    """Start ``visloc serve`` on a free port and wait for /health; stop it afterwards. With
+    ``db`` None the server finds its database in ``env`` ($VISLOC_DB)."""
     port = free_port()
+    where = [] if db is None else ["--db", str(db)]
     with log.open("w") as stderr:
         process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "visloc",
-                "serve",
-                "--db",
-                str(db),
-                "--port",
-                str(port),
-                *options,
-            ],
+            [sys.executable, "-m", "visloc", "serve", *where, "--port", str(port), *options],
             stderr=stderr,
             stdout=subprocess.DEVNULL,
+            env=None if env is None else {**os.environ, **env},
         )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 120
@@ -82,10 +78,11 @@ def running_server(db: Path, *options: str, log: Path) -> Iterator[Server]:
             process.kill()
 
 
-def build_rooms(root: Path, name: str = "rooms") -> Path:
-    """Three generated places of three views each, as a map in a SQLite file."""
+def build_rooms(root: Path, name: str = "rooms", db: str | None = None) -> Path:
+    """Three generated places of three views each, as a map in a SQLite file (or in the
+    database ``db`` names)."""
     write_places(root / "data", n_places=3, views=3)
-    db = root / "map.db"
-    with MapStore.open(str(db), create=True) as store, LocalExecutor() as executor:
+    target = root / "map.db" if db is None else db
+    with MapStore.open(str(target), create=True) as store, LocalExecutor() as executor:
         build_map(read_dataset("folders", root / "data"), store, executor, name=name)
-    return db
+    return target

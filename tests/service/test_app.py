@@ -109,6 +109,10 @@ def test_the_map_top_view(server):
         (_jpeg(textured_scene(3)), {"focal": "5e-324"}, 422, "positive number of pixels"),
         (_jpeg(textured_scene(3)), {"focal": "nan"}, 422, "positive number of pixels"),
         (_jpeg(textured_scene(3)), {"focal": "wide"}, 422, "focal"),
+        # Python's float() takes these; a client's number is ASCII decimal only.
+        (_jpeg(textured_scene(3)), {"focal": "1_000"}, 422, "a number like 1400"),
+        (_jpeg(textured_scene(3)), {"focal": "\u0661\u0660\u0660\u0660"}, 422, "a number like"),
+        (_jpeg(textured_scene(3)), {"focal": "infinity"}, 422, "a number like"),
         (_jpeg(textured_scene(3)), {"colour": "red"}, 422, "unknown form field"),
     ],
 )
@@ -230,7 +234,15 @@ def test_errors_for_unknown_routes_and_docs_without_cdn(server):
     assert missing.status_code == 404 and missing.json()["error"] == "NotFound"
     wrong_verb = httpx.get(f"{server.url}/locate")
     assert wrong_verb.status_code == 405 and wrong_verb.json()["error"] == "MethodNotAllowed"
+    assert wrong_verb.headers["allow"] == "POST"
+    trace = httpx.request("TRACE", f"{server.url}/health")
+    assert trace.status_code == 405 and trace.headers["allow"] == "GET"
+    assert trace.json()["error"] == "MethodNotAllowed"
     assert httpx.get(f"{server.url}/views/999999").status_code == 404
+    # int() would read these as view 9: a view id is ASCII digits only.
+    for odd in ("%0A9", "%20" + "9", "+9", "%D9%A9"):
+        refused = httpx.get(f"{server.url}/views/{odd}")
+        assert refused.status_code == 422 and set(refused.json()) == {"error", "detail"}, odd
     docs = httpx.get(f"{server.url}/docs").text
     assert "/locate" in docs and "<script" not in docs and "cdn" not in docs.lower()
     schema = httpx.get(f"{server.url}/openapi.json").json()

@@ -5,6 +5,7 @@ generated RGB-D wall (exact geometry) and on a real 7-Scenes frame."""
 from __future__ import annotations
 
 import shutil
+import time
 
 import cv2
 import numpy as np
@@ -22,18 +23,26 @@ from visloc.store import MapStore
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def _serve_map(root, dataset, name):
+KEY = "a-key-for-the-page-test-0123"
+
+
+def _serve_map(root, dataset, name, *options):
     db = root / "map.db"
     with MapStore.open(str(db), create=True) as store, LocalExecutor(2) as executor:
         build_map(dataset, store, executor, name=name)
-    return running_server(db, "--workers", "1", log=root / "server.log")
+    return running_server(db, "--workers", "1", *options, log=root / "server.log")
 
 
-@pytest.fixture(scope="module")
-def wall_server(tmp_path_factory):
+@pytest.fixture(scope="module", params=["open", "keyed"])
+def wall_server(request, tmp_path_factory):
     root = tmp_path_factory.mktemp("page")
     scene = write_rgbd_frames(root / "scene", MAP_POSES)
-    with _serve_map(root, read_dataset("7scenes", scene), "wall") as running:
+    options = []
+    if request.param == "keyed":
+        (root / "keys.txt").write_text(KEY + "\n")
+        options = ["--api-keys", str(root / "keys.txt")]
+    with _serve_map(root, read_dataset("7scenes", scene), "wall", *options) as running:
+        running.key = KEY if request.param == "keyed" else None
         yield running
 
 
@@ -46,8 +55,20 @@ def kitchen_server(shared_data, tmp_path_factory):
         yield running
 
 
-def _locate_in_browser(url: str, photo, screenshot) -> dict:
-    """Open the page, pick the photo, wait for the answer; what the page shows and drew."""
+def _wait_for(page, expression: str, timeout: float) -> None:
+    """Poll a JavaScript expression until it is true (Playwright's wait_for_function evaluates
+    its predicate with eval, which the page's Content-Security-Policy rightly refuses; an
+    evaluation from the driver is not subject to it)."""
+    deadline = time.monotonic() + timeout / 1000
+    while not page.evaluate(expression):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{expression} did not become true")
+        time.sleep(0.1)
+
+
+def _locate_in_browser(url: str, photo, screenshot, key: str | None = None) -> dict:
+    """Open the page (entering the key where it asks for one), pick the photo, wait for the
+    answer; what the page shows and drew, and what the browser's console said."""
     # The page test needs the browser: `make test` installs Debian's chromium.
     assert CHROMIUM, "chromium is not installed (make test installs it with apt-get)"
     from playwright.sync_api import sync_playwright
@@ -58,12 +79,18 @@ def _locate_in_browser(url: str, photo, screenshot) -> dict:
             page = browser.new_page(viewport={"width": 800, "height": 1000})
             errors: list[str] = []
             page.on("pageerror", lambda exc: errors.append(str(exc)))
+            # A Content-Security-Policy violation is a console error, not a page error.
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.goto(url)
-            page.wait_for_function("window.visloc.state === 'ready'", timeout=30_000)
+            if key is not None:
+                _wait_for(page, "window.visloc.state === 'key'", timeout=30_000)
+                page.fill("#key", key)
+                page.click("#usekey")
+            _wait_for(page, "window.visloc.state === 'ready'", timeout=30_000)
             summary = page.text_content("#summary")
             page.set_input_files("#file", str(photo))
             page.click("#go")
-            page.wait_for_function("window.visloc.state === 'answered'", timeout=60_000)
+            _wait_for(page, "window.visloc.state === 'answered'", timeout=60_000)
             drawn = page.evaluate("window.visloc.drawn")
             pixel = None
             if "camera" in drawn:
@@ -72,19 +99,23 @@ def _locate_in_browser(url: str, photo, screenshot) -> dict:
                     "Array.from(document.getElementById('map').getContext('2d')"
                     f".getImageData({u}, {v}, 1, 1).data)"
                 )
-            page.wait_for_function(
+            _wait_for(
+                page,
                 "document.getElementById('view').complete && "
                 "document.getElementById('view').naturalWidth > 0",
                 timeout=30_000,
             )
             shown = {
+                "url": page.url,
+                "stored_key": page.evaluate("sessionStorage.getItem('visloc-api-key')"),
                 "summary": summary,
                 "status": page.text_content("#status"),
                 "view": page.text_content("#viewname"),
                 "timings": page.locator("#timings tr").count(),
                 "drawn": drawn,
                 "pixel": pixel,
-                "errors": errors,
+                # Asking without the key first is how the page learns it needs one.
+                "errors": [e for e in errors if not (key and "status of 401" in e)],
             }
             page.screenshot(path=str(screenshot), full_page=True)
             return shown
@@ -96,8 +127,10 @@ def test_the_page_shows_where_the_photo_was_taken(wall_server, tmp_path):
     rgb, _ = render_wall(wall_texture(), look_pose((0.1, 0.05, 0.15), 1.5))
     photo = tmp_path / "photo.png"
     cv2.imwrite(str(photo), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    shown = _locate_in_browser(wall_server.url, photo, tmp_path / "page.png")
+    shown = _locate_in_browser(wall_server.url, photo, tmp_path / "page.png", wall_server.key)
     assert "5 views" in shown["summary"] and "recorded poses" in shown["summary"]
+    # The key is kept in the session, never in the URL.
+    assert shown["stored_key"] == wall_server.key and "key" not in shown["url"]
     assert shown["status"].startswith("You are in"), shown["status"]
     drawn = shown["drawn"]
     assert "camera" in drawn and "view" in drawn

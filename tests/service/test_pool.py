@@ -5,6 +5,8 @@ told, so every case is exact."""
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
 import sys
 
 import pytest
@@ -84,3 +86,26 @@ def test_a_worker_that_cannot_start_is_an_error():
             await pool.start()
 
     asyncio.run(scenario())
+
+
+def test_a_worker_killed_while_idle_is_replaced_before_a_query_reaches_it(capsys):
+    async def scenario():
+        pool = _pool(size=1, max_waiting=4, deadline_s=5)
+        await pool.start()
+        try:
+            first = (await pool.locate({}, b""))["body"]["pid"]
+            os.kill(first, signal.SIGKILL)
+            for _ in range(100):  # its watcher notices and starts another
+                await asyncio.sleep(0.05)
+                if pool.snapshot()["restarts"] == 1 and pool.snapshot()["idle"] == 1:
+                    break
+            reply = await pool.locate({}, b"x")  # answered, not WorkerError
+            assert reply["body"]["pid"] != first and pool.snapshot()["restarts"] == 1
+        finally:
+            await pool.close()
+        return first
+
+    first = asyncio.run(scenario())
+    said = capsys.readouterr().err
+    assert f"a worker (pid {first}) exited (signal 9); starting another" in said
+    assert "Unknown child process" not in said

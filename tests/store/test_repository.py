@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from visloc.errors import DatabaseError, IncompatibleMapError, NotFoundError
-from visloc.store import MapStore
+from visloc.store import MapStore, has_password, masked_url
 from visloc.store.arrays import decode_array, encode_array
 from visloc.types import Features
 
@@ -263,3 +263,20 @@ def test_stored_bytes(db_target):
     assert sizes["descriptors"] == n * 128
     assert sizes["points3d"] == 30 * 3 * 4 and sizes["colours"] == 30 * 3
     assert sizes["artefacts:m"] == 6 * 8
+
+
+def test_database_urls_in_errors_never_show_the_password():
+    assert masked_url("postgresql+psycopg://u:pw@127.0.0.1:5432/x") == (
+        "postgresql+psycopg://u:***@127.0.0.1:5432/x"
+    )
+    # Not parseable (a port that is no number): masked all the same.
+    assert masked_url("postgresql+psycopg://u:pw@127.0.0.1:notaport/x") == (
+        "postgresql+psycopg://u:***@127.0.0.1:notaport/x"
+    )
+    assert masked_url("postgresql://u@h/x") == "postgresql://u@h/x"
+    assert masked_url("/tmp/map.db") == "/tmp/map.db"
+    assert has_password("postgresql://u:pw@h/x") and has_password("postgresql://u:pw@h:no/x")
+    assert not has_password("postgresql://u@h/x") and not has_password("map.db")
+    with pytest.raises(DatabaseError) as raised:
+        MapStore.open("postgresql+psycopg://u:s3cret@127.0.0.1:notaport/x")
+    assert "s3cret" not in str(raised.value) and "u:***@" in str(raised.value)

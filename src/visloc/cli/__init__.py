@@ -3,7 +3,8 @@ group).
 
 Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
 4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
-7 unusable dataset; 8 query with too few features; 9 the service cannot start.
+7 unusable dataset; 8 query with too few features; 9 the service cannot start; 130
+interrupted (Ctrl-C: a build's transaction is rolled back).
 """
 
 from __future__ import annotations
@@ -45,6 +46,20 @@ def _is_usage_error(exc: Exception) -> bool:
     return isinstance(exc, usage_kinds) and hasattr(exc, "show") and hasattr(exc, "exit_code")
 
 
+#: The exit code of a command stopped by Ctrl-C (128 + SIGINT, as shells report it).
+INTERRUPTED = 130
+
+
+def _interrupted() -> None:
+    err_console.print(
+        "interrupted: stopped before it finished (a build's unfinished transaction is rolled "
+        "back; nothing of it is kept)",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
+
+
 def main() -> None:
     """Console entry point: user errors become one line on stderr and a documented exit code."""
     try:
@@ -53,10 +68,12 @@ def main() -> None:
         err_console.print(f"error: {exc}", highlight=False, soft_wrap=True, markup=False)
         sys.exit(exc.exit_code)
     except typer.Exit as exc:
+        if exc.exit_code == INTERRUPTED:
+            _interrupted()
         sys.exit(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):
-        err_console.print("aborted")
-        sys.exit(130)
+        _interrupted()
+        sys.exit(INTERRUPTED)
     except Exception as exc:
         if _is_usage_error(exc):
             exc.show()  # type: ignore[attr-defined]
@@ -70,4 +87,6 @@ def main() -> None:
             markup=False,
         )
         sys.exit(1)
+    if code == INTERRUPTED:  # click hands Typer's Exit(130) back as the return value
+        _interrupted()
     sys.exit(code if isinstance(code, int) else 0)

@@ -16,13 +16,18 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table as RichTable
 
-from visloc.config import read_config_file
+from visloc.config import DB_ENVIRONMENT, read_config_file
 from visloc.results import Outcome
 
 console = Console()
 err_console = Console(stderr=True)
 
-DbOption = Annotated[str, typer.Option("--db", help="SQLite file path or SQLAlchemy URL.")]
+DbOption = Annotated[
+    str,
+    typer.Option(
+        "--db", envvar=DB_ENVIRONMENT, help="SQLite file path or SQLAlchemy URL ($VISLOC_DB)."
+    ),
+]
 MapOption = Annotated[str | None, typer.Option("--map", help="Map name (default: the only one).")]
 SetOption = Annotated[
     list[str] | None,
@@ -45,6 +50,21 @@ PlaceColumnOption = Annotated[
     str | None, typer.Option(help="csv: the column that names the place.")
 ]
 SkipBadOption = Annotated[bool, typer.Option(help="List unreadable images instead of failing.")]
+
+
+def warn_if_password_in_argv(db: str) -> None:
+    """Say so when a database password was typed on the command line (where ``ps`` shows
+    it to every local user for as long as the process runs)."""
+    from visloc.store import has_password
+
+    if db in sys.argv and has_password(db):
+        err_console.print(
+            f"warning: the database password is visible to other users in ps; "
+            f"put the URL in ${DB_ENVIRONMENT} instead of --db",
+            highlight=False,
+            soft_wrap=True,
+            markup=False,
+        )
 
 
 def data_root() -> Path:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from visloc.cli.common import DbOption, MapOption, SetOption, err_console
+from visloc.cli.common import DbOption, MapOption, SetOption, err_console, warn_if_password_in_argv
 from visloc.engine.executor import check_executor
 from visloc.errors import OptionError
 from visloc.methods import DEFAULT_METHOD
@@ -33,6 +33,16 @@ def serve(
     read_timeout: Annotated[
         float, typer.Option(help="Seconds a client may take to send headers, or stall a body.")
     ] = 10.0,
+    body_timeout: Annotated[
+        float, typer.Option(help="Seconds a client may take to send a whole request body.")
+    ] = 30.0,
+    min_body_rate: Annotated[
+        int, typer.Option(help="Bytes a second a request body must average (after 5 s).")
+    ] = 1024,
+    max_connections: Annotated[int, typer.Option(help="Open connections at once, in all.")] = 512,
+    max_connections_per_ip: Annotated[
+        int, typer.Option(help="Open connections at once from one client address.")
+    ] = 64,
     worker_memory_mb: Annotated[
         int, typer.Option(help="Address-space limit of each worker in MiB (0: none).")
     ] = 0,
@@ -44,6 +54,21 @@ def serve(
         float, typer.Option(help="Requests a second per key or client (0: unlimited).")
     ] = 0.0,
     burst: Annotated[int, typer.Option(help="Requests a key or client may send at once.")] = 20,
+    auth_rate_limit: Annotated[
+        float,
+        typer.Option(help="With keys: requests a second per address that may lack a valid key."),
+    ] = 1.0,
+    public_url: Annotated[
+        str | None,
+        typer.Option(help="The URL browsers use (its origin is the page's; default: the bind)."),
+    ] = None,
+    allowed_hosts: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated Host names answered (default: the bind address, localhost; "
+            "'*': any)."
+        ),
+    ] = None,
     cors_origin: Annotated[
         str | None, typer.Option(help="One other origin allowed to call the API (CORS).")
     ] = None,
@@ -66,53 +91,47 @@ def serve(
     /health, /metrics, /docs."""
     from visloc.service.app import LocalizationService, ServiceOptions
     from visloc.service.security import ApiKeys
-    from visloc.service.server import run
+    from visloc.service.server import bind, run
 
-    checks = [
-        (0 < port < 65536, f"--port must be in 1-65535, got {port}"),
-        (0 <= workers <= 256, f"--workers must be in 0-256, got {workers}"),
-        (0 <= queue <= 100_000, f"--queue must be in 0-100000, got {queue}"),
-        (0.1 <= deadline <= 3600, f"--deadline must be 0.1-3600 s, got {deadline}"),
-        (0.01 <= max_upload_mb <= 1024, f"--max-upload-mb must be 0.01-1024, got {max_upload_mb}"),
-        (0 <= worker_memory_mb <= 1_000_000, "--worker-memory-mb must be 0-1000000"),
-        (0 <= rate_limit <= 100_000, f"--rate-limit must be 0-100000, got {rate_limit}"),
-        (1 <= burst <= 100_000, f"--burst must be 1-100000, got {burst}"),
-        (0.1 <= read_timeout <= 600, f"--read-timeout must be 0.1-600 s, got {read_timeout}"),
-        (0 <= shards <= 1024, f"--shards must be in 0-1024, got {shards}"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise OptionError(message)
+    if not 0 <= shards <= 1024:
+        raise OptionError(f"--shards must be in 0-1024, got {shards}")
     check_executor(executor)
-    if cors_origin is not None and not cors_origin.startswith(("http://", "https://")):
-        raise OptionError(
-            f"--cors-origin must be an origin like https://app.example, not {cors_origin[:80]}"
-        )
-    # Last, once every option is known good: it may start a cluster.
-    if executor == "ray":
-        overrides = [*(overrides or []), *cluster_overrides(method, ray_address, shards)]
     options = ServiceOptions(
         workers=workers,
         max_waiting=queue,
         deadline_s=deadline,
         max_upload_bytes=int(max_upload_mb * 2**20),
         header_timeout_s=read_timeout,
-        body_timeout_s=read_timeout,
+        stall_timeout_s=read_timeout,
+        body_timeout_s=body_timeout,
+        min_body_rate=min_body_rate,
+        max_connections=max_connections,
+        max_connections_per_ip=max_connections_per_ip,
         worker_memory_mb=worker_memory_mb,
         rate_limit=rate_limit,
         burst=burst,
+        auth_rate_limit=auth_rate_limit,
+        bind_host=host,
+        port=port,
+        public_url=public_url,
         cors_origin=cors_origin,
+        allowed_hosts=tuple(allowed_hosts.split(",")) if allowed_hosts is not None else None,
         docs=docs,
         api_keys=ApiKeys.from_file(api_keys) if api_keys is not None else None,
         shards_on_cluster=executor == "ray",
     )
+    warn_if_password_in_argv(db)
+    sock = bind(host, port)  # a port in use is an error before anything is announced
+    # Last, once every option is known good: it may start a cluster.
+    if executor == "ray":
+        overrides = [*(overrides or []), *cluster_overrides(method, ray_address, shards)]
     service = LocalizationService(db, map_name, method, overrides, options)
     err_console.print(
         f"serving map {service.map_data.info.name!r} ({method}, {options.pool_size} workers) "
         f"on http://{host}:{port}",
         markup=False,
     )
-    run(service, host, port)
+    run(service, sock)
 
 
 def cluster_overrides(method: str, address: str | None, shards: int) -> list[str]:

@@ -15,12 +15,14 @@ same file system, PostgreSQL otherwise (docs/cluster.md).
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 
+from visloc.config import DB_ENVIRONMENT
 from visloc.engine.ray_executor import NAMESPACE, connect, ray_module
 from visloc.errors import IncompatibleMapError, OptionError, ServiceError, VislocError
 from visloc.index.vocabulary_tree import VocabularyTree
@@ -35,7 +37,12 @@ MAX_RETRIES = 3
 
 
 class RayShard(StoredShard):
-    """A stored shard that also says which cluster node it runs on."""
+    """A stored shard that also says which cluster node it runs on. It reads the database URL
+    from its environment (the actor's runtime environment), not from its arguments, which
+    Ray shows in its dashboard and state API, so a password in the URL stays out of them."""
+
+    def __init__(self, map_name: str, number: int, count: int, cache_mb: int) -> None:
+        super().__init__(os.environ[DB_ENVIRONMENT], map_name, number, count, cache_mb)
 
     def stats(self) -> dict[str, Any]:
         """The shard's stats and its node."""
@@ -109,8 +116,8 @@ def attach_shards(
             max_concurrency=2,
             num_cpus=0,
             scheduling_strategy=NodeAffinitySchedulingStrategy(nodes[k % len(nodes)], soft=False),
-            runtime_env={"env_vars": {"OMP_NUM_THREADS": str(threads)}},
-        ).remote(url, name, k, count, method_options.memory.matchable_cache_mb)
+            runtime_env={"env_vars": {"OMP_NUM_THREADS": str(threads), DB_ENVIRONMENT: url}},
+        ).remote(name, k, count, method_options.memory.matchable_cache_mb)
         for k in range(count)
     ]
     timeout = options.timeout_s

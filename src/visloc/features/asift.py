@@ -65,6 +65,18 @@ def _detect_group(
     return detect_views(gray, sift, views, per_view)
 
 
+#: The shortest side a simulated view may have: a tilt that would squeeze the image below it
+#: is skipped (OpenCV refuses a view squeezed to nothing, and SIFT finds nothing in a sliver).
+MIN_VIEW_SIDE = 16
+
+
+def views_for_size(views: list[tuple[float, float]], shape: tuple[int, ...]) -> list:
+    """The views whose tilt leaves at least :data:`MIN_VIEW_SIDE` pixels of the image's
+    shorter side (all of them on any ordinary photo; none on a 1-pixel-wide strip)."""
+    short = min(shape[:2])
+    return [(tilt, angle) for tilt, angle in views if short >= MIN_VIEW_SIDE * tilt]
+
+
 def extract_asift(
     gray: np.ndarray,
     sift: SiftOptions,
@@ -77,8 +89,10 @@ def extract_asift(
     runs every view, spread over OpenCV's own threads; with one, each group of
     ``views_per_task`` views is a task on the executor.
     """
-    views = affine_views(options)
+    views = views_for_size(affine_views(options), gray.shape)
     per_view = options.max_features_per_view
+    if not views:
+        return features_from_table(np.zeros((0, 5), np.float32), None)
     if executor is None or options.views_per_task <= 0:
         features = features_from_table(*detect_views(gray, sift, views, per_view))
     else:

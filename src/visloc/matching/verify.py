@@ -50,3 +50,27 @@ def geometric_inliers(
     if mask is None:
         return np.zeros(n, dtype=bool)
     return mask.ravel().astype(bool)
+
+
+def verified_inliers(
+    keypoints_a: np.ndarray,
+    unit_a: np.ndarray,
+    keypoints_b: np.ndarray,
+    unit_b: np.ndarray,
+    *,
+    ratio_squared: float = 0.64,
+    model: Model = "fundamental",
+    threshold_px: float = 3.0,
+) -> int:
+    """How many mutual ratio-test matches between two images' unit descriptors (rows of
+    ``unit_a`` and ``unit_b``, e.g. RootSIFT) agree with one two-view model."""
+    from visloc.config import MatchOptions
+    from visloc.matching.nn import mutual_matches
+
+    rows, columns = mutual_matches(
+        unit_a, unit_b, MatchOptions(ratio_squared=ratio_squared, matcher="brute")
+    )
+    inliers = geometric_inliers(
+        keypoints_a[rows, :2], keypoints_b[columns, :2], model, threshold_px=threshold_px
+    )
+    return int(inliers.sum())

@@ -10,13 +10,15 @@ from typing import Any, ClassVar, Protocol, Self, TypeVar
 
 import numpy as np
 
-from visloc.config import FeatureSettings
+from visloc.config import FeatureSettings, bounded
 from visloc.engine.executor import LocalExecutor
 from visloc.engine.heap import retain_freed_memory
 from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
 from visloc.io.layouts import Dataset
+from visloc.matching.places import matchable_unit
+from visloc.matching.verify import verified_inliers
 from visloc.store import MapData
 from visloc.types import Camera, CameraPose, Candidate, Features, Localization, View
 
@@ -167,9 +169,27 @@ def view_of(candidate: Candidate, pose: np.ndarray | None) -> View:
     )
 
 
+@dataclass(frozen=True)
+class StructureGuardOptions:
+    """The product's floor behind a seed method's own rule (its ``guard`` section): a
+    confident answer needs its view to share geometry with the image beyond chance — at least
+    ``min_inliers`` mutual matches that agree with one two-view model, the floor the default's
+    decision was calibrated to against distractor images (docs/results.md §8). An image with no
+    structure (noise, another building) is then ``not_found`` whatever the method scored.
+    ``enabled=false`` gives the papers' rules alone."""
+
+    enabled: bool = True
+    min_inliers: int = bounded(12, 0, 100_000)
+    ratio_squared: float = bounded(0.64, 0.0, 1.0)
+    threshold_px: float = bounded(3.0, 0.1, 100.0)
+    #: The query's strongest features matched (ASIFT queries have up to 40,000).
+    query_features: int = bounded(4000, 2, 100_000)
+
+
 class FeatureLocalizer:
     """Shared steps of the localizers: query features with the map's settings, the
-    too-few-features answer, and the answer from ranked candidates.
+    too-few-features answer, and the answer from ranked candidates (behind the structure
+    guard where ``options`` has a ``guard`` section).
 
     ``options`` must have a ``decision`` section with ``uncertain_below`` and ``top_k``.
     """
@@ -178,6 +198,7 @@ class FeatureLocalizer:
         self.name = name
         self.options = options
         self._settings: FeatureSettings | None = None
+        self._map: MapData | None = None
 
     @property
     def settings(self) -> FeatureSettings:
@@ -187,8 +208,10 @@ class FeatureLocalizer:
         return self._settings
 
     def use_map_settings(self, map_data: MapData) -> None:
-        """Adopt the feature settings the map was built with."""
+        """Adopt the feature settings the map was built with (and the map, whose views the
+        structure guard checks answers against)."""
         self._settings = FeatureSettings.from_dict(map_data.info.feature_options)
+        self._map = map_data
 
     def close(self) -> None:
         """Release resources (none by default)."""
@@ -240,6 +263,19 @@ class FeatureLocalizer:
         best = candidates[0]
         score = best.score if score is None else score
         confident = score >= self.options.decision.uncertain_below
+        if confident:
+            unsupported = self._without_structure(features, best)
+            if unsupported is not None:
+                return Localization(
+                    status="not_found",
+                    method=self.name,
+                    n_features=len(features),
+                    score=float(score),
+                    candidates=candidates,
+                    reason=unsupported,
+                    timings=timings,
+                    details=details or {},
+                )
         return Localization(
             status="localized" if confident else "uncertain",
             method=self.name,
@@ -253,4 +289,27 @@ class FeatureLocalizer:
             reason=None if confident else uncertain_reason,
             timings=timings,
             details=details or {},
+        )
+
+    def _without_structure(self, features: Features, best: Candidate) -> str | None:
+        """Why the best candidate fails the structure guard, or None when it passes (or the
+        method has no guard)."""
+        guard: StructureGuardOptions | None = getattr(self.options, "guard", None)
+        if guard is None or not guard.enabled or self._map is None:
+            return None
+        stored = self._map.features_of([best.image_id])[best.image_id]
+        query = features.subset(guard.query_features)
+        inliers = verified_inliers(
+            query.keypoints,
+            matchable_unit(query.descriptors),
+            stored.keypoints,
+            matchable_unit(stored.descriptors),
+            ratio_squared=guard.ratio_squared,
+            threshold_px=guard.threshold_px,
+        )
+        if inliers >= guard.min_inliers:
+            return None
+        return (
+            f"the best view shares {inliers} verified matches with the image, fewer than "
+            f"chance allows ({guard.min_inliers}): nothing in this map agrees with it"
         )

@@ -27,7 +27,7 @@ from visloc.matching.nn import (
     use_brute_force,
 )
 from visloc.matching.scores import ScoreName, image_scores
-from visloc.methods.base import FeatureLocalizer, elapsed_ms
+from visloc.methods.base import FeatureLocalizer, StructureGuardOptions, elapsed_ms
 from visloc.methods.registry import MethodSpec
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Features, Localization
@@ -52,6 +52,7 @@ class NodeMatchingOptions:
 
     matching: MatchOptions = field(default_factory=MatchOptions)
     decision: NodeDecisionOptions = field(default_factory=NodeDecisionOptions)
+    guard: StructureGuardOptions = field(default_factory=StructureGuardOptions)
 
 
 @dataclass

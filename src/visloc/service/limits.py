@@ -1,10 +1,10 @@
-"""Limits on the wire and one access-log line per request.
+"""Limits on each request and one access-log line per request.
 
-* :func:`guarded_protocol`: uvicorn's HTTP/1.1 protocol with a deadline for the request
-  headers (a client that sends them slowly, or not at all, is disconnected);
-* :class:`RequestGuard`: an ASGI middleware that gives every request an id (``X-Request-ID``),
-  refuses a body larger than the limit from its ``Content-Length`` or while it streams (413),
-  refuses a body that stalls (408), and writes one JSON access-log line.
+:class:`RequestGuard` is an ASGI middleware that gives every request an id (``X-Request-ID``),
+refuses a ``Host`` the service does not answer to (a DNS-rebinding page names its own host),
+refuses a body larger than the limit from its ``Content-Length`` or while it streams (413),
+refuses a body that stalls (408), and writes one JSON access-log line. Limits on the
+connection itself (deadlines, rate, connection counts) are :mod:`visloc.service.wire`'s.
 """
 
 from __future__ import annotations
@@ -18,9 +18,6 @@ import uuid
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-import h11
-from uvicorn.protocols.http.h11_impl import H11Protocol
-
 Scope = dict[str, Any]
 Message = dict[str, Any]
 Receive = Callable[[], Awaitable[Message]]
@@ -28,53 +25,15 @@ Send = Callable[[Message], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+_DIGITS = re.compile(r"^[0-9]{1,20}$")
 
 
-def guarded_protocol(header_timeout_s: float) -> type[H11Protocol]:
-    """An H11Protocol that closes a connection whose request headers take longer than
-    ``header_timeout_s`` (for the first request and every keep-alive one after it)."""
-
-    class GuardedH11Protocol(H11Protocol):
-        _header_timer: asyncio.TimerHandle | None = None
-
-        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            self._arm()
-
-        def _arm(self) -> None:
-            self._disarm()
-            self._header_timer = self.loop.call_later(header_timeout_s, self._too_slow)
-
-        def _disarm(self) -> None:
-            if self._header_timer is not None:
-                self._header_timer.cancel()
-                self._header_timer = None
-
-        def _waiting_for_headers(self) -> bool:
-            return self.cycle is None or self.cycle.response_complete
-
-        def _too_slow(self) -> None:
-            self._header_timer = None
-            if self._waiting_for_headers() and not self.transport.is_closing():
-                if self.conn.our_state in (h11.IDLE, h11.SEND_RESPONSE):
-                    self.send_400_response("request headers took too long")
-                self.transport.close()
-
-        def data_received(self, data: bytes) -> None:
-            super().data_received(data)
-            if not self._waiting_for_headers():
-                self._disarm()
-
-        def on_response_complete(self) -> None:
-            super().on_response_complete()
-            if not self.transport.is_closing():
-                self._arm()
-
-        def connection_lost(self, exc: Exception | None) -> None:
-            self._disarm()
-            super().connection_lost(exc)
-
-    return GuardedH11Protocol
+def host_name(host: str) -> str:
+    """The name in a ``Host`` header, lower case and without its port (``[::1]:80`` -> ``::1``)."""
+    host = host.strip().lower()
+    if host.startswith("["):
+        return host[1 : host.find("]")] if "]" in host else host
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
 def _json_response(status: int, kind: str, detail: str, headers: list | None = None) -> list:
@@ -111,10 +70,13 @@ class RequestGuard:
         *,
         max_body: int,
         body_timeout_s: float,
+        allowed_hosts: frozenset[str] | None = None,
         on_done: Callable[[dict[str, Any]], None] | None = None,
         log: Callable[[str], None] | None = None,
     ) -> None:
         self.app = app
+        #: Host names (lower case, no port) the service answers to; None: any.
+        self.allowed_hosts = allowed_hosts
         self.max_body = max_body
         self.body_timeout_s = body_timeout_s
         self.on_done = on_done
@@ -138,6 +100,7 @@ class RequestGuard:
                 message["headers"] = [
                     *message.get("headers", []),
                     (b"x-request-id", request_id.encode()),
+                    (b"x-content-type-options", b"nosniff"),
                 ]
             elif message["type"] == "http.response.body":
                 record["bytes_out"] += len(message.get("body", b""))
@@ -156,19 +119,28 @@ class RequestGuard:
                     raise BodyTooLarge()
             return message
 
+        # The connection closes after a refusal of the body: its rest is never read.
+        closing = [(b"connection", b"close")]
         try:
+            host = host_name(headers.get("host", ""))
+            if self.allowed_hosts is not None and host not in self.allowed_hosts:
+                detail = f"this service does not answer to host {host[:60]!r} (--allowed-hosts)"
+                for message in _json_response(400, "HostNotAllowed", detail, closing):
+                    await send_with_id(message)
+                return
             length = headers.get("content-length")
-            if length is not None and (not length.isdigit() or int(length) > self.max_body):
+            if length is not None and (not _DIGITS.match(length) or int(length) > self.max_body):
                 raise BodyTooLarge()
             await self.app(scope, limited_receive, send_with_id)
         except BodyTooLarge:
             limit = f"{self.max_body / 2**20:.0f} MiB"
-            for message in _json_response(
-                413, "UploadTooLarge", f"uploads up to {limit} are accepted"
-            ):
+            detail = f"uploads up to {limit} are accepted"
+            for message in _json_response(413, "UploadTooLarge", detail, closing):
                 await send_with_id(message)
         except BodyStalled:
-            for message in _json_response(408, "RequestTimeout", "the request body stalled"):
+            for message in _json_response(
+                408, "RequestTimeout", "the request body stalled", closing
+            ):
                 await send_with_id(message)
         finally:
             entry = {

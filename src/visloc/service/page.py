@@ -1,18 +1,21 @@
 # ruff: noqa: E501 - the page is HTML and JavaScript, kept readable as it is
 """The page ``GET /`` serves: take or pick a photo, see where you are on the map's top view.
 
-Self-contained (no external assets). Everything the server sends is shown with
-``textContent`` or drawn on the canvas, never inserted as HTML; the only server-side value,
-the title, is escaped by the caller. With API keys the page is opened as ``/?key=KEY`` and
-sends the key with every request. ``window.visloc`` keeps what was drawn (canvas pixels), so a
-browser test can check the drawing.
+Self-contained (no external assets) and served with a strict Content-Security-Policy: its
+one script and one style sheet carry the response's nonce (``{nonce}``), nothing inline runs
+otherwise. Everything the server sends is shown with ``textContent`` or drawn on the canvas,
+never inserted as HTML; the only server-side value, the title, is escaped by the caller. With
+API keys the page asks for the key once and keeps it in ``sessionStorage`` (never in the URL,
+where it would land in history and logs), and sends it as ``X-API-Key`` with every request,
+thumbnails included (fetched, then shown from a blob URL). ``window.visloc`` keeps what was
+drawn (canvas pixels), so a browser test can check the drawing.
 """
 
 PAGE = """<!doctype html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>{title}</title>
-<style>
+<style nonce="{nonce}">
 body{font-family:system-ui,sans-serif;max-width:48rem;margin:1rem auto;padding:0 1rem;color:#222}
 h1{font-size:1.4rem;margin:.2rem 0}
 #status{font-size:1.2rem;font-weight:600;margin:.6rem 0}
@@ -20,25 +23,27 @@ h1{font-size:1.4rem;margin:.2rem 0}
 #status.not_found,#status.insufficient_features,#status.error{color:#cf222e}
 canvas{width:100%;border:1px solid #ccc;border-radius:6px;background:#fafafa;touch-action:none}
 .row{display:flex;gap:1rem;flex-wrap:wrap;align-items:flex-start;margin-top:.6rem}
-#view{max-width:240px;border-radius:6px;display:none}
+#view{max-width:240px;border-radius:6px}
 table{border-collapse:collapse;font-size:.9rem}td{padding:.1rem .6rem;border-bottom:1px solid #eee}
 button,input{font-size:1rem}
+figure{margin:0}[hidden]{display:none!important}
 </style></head>
 <body>
 <h1 id="title">visloc: where am I?</h1>
 <p id="summary">Loading the map...</p>
+<form id="keyform" hidden><label>API key <input id="key" type="password" autocomplete="off"
+required></label> <button id="usekey">Use key</button></form>
 <form id="form"><input id="file" type="file" name="image" accept="image/*" capture="environment"
 required> <button id="go">Locate</button></form>
 <div id="status" role="status"></div>
 <canvas id="map" width="900" height="600" aria-label="top view of the map"></canvas>
-<div class="row"><figure style="margin:0"><img id="view" alt="the matched map view">
+<div class="row"><figure><img id="view" alt="the matched map view" hidden>
 <figcaption id="viewname"></figcaption></figure>
 <table id="timings" aria-label="stage timings"></table></div>
-<script>
+<script nonce="{nonce}">
 "use strict";
-const key = new URLSearchParams(location.search).get("key");
-const headers = key ? {"X-API-Key": key} : {};
-const withKey = (url) => key ? url + (url.includes("?") ? "&" : "?") + "key=" + encodeURIComponent(key) : url;
+const KEY_SLOT = "visloc-api-key";
+const headers = () => { const key = sessionStorage.getItem(KEY_SLOT); return key ? {"X-API-Key": key} : {}; };
 const canvas = document.getElementById("map"), ctx = canvas.getContext("2d");
 const palette = ["#4e79a7","#f28e2b","#59a14f","#e15759","#76b7b2","#edc948","#b07aa1","#ff9da7","#9c755f","#bab0ac"];
 window.visloc = {state: "loading", drawn: {}};
@@ -137,8 +142,15 @@ function showTimings(timings) {
 }
 
 async function loadMap() {
-  const response = await fetch("/map.json", {headers});
+  const response = await fetch("/map.json", {headers: headers()});
+  if (response.status === 401) {
+    setText("summary", "This service needs an API key.");
+    document.getElementById("keyform").hidden = false;
+    window.visloc.state = "key";
+    return;
+  }
   if (!response.ok) { setText("summary", "The map could not be loaded (" + response.status + ")."); return; }
+  document.getElementById("keyform").hidden = true;
   map = await response.json();
   setText("title", "visloc: " + map.name);
   setText("summary", map.images.length + " views in " + map.places.length + " places" +
@@ -146,6 +158,22 @@ async function loadMap() {
   drawMap();
   window.visloc.state = "ready";
 }
+
+async function showView(imageId) {
+  const view = document.getElementById("view");
+  if (view.src.startsWith("blob:")) URL.revokeObjectURL(view.src);
+  const response = await fetch("/views/" + imageId, {headers: headers()});
+  if (!response.ok) { view.hidden = true; return; }
+  view.src = URL.createObjectURL(await response.blob());
+  view.hidden = false;
+}
+
+document.getElementById("keyform").addEventListener("submit", (event) => {
+  event.preventDefault();
+  sessionStorage.setItem(KEY_SLOT, document.getElementById("key").value.trim());
+  document.getElementById("key").value = "";
+  loadMap();
+});
 
 document.getElementById("form").addEventListener("submit", async (event) => {
   event.preventDefault();
@@ -156,18 +184,17 @@ document.getElementById("form").addEventListener("submit", async (event) => {
   body.append("image", document.getElementById("file").files[0]);
   let answer;
   try {
-    const response = await fetch("/locate", {method: "POST", body, headers});
+    const response = await fetch("/locate", {method: "POST", body, headers: headers()});
     answer = await response.json();
     if (!response.ok) answer = {status: "error", reason: (answer.error || "error") + ": " + (answer.detail || response.status)};
   } catch (problem) {
     answer = {status: "error", reason: "the service did not answer: " + problem};
   }
   status.className = answer.status; status.textContent = describe(answer);
-  const view = document.getElementById("view");
   if (answer.view) {
-    view.src = withKey("/views/" + answer.view.image_id); view.style.display = "block";
+    await showView(answer.view.image_id);
     setText("viewname", "matched view: " + answer.view.image + " (" + answer.view.place + ")");
-  } else { view.style.display = "none"; setText("viewname", ""); }
+  } else { document.getElementById("view").hidden = true; setText("viewname", ""); }
   showTimings(answer.timings);
   if (map) drawAnswer(answer);
   window.visloc.answer = answer;

@@ -32,6 +32,8 @@ class WorkerError(Exception):
 class _Process:
     process: asyncio.subprocess.Process
     served: int = 0
+    busy: bool = False
+    watcher: asyncio.Task[None] | None = None
 
     async def send(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
         stdin, stdout = self.process.stdin, self.process.stdout
@@ -85,8 +87,11 @@ class WorkerPool:
         max_waiting: int,
         deadline_s: float,
         start_timeout_s: float = 600.0,
+        environment: dict[str, str] | None = None,
     ) -> None:
         self.command = command
+        #: Variables the workers get beside the front end's own (secrets among them).
+        self.environment = environment or {}
         self.size = size
         self.max_waiting = max_waiting
         self.deadline_s = deadline_s
@@ -99,6 +104,7 @@ class WorkerPool:
     async def _spawn(self) -> _Process:
         # One BLAS/OpenMP thread per worker: the pool, not each worker, uses the cores.
         env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        env.update(self.environment)
         process = await asyncio.create_subprocess_exec(
             *self.command,
             stdin=asyncio.subprocess.PIPE,
@@ -118,7 +124,22 @@ class WorkerPool:
             raise WorkerError(ready.get("error") or "a localization worker did not start")
         worker = _Process(process)
         self._all.add(worker)
+        worker.watcher = asyncio.get_running_loop().create_task(self._watch(worker))
         return worker
+
+    async def _watch(self, worker: _Process) -> None:
+        """Replace a worker that dies on its own (killed, out of memory) as soon as it does,
+        so that no query is handed to it first."""
+        code = await worker.process.wait()
+        if self._closing or worker not in self._all or worker.busy:
+            return  # closing, already being replaced, or its query will tell
+        how = f"signal {-code}" if code < 0 else f"status {code}"
+        print(
+            f"visloc: a worker (pid {worker.process.pid}) exited ({how}); starting another",
+            file=sys.stderr,
+            flush=True,
+        )
+        await self._replace(worker)
 
     async def start(self) -> None:
         """Start every worker (and wait until each has loaded the map); if one cannot
@@ -155,12 +176,13 @@ class WorkerPool:
             raise PoolBusyError()
         self.stats.waiting += 1
         try:
-            worker = await asyncio.wait_for(self._idle.get(), self.deadline_s)
+            worker = await self._next_alive()
         except TimeoutError as exc:
             self.stats.refused += 1
             raise PoolBusyError() from exc
         finally:
             self.stats.waiting -= 1
+        worker.busy = True
         try:
             reply = await asyncio.wait_for(worker.send(header, image), self.deadline_s)
         except TimeoutError as exc:
@@ -175,8 +197,18 @@ class WorkerPool:
         if reply.pop("restart", False):
             asyncio.get_running_loop().create_task(self._replace(worker))
         else:
+            worker.busy = False
             self._idle.put_nowait(worker)
         return reply
+
+    async def _next_alive(self) -> _Process:
+        """The next idle worker whose process is running (a dead one is its watcher's to
+        replace); TimeoutError past the deadline."""
+        async with asyncio.timeout(self.deadline_s):
+            while True:
+                worker = await self._idle.get()
+                if worker.process.returncode is None and worker in self._all:
+                    return worker
 
     def snapshot(self) -> dict[str, Any]:
         """The pool's state as JSON types."""

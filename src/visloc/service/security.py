@@ -1,4 +1,5 @@
-"""Who may call the service, and how often: API keys, per-key rate limits, the CORS origin."""
+"""Who may call the service, and how often: API keys, rate limits per key and per address,
+the origins a browser may call it from."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from visloc.errors import NotFoundError, OptionError
 
@@ -106,12 +108,52 @@ class RateLimiter:
             return (1.0 - bucket.tokens) / self.rate
 
 
-def origin_allowed(origin: str | None, host: str | None, allowed: str | None) -> bool:
-    """Whether a request's ``Origin`` may call the API: none sent (not a browser), the
-    service's own origin, or the one ``--cors-origin`` allows."""
+def origin_of(url: str) -> str:
+    """``scheme://host[:port]`` of a URL, lower case, the default port left out; an
+    OptionError for anything that is not an http(s) URL."""
+    try:
+        parts = urlsplit(url.strip())
+        port = parts.port
+    except ValueError as exc:
+        raise OptionError(f"not an http(s) URL: {url[:80]!r}") from exc
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise OptionError(f"not an http(s) URL like https://visloc.example: {url[:80]!r}")
+    host = bracketed(parts.hostname)
+    default = 443 if parts.scheme == "https" else 80
+    return f"{parts.scheme}://{host}" + ("" if port in (None, default) else f":{port}")
+
+
+def bracketed(host: str) -> str:
+    """A host name as it stands in a URL (an IPv6 address in brackets)."""
+    return f"[{host}]" if ":" in host else host
+
+
+def origin_allowed(
+    origin: str | None,
+    own: frozenset[str] | None,
+    cors: str | None,
+    *,
+    scheme: str = "http",
+    host: str | None = None,
+) -> bool:
+    """Whether a request's ``Origin`` may call the API: none sent (not a browser), one of the
+    service's own origins (scheme, host and port), or the one ``--cors-origin`` allows. With
+    ``own`` None (any Host answered) the request's own ``scheme://host`` counts as its own."""
     if not origin:
         return True
-    if allowed and origin == allowed:
+    try:
+        sent = origin_of(origin)
+    except OptionError:
+        return False  # "null", a file: page, garbage
+    if cors is not None and sent == cors:
         return True
-    bare = origin.split("://", 1)[-1]
-    return host is not None and bare == host
+    if own is None:
+        return host is not None and sent == _origin_or_none(f"{scheme}://{host}")
+    return sent in own
+
+
+def _origin_or_none(url: str) -> str | None:
+    try:
+        return origin_of(url)
+    except OptionError:
+        return None

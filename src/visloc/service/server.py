@@ -1,5 +1,6 @@
 """Running the service: the socket bound first (a port in use is a clear error), the workers
-started, then uvicorn with the wire limits of :mod:`visloc.service.limits`."""
+started, then uvicorn with the connection limits of :mod:`visloc.service.wire` and the request
+limits of :mod:`visloc.service.limits`."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import socket
 
 from visloc.errors import ServiceError
 from visloc.service.app import LocalizationService, create_app
-from visloc.service.limits import RequestGuard, guarded_protocol
+from visloc.service.limits import RequestGuard
+from visloc.service.wire import guarded_protocol
 
 #: Room for the multipart framing and the text fields around the image.
 FORM_OVERHEAD_BYTES = 64 * 1024
@@ -30,7 +32,8 @@ def guarded_app(service: LocalizationService) -> RequestGuard:
     return RequestGuard(
         create_app(service, started=True),
         max_body=options.max_upload_bytes + FORM_OVERHEAD_BYTES,
-        body_timeout_s=options.body_timeout_s,
+        body_timeout_s=options.stall_timeout_s,
+        allowed_hosts=options.host_names,
         on_done=service.metrics.request_done,
     )
 
@@ -42,7 +45,7 @@ async def serve_async(service: LocalizationService, sock: socket.socket) -> None
     await service.start()
     config = uvicorn.Config(
         guarded_app(service),
-        http=guarded_protocol(service.options.header_timeout_s),
+        http=guarded_protocol(service.options.wire),
         log_level="warning",
         access_log=False,
         timeout_keep_alive=5,
@@ -52,9 +55,8 @@ async def serve_async(service: LocalizationService, sock: socket.socket) -> None
     await uvicorn.Server(config).serve(sockets=[sock])
 
 
-def run(service: LocalizationService, host: str, port: int) -> None:
-    """Serve until interrupted (Ctrl-C stops the workers too)."""
-    sock = bind(host, port)
+def run(service: LocalizationService, sock: socket.socket) -> None:
+    """Serve on a bound socket until interrupted (Ctrl-C stops the workers too)."""
     try:
         asyncio.run(serve_async(service, sock))
     finally:

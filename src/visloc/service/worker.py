@@ -16,6 +16,8 @@ import struct
 import sys
 from typing import Any, BinaryIO
 
+from visloc.config import DB_ENVIRONMENT
+
 #: Frames larger than this are refused (the front end limits uploads well below it).
 MAX_FRAME = 256 * 1024 * 1024
 #: The length prefix of every frame (both directions).
@@ -122,7 +124,7 @@ def _error(kind: str, detail: str) -> dict[str, str]:
 def main(argv: list[str] | None = None) -> None:
     """Serve queries on stdin/stdout until stdin closes."""
     parser = argparse.ArgumentParser(prog="visloc.service.worker")
-    parser.add_argument("--db", required=True)
+    parser.add_argument("--db", default=None, help=f"default: ${DB_ENVIRONMENT}")
     parser.add_argument("--map", default=None)
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--memory-mb", type=int, default=0)
@@ -131,6 +133,9 @@ def main(argv: list[str] | None = None) -> None:
     # The map is searched in shards on a cluster: no index in this process.
     parser.add_argument("--no-index", action="store_true")
     args = parser.parse_args(argv)
+    db = args.db or os.environ.get(DB_ENVIRONMENT)
+    if not db:
+        parser.error(f"--db or ${DB_ENVIRONMENT} names the database")
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     # Nothing else may write to the answer stream.
     sys.stdout = sys.stderr
@@ -138,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     from visloc.errors import VislocError
 
     try:
-        worker = Worker(args.db, args.map, args.set, args.cache_mb, indexes=not args.no_index)
+        worker = Worker(db, args.map, args.set, args.cache_mb, indexes=not args.no_index)
         for method in args.prepare:
             worker._localizer(method)
     except VislocError as exc:

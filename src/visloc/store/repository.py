@@ -53,11 +53,32 @@ def database_url(target: str) -> str:
     return f"sqlite:///{Path(target).expanduser().resolve()}"
 
 
-def _describe(url: str) -> str:
+def masked_url(url: str) -> str:
+    """A database URL fit for an error or a log: its password, if any, as ``***`` — also in a
+    URL SQLAlchemy cannot parse (``user:pw@host:notaport``)."""
     try:
         return make_url(url).render_as_string(hide_password=True)
     except (sa_exc.ArgumentError, ValueError):
+        pass
+    scheme, separator, rest = url.partition("://")
+    if not separator:
         return url
+    authority_end = len(rest.split("?", 1)[0])
+    at = rest.rfind("@", 0, authority_end)
+    if at < 0 or ":" not in rest[:at]:
+        return url
+    user = rest[:at].split(":", 1)[0]
+    return f"{scheme}://{user}:***{rest[at:]}"
+
+
+def has_password(target: str) -> bool:
+    """Whether a ``--db`` value carries a password."""
+    if "://" not in target:
+        return False
+    try:
+        return make_url(target).password is not None
+    except (sa_exc.ArgumentError, ValueError):
+        return masked_url(target) != target
 
 
 def _sqlite_bytes(conn: Connection) -> int:
@@ -96,7 +117,7 @@ class MapStore:
         version is :class:`IncompatibleMapError`.
         """
         url = database_url(target)
-        shown = _describe(url)
+        shown = masked_url(url)
         try:
             parsed = make_url(url)
         except (sa_exc.ArgumentError, ValueError) as exc:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from visloc.errors import DatasetError
+from visloc.errors import OptionError
 from visloc.io.layouts.base import (
     Dataset,
     DatasetReader,
@@ -50,7 +50,7 @@ def get_reader(layout: str) -> DatasetReader:
     """The reader of a layout (or of an older alias)."""
     name = ALIASES.get(layout, layout)
     if name not in READERS:
-        raise DatasetError(f"unknown layout {layout!r}; choose one of {', '.join(READERS)}")
+        raise OptionError(f"unknown layout {layout!r}; choose one of {', '.join(READERS)}")
     return READERS[name]
 
 

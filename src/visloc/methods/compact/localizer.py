@@ -19,7 +19,7 @@ from scipy import sparse
 
 from visloc.config import bounded
 from visloc.matching.cosine import CosineIndex, similarity_to_cosine
-from visloc.methods.base import FeatureLocalizer, stored_artefact
+from visloc.methods.base import FeatureLocalizer, StructureGuardOptions, stored_artefact
 from visloc.methods.compact.index import KEY, CompactIndex
 from visloc.methods.hierarchical.localizer import ThresholdDecision
 from visloc.store import MapData
@@ -45,6 +45,7 @@ class CompactMethodOptions:
 
     compact: CompactOptions = field(default_factory=CompactOptions)
     decision: ThresholdDecision = field(default_factory=lambda: ThresholdDecision(8.0))
+    guard: StructureGuardOptions = field(default_factory=StructureGuardOptions)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,12 @@ from visloc.errors import IncompatibleMapError
 from visloc.features.colour import dissimilarities, segment_signature
 from visloc.features.sift import descriptors_for_matching
 from visloc.index.vocabulary import Quantizer, WeightedIndex
-from visloc.methods.base import FeatureLocalizer, elapsed_ms, stored_artefact
+from visloc.methods.base import (
+    FeatureLocalizer,
+    StructureGuardOptions,
+    elapsed_ms,
+    stored_artefact,
+)
 from visloc.methods.hierarchical.index import KEY, HierarchicalIndex
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Localization
@@ -53,6 +58,7 @@ class HierarchicalOptions:
 
     retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)
     decision: ThresholdDecision = field(default_factory=ThresholdDecision)
+    guard: StructureGuardOptions = field(default_factory=StructureGuardOptions)
 
 
 @dataclass

@@ -1,0 +1,117 @@
+"""The ``/locate`` form: one ``image`` part, optional ``method`` and ``focal``, each checked
+before anything is decoded."""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+from fastapi import Request
+from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+
+from visloc.io.images import check_focal
+from visloc.methods import methods
+from visloc.service.limits import BodyStalled, BodyTooLarge
+from visloc.service.refusals import Refused
+
+#: The form fields /locate accepts, and the longest value of a text field.
+FIELDS = ("image", "method", "focal")
+MAX_FIELD_CHARS = 64
+#: A decimal number as people write it, in ASCII digits only: Python's float() would also take
+#: "1_000", "١٢٣" (Arabic-Indic digits) and "infinity".
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+
+LOCATE_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["image"],
+                "properties": {
+                    "image": {"type": "string", "format": "binary"},
+                    "method": {"type": "string", "enum": list(methods())},
+                    "focal": {"type": "number"},
+                },
+            }
+        }
+    },
+}
+
+
+#: The answer's matched view is a thumbnail to fetch: a link for stateful clients (and fuzzers).
+LOCATE_RESPONSES = {
+    "200": {
+        "description": "The Localization (visloc.localization/2).",
+        "links": {
+            "ViewThumbnail": {
+                "operationId": "view_views__image_id__get",
+                "parameters": {"image_id": "$response.body#/view/image_id"},
+            }
+        },
+    }
+}
+
+
+def parse_number(text: str, name: str) -> float:
+    """A decimal number typed by a client (``nan`` stays possible, for the range check to
+    refuse); anything else is a 422 naming the field."""
+    if _NUMBER.fullmatch(text) is None and text.lower() not in ("nan", "+nan", "-nan"):
+        raise Refused(422, "OptionError", f"{name}: a number like 1400 or 1.4e3 is needed")
+    return float(text)
+
+
+async def read_locate_form(
+    request: Request, max_bytes: int
+) -> tuple[bytes, str | None, float | None]:
+    """The one image, the method and the focal length of a /locate form, each checked."""
+    content_type = request.headers.get("content-type", "")
+    if not content_type.startswith("multipart/form-data"):
+        raise Refused(415, "UnsupportedMediaType", "send a multipart/form-data form with 'image'")
+    try:
+        form = await request.form(max_files=1, max_fields=len(FIELDS), max_part_size=1024)
+    except (BodyTooLarge, BodyStalled, ClientDisconnect):
+        raise
+    except (StarletteHTTPException, ValueError, KeyError, UnicodeDecodeError) as exc:
+        refused = request.scope.get("state", {}).get("body_refused")
+        if refused == "too_large":
+            raise BodyTooLarge() from exc
+        if refused == "stalled":
+            raise BodyStalled() from exc
+        raise Refused(400, "BadForm", str(getattr(exc, "detail", exc))) from exc
+    unknown = sorted(set(form.keys()) - set(FIELDS))
+    if unknown:
+        raise Refused(422, "UnknownField", f"unknown form field {unknown[0][:40]!r}: use {FIELDS}")
+    for name in FIELDS:
+        if len(form.getlist(name)) > 1:
+            raise Refused(422, "RepeatedField", f"send one {name!r} field, not several")
+    upload = form.get("image")
+    if not isinstance(upload, UploadFile):
+        raise Refused(422, "RequestValidationError", "image: a file part named 'image' is needed")
+    image = await upload.read(max_bytes + 1)
+    if len(image) > max_bytes:
+        raise BodyTooLarge()
+    method = text_field(form.get("method"), "method")
+    if method is not None and method not in methods():
+        known = ", ".join(methods())
+        raise Refused(422, "OptionError", f"unknown method {method[:40]!r}: choose one of {known}")
+    focal_text = text_field(form.get("focal"), "focal")
+    focal = None
+    if focal_text is not None:
+        focal = parse_number(focal_text, "focal")
+        check_focal(focal, "focal")  # the CLI's check: finite, within FOCAL_RANGE (422)
+    return image, method, focal
+
+
+def text_field(value: Any, name: str) -> str | None:
+    """A text field's value, stripped (None when absent or blank), at most MAX_FIELD_CHARS."""
+    if value is None:
+        return None
+    if not isinstance(value, str):
+        raise Refused(422, "RequestValidationError", f"{name}: a text field is needed, not a file")
+    if len(value) > MAX_FIELD_CHARS:
+        raise Refused(422, "OptionError", f"{name}: at most {MAX_FIELD_CHARS} characters")
+    value = value.strip()
+    return value or None

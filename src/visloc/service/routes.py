@@ -1,0 +1,156 @@
+"""The service's routes, and the check every guarded route runs first: the browser origin,
+the rate limit per client address for requests without a valid key (so an unauthenticated
+flood costs little and is refused with 429 too), the key, and the rate limit per key."""
+
+from __future__ import annotations
+
+import html
+import math
+import secrets
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Annotated, Any
+
+from fastapi import Depends, FastAPI, Path, Request
+from fastapi.responses import HTMLResponse, Response
+
+from visloc.service.apidocs import api_docs
+from visloc.service.form import LOCATE_BODY, LOCATE_RESPONSES, read_locate_form
+from visloc.service.page import PAGE
+from visloc.service.refusals import Refused
+from visloc.service.security import key_from_headers, origin_allowed
+from visloc.service.topview import thumbnail
+
+if TYPE_CHECKING:
+    from visloc.service.app import LocalizationService
+
+#: A view id in a path: decimal ASCII digits only (no sign, space or other scripts' digits).
+VIEW_ID = r"^[0-9]{1,18}$"
+
+
+def html_page(body: str, nonce: str) -> HTMLResponse:
+    """An HTML page whose only script and style are those carrying ``nonce``, that no other
+    site may frame, and that sends no referrer."""
+    policy = (
+        "default-src 'none'; "
+        f"script-src 'nonce-{nonce}'; style-src 'nonce-{nonce}'; "
+        "img-src 'self' blob:; connect-src 'self'; "
+        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+    )
+    headers = {
+        "Content-Security-Policy": policy,
+        "X-Frame-Options": "DENY",
+        "Referrer-Policy": "no-referrer",
+        "Cache-Control": "no-store",
+    }
+    return HTMLResponse(body, headers=headers)
+
+
+def access_check(service: LocalizationService) -> Callable[[Request], None]:
+    """The dependency guarded routes run: origin, then key and rate limits."""
+    options = service.options
+
+    def authorize(request: Request) -> None:
+        headers = request.headers
+        own = origin_allowed(
+            headers.get("origin"),
+            options.own_origins,
+            options.cors_origin,
+            scheme=request.url.scheme,
+            host=headers.get("host"),
+        )
+        if not own:
+            raise Refused(403, "OriginNotAllowed", "this origin may not call the service")
+        client = "address:" + (request.client.host if request.client else "?")
+        if options.api_keys is not None:
+            sent = key_from_headers(headers.get("authorization"), headers.get("x-api-key"))
+            key_id = options.api_keys.identify(sent)
+            if key_id is None:
+                _limit(service, service.auth_limiter, client)
+                raise Refused(401, "Unauthorized", "an API key is needed (Authorization: Bearer)")
+            request.scope.setdefault("state", {})["key_id"] = key_id
+            client = key_id
+        _limit(service, service.limiter, client)
+
+    return authorize
+
+
+def _limit(service: LocalizationService, limiter: Any, client: str) -> None:
+    wait = limiter.acquire(client)
+    if wait > 0:
+        service.metrics.errors.labels("rate_limited").inc()
+        raise Refused(429, "RateLimited", "too many requests", math.ceil(wait))
+
+
+def add_routes(app: FastAPI, service: LocalizationService) -> None:
+    """Every route of the service on ``app``."""
+    options = service.options
+    guarded = [Depends(access_check(service))]
+
+    @app.get("/health", summary="The map served and the state of the worker pool.")
+    def health() -> dict[str, Any]:
+        info = service.map_data.info
+        return {
+            "status": "ok",
+            "map": info.name,
+            "images": len(service.map_data.images),
+            "places": len(service.map_data.places),
+            "default_method": service.default_method,
+            "pool": service.pool.snapshot(),
+        }
+
+    @app.post(
+        "/locate",
+        dependencies=guarded,
+        summary="Locate one image: the place, the matched view and, with 3-D, the camera pose.",
+        openapi_extra={"requestBody": LOCATE_BODY, "responses": LOCATE_RESPONSES},
+    )
+    async def locate(request: Request) -> Response:
+        image, method, focal = await read_locate_form(request, options.max_upload_bytes)
+        return await service.locate(image, method or service.default_method, focal)
+
+    @app.get("/map.json", dependencies=guarded, summary="The map's top view, as drawn by the page.")
+    def map_json() -> dict[str, Any]:
+        return service.top_view
+
+    @app.get(
+        "/views/{image_id}",
+        dependencies=guarded,
+        summary="A thumbnail (JPEG) of a map image.",
+        response_class=Response,
+    )
+    def view(image_id: Annotated[str, Path(pattern=VIEW_ID)]) -> Response:
+        # A str with a pattern, not an int: int("\n9") and int("٩") are 9 too.
+        return Response(thumbnail(service.map_data, int(image_id)), media_type="image/jpeg")
+
+    @app.get("/metrics", dependencies=guarded, summary="Prometheus metrics.")
+    def metrics() -> Response:
+        return Response(
+            service.metrics.render(service.pool.snapshot()),
+            media_type="text/plain; version=0.0.4",
+        )
+
+    # The page holds no map data (it asks for the key when the service has keys), so a
+    # browser can open it without one; everything it then loads is guarded.
+    @app.get("/", response_class=HTMLResponse, summary="The page.")
+    def page() -> HTMLResponse:
+        name = "" if options.api_keys is not None else f": {service.map_data.info.name}"
+        nonce = secrets.token_urlsafe(16)
+        title = html.escape(f"visloc{name}")
+        return html_page(PAGE.replace("{nonce}", nonce).replace("{title}", title), nonce)
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon() -> Response:
+        return Response(status_code=204)  # no icon; browsers stop asking
+
+    if options.docs:
+
+        @app.get("/openapi.json", dependencies=guarded, include_in_schema=False)
+        def openapi() -> dict[str, Any]:
+            return app.openapi()
+
+        @app.get(
+            "/docs", dependencies=guarded, response_class=HTMLResponse, include_in_schema=False
+        )
+        def docs() -> HTMLResponse:
+            nonce = secrets.token_urlsafe(16)
+            return html_page(api_docs(app.openapi(), nonce), nonce)
