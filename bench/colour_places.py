@@ -17,7 +17,7 @@ from visloc.features.colour import segment_signature
 from visloc.io.images import load_image
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.io.layouts.sevenscenes import frames as seven_scenes_frames
-from visloc.mapping.places import colour_labels
+from visloc.methods.hierarchical.places import colour_labels
 
 
 def main() -> None:

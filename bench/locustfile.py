@@ -3,17 +3,9 @@ posts held-out 7-Scenes frames to /locate in turn, and now and then asks /health
 
 from __future__ import annotations
 
-import itertools
-import os
-from pathlib import Path
-
 from locust import HttpUser, between, task
 
-_QUERIES = sorted(Path(os.environ["VISLOC_LOAD_QUERIES"]).glob("*.color.jpg"))
-if not _QUERIES:
-    raise SystemExit("VISLOC_LOAD_QUERIES names a folder without *.color.jpg frames")
-_IMAGES = [path.read_bytes() for path in _QUERIES]
-_NEXT = itertools.cycle(range(len(_IMAGES)))
+from load_queries import next_query
 
 
 class PhoneUser(HttpUser):
@@ -21,7 +13,7 @@ class PhoneUser(HttpUser):
 
     @task(10)
     def locate(self) -> None:
-        image = _IMAGES[next(_NEXT)]
+        image = next_query()
         with self.client.post(
             "/locate", files={"image": ("q.jpg", image, "image/jpeg")}, catch_response=True
         ) as response:

@@ -65,6 +65,16 @@ def resident_mb(pid: int) -> float:
     return total / 2**20
 
 
+def wait_for_health(url: str, attempts: int = 600) -> None:
+    """Until the server answers /health (its workers have loaded the map)."""
+    for _ in range(attempts):
+        try:
+            if httpx.get(f"{url}/health", timeout=1).status_code == 200:
+                return
+        except httpx.TransportError:
+            time.sleep(0.5)
+
+
 def run_clients(url: str, users: int, seconds: int, queries: Path, prefix: Path) -> dict:
     env = dict(os.environ, VISLOC_LOAD_QUERIES=str(queries))
     locust = shutil.which("locust", path=str(Path(sys.executable).parent)) or "locust"
@@ -121,12 +131,7 @@ def main() -> None:
         )
         url = f"http://127.0.0.1:{port}"
         try:
-            for _ in range(600):
-                try:
-                    if httpx.get(f"{url}/health", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    time.sleep(0.5)
+            wait_for_health(url)
             for users in (1, 8, 32):
                 stats = run_clients(
                     url, users, args.seconds, queries, OUT / f"load-{workers}-{users}"

@@ -24,7 +24,7 @@ from pathlib import Path
 import httpx
 
 from common import data_root, machine
-from service_load import OUT, build_map, free_port, query_folder, resident_mb
+from service_load import OUT, build_map, free_port, query_folder, resident_mb, wait_for_health
 
 HERE = Path(__file__).resolve().parent
 
@@ -62,12 +62,7 @@ def main() -> None:
     memory: list[tuple[float, float]] = []
     stop = threading.Event()
     try:
-        for _ in range(600):
-            try:
-                if httpx.get(f"{url}/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.5)
+        wait_for_health(url)
         sampler = threading.Thread(target=sample_memory, args=(server.pid, 10.0, stop, memory))
         sampler.start()
         seconds = int(args.minutes * 60)

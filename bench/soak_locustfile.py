@@ -5,18 +5,11 @@ failure."""
 
 from __future__ import annotations
 
-import itertools
-import os
 import time
-from pathlib import Path
 
 from locust import HttpUser, between, task
 
-_QUERIES = sorted(Path(os.environ["VISLOC_LOAD_QUERIES"]).glob("*.color.jpg"))
-if not _QUERIES:
-    raise SystemExit("VISLOC_LOAD_QUERIES names a folder without *.color.jpg frames")
-_IMAGES = [path.read_bytes() for path in _QUERIES]
-_NEXT = itertools.cycle(range(len(_IMAGES)))
+from load_queries import next_query
 
 
 class PatientPhone(HttpUser):
@@ -24,7 +17,7 @@ class PatientPhone(HttpUser):
 
     @task
     def locate(self) -> None:
-        image = _IMAGES[next(_NEXT)]
+        image = next_query()
         with self.client.post(
             "/locate", files={"image": ("q.jpg", image, "image/jpeg")}, catch_response=True
         ) as response:

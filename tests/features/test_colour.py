@@ -11,7 +11,7 @@ from visloc.features.colour import (
     matching_segments,
     segment_signature,
 )
-from visloc.mapping.places import colour_labels
+from visloc.methods.hierarchical.places import colour_labels
 
 
 def _rgb(*pixels):

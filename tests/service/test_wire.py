@@ -97,26 +97,32 @@ def test_slow_headers_of_a_keep_alive_request_get_the_json_408_too(server):
     assert status == 408 and "headers" in body["detail"] and took < READ_TIMEOUT_S + 2.5
 
 
-def test_a_trickled_body_is_cut_off_by_the_minimum_rate(server):
-    """One byte every 0.5 s never stalls the reader for its 2 s, but averages 2 bytes/s."""
-    with _connect(server.port) as sock:
-        sock.sendall(_post_head(5000) + _PART_HEAD)
-        started, closed_after = time.monotonic(), None
-        sock.settimeout(0.5)
-        received = b""
+def _trickle(port: int, head: bytes, piece: bytes, every_s: float) -> tuple[bytes, float | None]:
+    """Send ``head``, then ``piece`` every ``every_s`` seconds, reading what comes back; what
+    the server sent and when it closed (None: not within 20 s)."""
+    with _connect(port) as sock:
+        sock.sendall(head)
+        started, received = time.monotonic(), b""
+        sock.settimeout(every_s)
         while time.monotonic() - started < 20:
             try:
-                sock.sendall(b"x")
+                sock.sendall(piece)
                 chunk = sock.recv(65536)
-                if not chunk:
-                    closed_after = time.monotonic() - started
-                    break
-                received += chunk
             except TimeoutError:
                 continue
             except (BrokenPipeError, ConnectionResetError):
-                closed_after = time.monotonic() - started
                 break
+            if not chunk:
+                break
+            received += chunk
+        else:
+            return received, None
+    return received, time.monotonic() - started
+
+
+def test_a_trickled_body_is_cut_off_by_the_minimum_rate(server):
+    """One byte every 0.5 s never stalls the reader for its 2 s, but averages 2 bytes/s."""
+    received, closed_after = _trickle(server.port, _post_head(5000) + _PART_HEAD, b"x", 0.5)
     assert closed_after is not None and closed_after < BODY_TIMEOUT_S + 2
     status, body = _json_error(received)
     assert status == 408 and "slower than" in body["detail"]
@@ -124,24 +130,9 @@ def test_a_trickled_body_is_cut_off_by_the_minimum_rate(server):
 
 def test_a_steady_body_is_cut_off_by_the_whole_body_deadline(server):
     """2 KB a second passes the minimum rate, but 100 KB takes longer than the deadline."""
-    with _connect(server.port) as sock:
-        sock.sendall(_post_head(100_000) + _PART_HEAD)
-        started, received = time.monotonic(), b""
-        sock.settimeout(0.1)
-        closed_after = None
-        while time.monotonic() - started < 20:
-            try:
-                sock.sendall(b"y" * 200)
-                chunk = sock.recv(65536)
-                if not chunk:
-                    closed_after = time.monotonic() - started
-                    break
-                received += chunk
-            except TimeoutError:
-                continue
-            except (BrokenPipeError, ConnectionResetError):
-                closed_after = time.monotonic() - started
-                break
+    received, closed_after = _trickle(
+        server.port, _post_head(100_000) + _PART_HEAD, b"y" * 200, 0.1
+    )
     assert closed_after is not None and BODY_TIMEOUT_S - 0.5 < closed_after < BODY_TIMEOUT_S + 3
     status, body = _json_error(received)
     assert status == 408 and "longer than" in body["detail"]

@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from visloc.io.images import check_focal, decode_query, read_image_bytes
+from visloc.io.images import check_focal, read_image_bytes
 from visloc.methods import DEFAULT_METHOD, configure, methods
 from visloc.results import Outcome, Table
-from visloc.store import MapStore
+from visloc.session import MapSession
 from visloc.types import Localization
 
 #: How each status reads in words.
@@ -33,21 +33,14 @@ def locate(
     config: dict[str, Any] | None = None,
     focal: float | None = None,
 ) -> Localization:
-    """Locate one image file in a stored map with a method."""
+    """Locate one image file in a stored map with a method (one map session)."""
     check_focal(focal, "--focal")
-    chosen = configure(method, overrides, config)
-    data = read_image_bytes(image)
-    with MapStore.open(db) as store:
-        map_data = store.load_map(map_name)
-    localizer = chosen.create()
-    try:
-        localizer.prepare(map_data)
-        rgb, camera = decode_query(
-            data, name=str(image), options=localizer.settings.image, focal=focal
+    configure(method, overrides, config)  # a bad option is refused before the map is read
+    data = read_image_bytes(image)  # and a missing file
+    with MapSession.open(db, map_name) as session:
+        return session.locate(
+            data, method=method, settings=overrides, config=config, focal=focal, name=str(image)
         )
-        return localizer.locate(rgb, camera)
-    finally:
-        localizer.close()
 
 
 def describe(result: Localization) -> Outcome:

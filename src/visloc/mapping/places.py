@@ -4,8 +4,9 @@
 * ``sequence``: every ``group`` consecutive images form a place, consecutive places joined;
 * ``poses``: k-means over camera position and ``heading_weight`` x viewing direction
   (``visloc.geometry.places``), numbered in the order the trajectory enters them;
-* colour clusters (Tseng et al.'s Algorithm 1, :func:`colour_labels`), which the hierarchical
-  method proposes at build time.
+* a method's own (the hierarchical method's colour clusters, Tseng et al.'s Algorithm 1, in
+  :mod:`visloc.methods.hierarchical.places`), proposed at build time through
+  :func:`labelled_places`.
 
 ``auto`` takes the layout's own policy. Each returns the dataset with places and edges set and
 every image assigned, images in the same order.
@@ -20,9 +21,8 @@ from typing import Literal
 
 import numpy as np
 
-from visloc.config import ColourClusterOptions, bounded
+from visloc.config import bounded
 from visloc.errors import DatasetError
-from visloc.features.colour import SegmentSignature, matching_segments
 from visloc.geometry.places import cluster_poses, trajectory_edges
 from visloc.io.layouts import Dataset, PlaceSpec
 
@@ -86,57 +86,17 @@ def pose_places(dataset: Dataset, n_places: int, heading_weight: float) -> Datas
         )
         for i, name in enumerate(names)
     ]
-    return _labelled(dataset, labels, names, places)
+    return labelled_places(dataset, labels, names, places)
 
 
-def colour_places(
-    dataset: Dataset, signatures: list[SegmentSignature], options: ColourClusterOptions
-) -> Dataset:
-    """Places by Algorithm 1 over the images' colour signatures (in image order)."""
-    labels = colour_labels(signatures, options)
-    names = [f"place-{k:03d}" for k in range(int(labels.max()) + 1)] if len(labels) else []
-    places = [
-        PlaceSpec(
-            name, description=f"colour cluster {k}", attributes={"images": int((labels == k).sum())}
-        )
-        for k, name in enumerate(names)
-    ]
-    return _labelled(dataset, labels, names, places)
-
-
-def _labelled(
+def labelled_places(
     dataset: Dataset, labels: np.ndarray, names: list[str], places: list[PlaceSpec]
 ) -> Dataset:
+    """The dataset with image k in place ``names[labels[k]]``, and an edge between the places
+    of consecutive images wherever the label changes."""
     images = [
         dataclasses.replace(r, place=names[label])
         for r, label in zip(dataset.images, labels, strict=True)
     ]
     edges = [(names[a], names[b], float(n)) for a, b, n in trajectory_edges(labels)]
     return dataclasses.replace(dataset, images=images, places=places, edges=edges)
-
-
-def colour_labels(signatures: list[SegmentSignature], options: ColourClusterOptions) -> np.ndarray:
-    """Algorithm 1 (Tseng et al.): the Place label (0, 1, ...) of each image of a sequence.
-
-    Each new image is compared with the images of the current Place:
-    ``sim = #{(h, k): |centroid_h - centroid_k| < max_distance and
-    dissimilarity(hist_h, hist_k) < max_difference}`` over the segments h of the new image and
-    k of the compared one. The image joins the current Place when its best sim over the Place's
-    images exceeds ``min_similar`` (thr_sim); otherwise it starts a new Place.
-    """
-    labels = np.zeros(len(signatures), dtype=np.int64)
-    members: list[int] = [0] if signatures else []
-    for i in range(1, len(signatures)):
-        best = max(
-            matching_segments(
-                signatures[i], signatures[j], options.max_distance, options.max_difference
-            )
-            for j in members
-        )
-        if best > options.min_similar:
-            labels[i] = labels[i - 1]
-            members.append(i)
-        else:
-            labels[i] = labels[i - 1] + 1
-            members = [i]
-    return labels

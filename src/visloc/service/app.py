@@ -88,7 +88,9 @@ class LocalizationService:
     async def locate(self, image: bytes, method: str, focal: float | None) -> JSONResponse:
         """One query through the pool, as the response to send."""
         try:
-            reply = await self.pool.locate({"method": method, "focal": focal}, image)
+            reply = await self.pool.locate(
+                {"op": "locate", "method": method, "focal": focal}, image
+            )
         except PoolBusyError:
             self.metrics.errors.labels("busy").inc()
             return error(503, "Busy", "every worker is busy: try again shortly", retry_after=1)

@@ -1,10 +1,13 @@
-"""A localization worker process: ``python -m visloc.service.worker --db DB ...``.
+"""A localization worker process: ``python -m visloc.service.worker --map NAME ...`` (the
+database URL in ``$VISLOC_DB``).
 
-The HTTP front end holds no map arrays; it hands each query to one of several such workers
+The HTTP front end holds no map arrays; it hands each request to one of several such workers
 over the worker's standard input and output, in length-prefixed frames (no pickling: a JSON
-header, then the raw image bytes; the answer is one JSON frame). A worker prepares each
-method's localizer once, answers one query at a time, and is killed and replaced by the front
-end when a query runs past its deadline or the worker exceeds its memory limit.
+header naming the ``op`` — see :data:`OPS` — then one binary payload, the raw image bytes; the
+answer is one JSON frame). A worker is one map session: it prepares each method's localizer
+once, answers one request at a time, and is killed and replaced by the front end when a
+request runs past its deadline or the worker exceeds its memory limit. A route that needs a
+prepared localizer adds an op here and calls it from the front end.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import json
 import os
 import struct
 import sys
+from collections.abc import Callable
 from typing import Any, BinaryIO
 
 from visloc.config import DB_ENVIRONMENT
@@ -54,8 +58,8 @@ def _limit_memory(megabytes: int) -> None:
 
 
 class Worker:
-    """The localizers of one map, by method, prepared on first use. Per-image features are
-    read from the store on demand through a cache of ``cache_mb``."""
+    """One map session (:class:`visloc.session.MapSession`) answering the front end's
+    requests: each names an ``op`` of :data:`OPS` and carries one binary payload."""
 
     def __init__(
         self,
@@ -66,36 +70,25 @@ class Worker:
         *,
         indexes: bool = True,
     ) -> None:
-        from visloc.store import MapStore
+        from visloc.session import MapSession
 
-        self._store = MapStore.open(db)
-        self.map_data = self._store.load_map(
-            map_name, features="lazy", cache_bytes=cache_mb * 2**20, artefacts=indexes
+        self.session = MapSession.open(
+            db, map_name, cache_mb=cache_mb, indexes=indexes, settings=overrides
         )
-        self.overrides = overrides
-        self._localizers: dict[str, Any] = {}
 
-    def _localizer(self, method: str) -> Any:
-        from visloc.methods import configure
+    def prepare(self, method: str) -> None:
+        """Make a method's localizer ready before the first query."""
+        self.session.localizer(method)
 
-        if method not in self._localizers:
-            localizer = configure(method, self.overrides).create()
-            localizer.prepare(self.map_data)
-            self._localizers[method] = localizer
-        return self._localizers[method]
-
-    def locate(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
-        """One query: the answer, or an error with its HTTP status."""
+    def handle(self, header: dict[str, Any], payload: bytes) -> dict[str, Any]:
+        """One request: its op's answer, or an error with its HTTP status."""
         from visloc.errors import VislocError
-        from visloc.io.images import decode_query
 
+        op = OPS.get(str(header.get("op", "locate")))
+        if op is None:
+            return {"status": 400, "body": _error("UnknownOp", f"no op {header.get('op')!r}")}
         try:
-            localizer = self._localizer(str(header["method"]))
-            rgb, camera = decode_query(
-                image, name="upload", options=localizer.settings.image, focal=header.get("focal")
-            )
-            answer = localizer.locate(rgb, camera).to_dict()
-            return {"status": 200, "body": answer}
+            return {"status": 200, "body": op(self, header, payload)}
         except VislocError as exc:
             return {"status": exc.http_status, "body": _error(type(exc).__name__, str(exc))}
         except MemoryError:
@@ -110,11 +103,22 @@ class Worker:
             traceback.print_exc(file=sys.stderr)
             return {"status": 500, "body": _error("InternalError", f"{type(exc).__name__}: {exc}")}
 
+    def locate(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
+        """``locate``: one uploaded image, with the method and focal length of its form."""
+        answer = self.session.locate(
+            image, method=str(header["method"]), focal=header.get("focal"), name="upload"
+        )
+        return answer.to_dict()
+
     def close(self) -> None:
         """Release every localizer and the store."""
-        for localizer in self._localizers.values():
-            localizer.close()
-        self._store.close()
+        self.session.close()
+
+
+#: What the front end may ask a worker: an op's name -> (worker, header, payload) -> JSON body.
+OPS: dict[str, Callable[[Worker, dict[str, Any], bytes], dict[str, Any]]] = {
+    "locate": Worker.locate,
+}
 
 
 def _error(kind: str, detail: str) -> dict[str, str]:
@@ -145,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         worker = Worker(db, args.map, args.set, args.cache_mb, indexes=not args.no_index)
         for method in args.prepare:
-            worker._localizer(method)
+            worker.prepare(method)
     except VislocError as exc:
         write_frame(stdout, json.dumps({"ready": False, "error": str(exc)}).encode())
         return
@@ -156,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
             image = read_frame(stdin) if header_frame is not None else None
             if header_frame is None or image is None:
                 break
-            reply = worker.locate(json.loads(header_frame), image)
+            reply = worker.handle(json.loads(header_frame), image)
             write_frame(stdout, json.dumps(reply, default=float).encode())
             if reply.get("restart"):
                 break

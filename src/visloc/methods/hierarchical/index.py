@@ -32,8 +32,8 @@ from visloc.index.vocabulary import (
 )
 from visloc.io.images import load_image
 from visloc.io.layouts import Dataset
-from visloc.mapping.places import colour_labels, colour_places
 from visloc.methods.base import IndexImage, IndexInput, ProgressCallback
+from visloc.methods.hierarchical.places import colour_labels, colour_places
 
 KEY = "hierarchical"
 SIGNATURE = "colour_signature"

@@ -1,0 +1,150 @@
+"""One map session: the path every entry point takes to answer a query.
+
+Open a store, load a map (its features read on demand through a bounded cache), configure and
+prepare a method's localizer once per (method, settings), decode an upload within that
+method's image caps, locate, close. The Python API (:class:`visloc.api.Map`), ``visloc
+locate`` (:mod:`visloc.actions.locate`) and the service's workers
+(:mod:`visloc.service.worker`) all go through it, so a query is decoded, capped and answered
+the same way wherever it comes from.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal, Self
+
+import numpy as np
+
+from visloc.config import ImageOptions
+from visloc.errors import OptionError
+from visloc.io.images import decode_query, read_image_bytes
+from visloc.methods import DEFAULT_METHOD, Localizer, configure
+from visloc.store import MapData, MapStore
+from visloc.types import Camera, Localization
+
+#: What a query can be: an RGB uint8 array, a file path, or an encoded image's bytes.
+Query = np.ndarray | str | Path | bytes
+
+
+class MapSession:
+    """A stored map open for queries (see the module docstring). Use as a context manager."""
+
+    def __init__(
+        self,
+        db: str,
+        name: str | None = None,
+        *,
+        cache_mb: int = 256,
+        features: Literal["all", "lazy", "none"] = "lazy",
+        indexes: bool = True,
+        settings: list[str] | None = None,
+    ) -> None:
+        self.db = db
+        self._cache_bytes = cache_mb * 2**20
+        self._features = features
+        self._indexes = indexes
+        #: Settings every localizer of this session gets (a service's --set), before a
+        #: query's own.
+        self.settings = list(settings or [])
+        self._localizers: dict[tuple[str, tuple[str, ...], str], Localizer] = {}
+        self._store = MapStore.open(db)
+        try:
+            self.data: MapData = self._load(name)
+        except BaseException:
+            self._store.close()
+            raise
+
+    @classmethod
+    def open(cls, db: str, name: str | None = None, **options: Any) -> Self:
+        """Open a map (the only one in ``db`` when ``name`` is None)."""
+        return cls(db, name, **options)
+
+    @property
+    def store(self) -> MapStore:
+        """The open store (for updates that go with this session)."""
+        return self._store
+
+    @property
+    def name(self) -> str:
+        """The map's name."""
+        return self.data.info.name
+
+    def _load(self, name: str | None) -> MapData:
+        return self._store.load_map(
+            name, features=self._features, cache_bytes=self._cache_bytes, artefacts=self._indexes
+        )
+
+    def reload(self) -> None:
+        """Read the map again (after it changed) and forget the prepared localizers."""
+        self.close_localizers()
+        self.data = self._load(self.name)
+
+    def localizer(
+        self,
+        method: str = DEFAULT_METHOD,
+        settings: list[str] | None = None,
+        config: dict[str, Any] | None = None,
+    ) -> Localizer:
+        """The prepared localizer of a method with these settings (made once)."""
+        chosen = [*self.settings, *(settings or [])]
+        key = (method, tuple(chosen), json.dumps(config or {}, sort_keys=True))
+        if key not in self._localizers:
+            localizer = configure(method, chosen, config).create()
+            try:
+                localizer.prepare(self.data)
+            except BaseException:
+                localizer.close()
+                raise
+            self._localizers[key] = localizer
+        return self._localizers[key]
+
+    def decode(
+        self, data: bytes, localizer: Localizer, *, name: str, focal: float | None = None
+    ) -> tuple[np.ndarray, Camera | None]:
+        """An encoded query as RGB and its camera, within the localizer's image caps."""
+        options: ImageOptions = localizer.settings.image  # type: ignore[attr-defined]
+        return decode_query(data, name=name, options=options, focal=focal)
+
+    def locate(
+        self,
+        image: Query,
+        *,
+        method: str = DEFAULT_METHOD,
+        settings: list[str] | None = None,
+        config: dict[str, Any] | None = None,
+        focal: float | None = None,
+        camera: Camera | None = None,
+        name: str | None = None,
+    ) -> Localization:
+        """Where was this image taken? ``image`` is an RGB uint8 array (with an optional
+        ``camera``), a file path, or encoded bytes (decoded within the method's limits;
+        ``focal`` in pixels of the image as sent, else its EXIF)."""
+        localizer = self.localizer(method, settings, config)
+        if isinstance(image, np.ndarray):
+            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+                raise OptionError(
+                    f"an RGB uint8 image (H, W, 3) is needed, got {image.dtype} {image.shape}"
+                )
+            return localizer.locate(image, camera)
+        data = image if isinstance(image, bytes) else read_image_bytes(image)
+        label = name or ("image" if isinstance(image, bytes) else str(image))
+        rgb, decoded = self.decode(data, localizer, name=label, focal=focal)
+        return localizer.locate(rgb, camera or decoded)
+
+    def close_localizers(self) -> None:
+        """Release the prepared localizers (they are made again on next use)."""
+        for localizer in self._localizers.values():
+            localizer.close()
+        self._localizers.clear()
+
+    def close(self) -> None:
+        """Release the localizers and the database."""
+        self.close_localizers()
+        self._store.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
