@@ -23,12 +23,9 @@ from visloc.io.images import centred_camera
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
 from visloc.methods import configure, get_method
-from visloc.methods.visloc.localizer import (
-    DecisionOptions,
-    auto_hops,
-    decide,
-    neighbour_likeness,
-)
+from visloc.methods.visloc.decision import decide
+from visloc.methods.visloc.neighbourhood import auto_hops, neighbour_likeness
+from visloc.methods.visloc.options import DecisionOptions
 from visloc.store import MapStore
 
 INDEX = [IndexRequest(get_method("visloc").indexer, get_method("visloc").indexer.options)]

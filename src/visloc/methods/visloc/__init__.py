@@ -1,10 +1,16 @@
-"""visloc's own default: retrieval, place-level matching, verification, metric pose."""
+"""visloc's own default: retrieval, place-level matching, verification, metric pose.
+
+Its stages are modules: ``options`` (every section), ``search`` (the query protocol and the
+in-process shard), ``neighbourhood`` (how far places' neighbourhoods reach), ``decision``
+(the verdict), ``pose`` (PnP from pooled matches) and ``localizer``, which composes them.
+"""
 
 from __future__ import annotations
 
 from visloc.methods.registry import MethodSpec
 from visloc.methods.visloc.index import RetrievalIndexer
-from visloc.methods.visloc.localizer import VislocLocalizer, VislocOptions
+from visloc.methods.visloc.localizer import VislocLocalizer
+from visloc.methods.visloc.options import VislocOptions
 
 METHODS = [
     MethodSpec(

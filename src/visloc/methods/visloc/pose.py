@@ -1,0 +1,70 @@
+"""The default's metric pose: the verified images' 2D-3D matches pooled, then pycolmap's
+LO-RANSAC and refinement with the query camera (given, the view's, or estimated)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from visloc.geometry.pose import estimate_pose_colmap
+from visloc.methods.visloc.options import PoseOptions
+from visloc.methods.visloc.search import ImageMatches
+from visloc.types import Camera, CameraPose, CameraSource, Features
+
+
+def pose_from_matches(
+    features: Features,
+    shape: tuple[int, ...],
+    camera: Camera | None,
+    verified: list[ImageMatches],
+    view_intrinsics: np.ndarray | None,
+    options: PoseOptions,
+) -> CameraPose | None:
+    """The camera pose from the verified images' 2D-3D matches (one 3-D point per query
+    feature: its match in the image with most inliers); None below ``options.min_inliers``."""
+    height, width = shape[:2]
+    pooled_rows, pooled_points = [np.zeros(0, np.int64)], [np.zeros((0, 3))]
+    for matches in sorted(verified, key=lambda m: -int(m.inliers.sum())):
+        points = matches.points3d
+        if points is None:
+            continue
+        keep = matches.inliers if options.matches == "inliers" else slice(None)
+        pooled_rows.append(matches.query_rows[keep])
+        pooled_points.append(points[keep])
+    all_rows = np.concatenate(pooled_rows).astype(np.int64)
+    all_points = np.concatenate(pooled_points).astype(np.float64)
+    finite = np.isfinite(all_points).all(axis=1)
+    all_rows, all_points = all_rows[finite], all_points[finite]
+    # A query feature's first match wins: the one in the image with most inliers.
+    rows, first = np.unique(all_rows, return_index=True)
+    if len(rows) < options.min_inliers:
+        return None
+    world = all_points[first]
+    pixels = features.keypoints[rows, :2].astype(np.float64)
+    source: CameraSource
+    if camera is not None:
+        K, source = camera.matrix(), camera.source
+    elif options.unknown_camera == "map" and view_intrinsics is not None:
+        K, source = view_intrinsics, "map"
+    else:
+        K, source = None, "estimated"
+    found = estimate_pose_colmap(
+        world,
+        pixels,
+        (width, height),
+        K=K,
+        initial_focal=1.2 * max(width, height),
+        reprojection_px=options.reprojection_px,
+        min_inliers=options.min_inliers,
+    )
+    if found is None:
+        return None
+    estimate, used = found
+    inliers = int(estimate.inliers.sum())
+    return CameraPose.of(
+        estimate.camera_to_world,
+        estimator="pnp",
+        inliers=inliers,
+        K=used,
+        camera=source,
+        confidence=float(min(1.0, inliers / (3.0 * options.min_inliers))),
+    )
