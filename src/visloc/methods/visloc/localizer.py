@@ -31,10 +31,7 @@ from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary_tree import VocabularyTree
 from visloc.matching.places import (
     MAX_REACH_PAIRS,
-    PlaceVotes,
-    competitors,
     place_reach,
-    place_votes,
 )
 from visloc.methods.base import (
     ARTEFACT_NAME,
@@ -49,6 +46,7 @@ from visloc.methods.visloc.neighbourhood import Likeness, auto_hops, neighbour_l
 from visloc.methods.visloc.options import VislocOptions
 from visloc.methods.visloc.pose import pose_from_matches
 from visloc.methods.visloc.search import ImageMatches, ImageSearch, Shard, word_cells
+from visloc.methods.visloc.voting import Voted, vote, votes_per_image
 from visloc.store import MapData
 from visloc.types import Camera, CameraPose, Candidate, Features, Localization, PlaceScore
 
@@ -67,29 +65,6 @@ def stored_inverted_file(map_data: MapData) -> InvertedFile:
             f"map {map_data.info.name!r} has no visloc index: run 'visloc map index'"
         )
     return InvertedFile.from_arrays(found[1], "inverted.")
-
-
-@dataclass
-class _Voted:
-    """Place-level voting over the shortlist (positions k; candidate places j)."""
-
-    ids: np.ndarray  # the shortlist's image ids
-    best: np.ndarray  # (query features, k) nearest distances
-    votes: PlaceVotes
-    places: np.ndarray  # j -> the map's place number
-    image_place: np.ndarray  # k -> j
-    competes: np.ndarray  # (j, j): the places compete
-    near: np.ndarray  # (j, j): within each other's neighbourhood
-    scores: np.ndarray  # j -> its neighbourhood's votes
-    ranked: np.ndarray  # j by score
-    winner: int
-    rival_scores: np.ndarray  # j -> the votes the winner's neighbourhood cannot claim
-
-    @property
-    def rival(self) -> float:
-        """The best competing place's rival score (0 without competitors)."""
-        rivals = self.rival_scores[self.competes[self.winner]]
-        return float(rivals.max()) if len(rivals) else 0.0
 
 
 @dataclass
@@ -143,26 +118,7 @@ class VislocLocalizer(FeatureLocalizer):
         self._place_names = [p.name for p in map_data.places]
         self._place_of = {i.id: number[i.place_id] for i in map_data.images}
         edges = [(number[a], number[b]) for a, b, _ in map_data.edges]
-        self.hops = self.options.voting.hops
-        #: How alike the map's images look by graph distance (where it chose the hops).
-        self.likeness: Likeness | None = None
-        if self.hops < 0 and not edges:
-            self.hops = 0
-        elif self.hops < 0:
-            if inverted is None:
-                inverted = stored_inverted_file(map_data)
-            ids = inverted.image_ids
-            row_place = np.array([self._place_of[int(i)] for i in ids], np.int64)
-            self.likeness = neighbour_likeness(
-                row_place, edges, len(number), inverted.pair_similarity
-            )
-            self.hops = auto_hops(
-                row_place,
-                edges,
-                len(number),
-                self.likeness,
-                factor=self.options.voting.neighbour_similarity,
-            )
+        self.hops, self.likeness = self._choose_hops(map_data, edges, len(number), inverted)
         self._reach, covered = place_reach(len(number), edges, self.hops, max_pairs=MAX_REACH_PAIRS)
         if covered < self.hops:
             _log.warning(
@@ -187,6 +143,27 @@ class VislocLocalizer(FeatureLocalizer):
         if search is not None:
             search.close()
 
+    def _choose_hops(
+        self,
+        map_data: MapData,
+        edges: list[tuple[int, int]],
+        n_places: int,
+        inverted: InvertedFile | None,
+    ) -> tuple[int, Likeness | None]:
+        """``voting.hops``, or for -1 the radius chosen from the map, with how alike its images
+        look by graph distance (None where it was not measured)."""
+        hops = self.options.voting.hops
+        if hops >= 0:
+            return hops, None
+        if not edges:
+            return 0, None
+        if inverted is None:
+            inverted = stored_inverted_file(map_data)
+        row_place = np.array([self._place_of[int(i)] for i in inverted.image_ids], np.int64)
+        likeness = neighbour_likeness(row_place, edges, n_places, inverted.pair_similarity)
+        factor = self.options.voting.neighbour_similarity
+        return auto_hops(row_place, edges, n_places, likeness, factor=factor), likeness
+
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Where was this image taken? Retrieve, vote, verify, pose, decide (the module
         docstring)."""
@@ -200,19 +177,17 @@ class VislocLocalizer(FeatureLocalizer):
         query = rootsift(features.descriptors)
         ids, similarity, query_cells = self._shortlist(query)
         timings["retrieval_ms"] = elapsed_ms(started)
-        voted = self._vote(query, ids, query_cells, timings)
         started = time.perf_counter()
-        region = np.flatnonzero(voted.near[voted.winner][voted.image_place])
-        image_votes = self._image_votes(
-            voted.votes.voter_place, voted.best, voted.image_place, region
-        )
-        # The region's best-voted images, and the retrieval's two best wherever they are:
-        # when no feature tells places apart, these still show whether the scene is here.
-        by_votes = region[np.argsort(-image_votes[region], kind="stable")]
-        home = [k for k in by_votes.tolist() if voted.image_place[k] == voted.winner][:1]
-        first = [*home, *by_votes[: options.verification.images].tolist(), 0, 1]
-        chosen = [k for k in dict.fromkeys(first) if k < len(ids)]
-        verified = self._verify(query, features, ids, chosen)
+        voters = self._voters(query)
+        cells = query_cells[: len(voters)] if options.voting.cells > 0 else None
+        best = self.search.nearest(voters, ids, cells, options.voting.map_features)
+        timings["matching_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
+        voted = vote(ids, best, map_places, self._reach, options.voting.ratio_squared)
+        timings["voting_ms"] = elapsed_ms(started)
+        started = time.perf_counter()
+        by_votes, image_votes, verified = self._verify_region(query, features, voted)
         timings["verification_ms"] = elapsed_ms(started)
         inliers = {v.position: int(v.inliers.sum()) for v in verified}
         view = self._view(voted, verified, inliers, image_votes)
@@ -221,16 +196,8 @@ class VislocLocalizer(FeatureLocalizer):
         camera_pose = None
         if options.pose.enabled and self._has_points and evidence >= options.decision.min_inliers:
             started = time.perf_counter()
-            more = [k for k in by_votes[: options.pose.images].tolist() if k not in inliers]
-            pooled = verified + self._verify(query, features, ids, more) if more else verified
-            view_intrinsics = self._images[int(ids[view.position])].intrinsics
-            camera_pose = pose_from_matches(
-                features,
-                rgb.shape,
-                camera,
-                [v.matches for v in pooled],
-                view_intrinsics,
-                options.pose,
+            camera_pose = self._pose(
+                query, features, rgb.shape, camera, voted, by_votes, verified, view
             )
             timings["pose_ms"] = elapsed_ms(started)
         verdict = judge(
@@ -282,52 +249,57 @@ class VislocLocalizer(FeatureLocalizer):
                 )
         return ids, similarity, query_cells
 
-    def _vote(
+    def _voters(self, query: np.ndarray) -> np.ndarray:
+        """The query features that vote: its ``voting.query_features`` strongest (all: the
+        query itself, which a cluster shares once for both rounds)."""
+        strongest = self.options.voting.query_features
+        return query if not strongest or strongest >= len(query) else query[:strongest]
+
+    def _verify_region(
+        self, query: np.ndarray, features: Features, voted: Voted
+    ) -> tuple[np.ndarray, np.ndarray, list[_Verified]]:
+        """Verification of the winner's neighbourhood: its images by votes, each image's
+        votes, and the verified images (the region's best-voted, and the retrieval's two best
+        wherever they are: when no feature tells places apart, these still show whether the
+        scene is here)."""
+        ids = voted.ids
+        region = np.flatnonzero(voted.near[voted.winner][voted.image_place])
+        image_votes = votes_per_image(voted, region)
+        by_votes = region[np.argsort(-image_votes[region], kind="stable")]
+        home = [k for k in by_votes.tolist() if voted.image_place[k] == voted.winner][:1]
+        first = [*home, *by_votes[: self.options.verification.images].tolist(), 0, 1]
+        chosen = [k for k in dict.fromkeys(first) if k < len(ids)]
+        return by_votes, image_votes, self._verify(query, features, ids, chosen)
+
+    def _pose(
         self,
         query: np.ndarray,
-        ids: np.ndarray,
-        query_cells: np.ndarray,
-        timings: dict[str, float],
-    ) -> _Voted:
-        """Place-level matching over the shortlist, then each place's score and its rivals'."""
-        voting = self.options.voting
-        started = time.perf_counter()
-        strongest = voting.query_features
-        # The query itself when it is not cut: a cluster shares it once for both rounds.
-        voters = query if not strongest or strongest >= len(query) else query[:strongest]
-        cells = query_cells[: len(voters)] if voting.cells > 0 else None
-        best = self.search.nearest(voters, ids, cells, voting.map_features)
-        timings["matching_ms"] = elapsed_ms(started)
-        started = time.perf_counter()
-        map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
-        places, image_place = np.unique(map_places, return_inverse=True)
-        competes = competitors(places, self._reach)
-        votes = place_votes(best, image_place, competes, voting.ratio_squared)
-        near = ~competes  # a place's neighbourhood among the candidates (itself included)
-        scores = near.astype(np.float64) @ votes.votes
-        ranked = np.argsort(-scores, kind="stable")
-        winner = int(ranked[0])
-        # A rival place gets only the votes the winner's neighbourhood cannot claim.
-        own = near[winner].astype(np.float64)
-        rival_scores = near.astype(np.float64) @ (votes.votes * (1.0 - own))
-        timings["voting_ms"] = elapsed_ms(started)
-        return _Voted(
-            ids,
-            best,
-            votes,
-            places,
-            image_place,
-            competes,
-            near,
-            scores,
-            ranked,
-            winner,
-            rival_scores,
+        features: Features,
+        shape: tuple[int, ...],
+        camera: Camera | None,
+        voted: Voted,
+        by_votes: np.ndarray,
+        verified: list[_Verified],
+        view: _Verified,
+    ) -> CameraPose | None:
+        """The metric pose from the verified images' matches and, verified for the pose
+        alone, more of the neighbourhood's best-voted images (``pose.images`` in all)."""
+        checked = {v.position for v in verified}
+        more = [k for k in by_votes[: self.options.pose.images].tolist() if k not in checked]
+        pooled = verified + self._verify(query, features, voted.ids, more) if more else verified
+        view_intrinsics = self._images[int(voted.ids[view.position])].intrinsics
+        return pose_from_matches(
+            features,
+            shape,
+            camera,
+            [v.matches for v in pooled],
+            view_intrinsics,
+            self.options.pose,
         )
 
     def _view(
         self,
-        voted: _Voted,
+        voted: Voted,
         verified: list[_Verified],
         inliers: dict[int, int],
         image_votes: np.ndarray,
@@ -346,7 +318,7 @@ class VislocLocalizer(FeatureLocalizer):
         self,
         verdict: Verdict,
         features: Features,
-        voted: _Voted,
+        voted: Voted,
         similarity: np.ndarray,
         verified: list[_Verified],
         inliers: dict[int, int],
@@ -428,20 +400,6 @@ class VislocLocalizer(FeatureLocalizer):
             return self._place_of[view_id]
         pose = np.asarray(camera_pose.camera_to_world, np.float64)[None]
         return int(assign_to_places(pose, self._centres, self._heading_weight)[0])
-
-    def _image_votes(
-        self, voter_place: np.ndarray, best: np.ndarray, image_place: np.ndarray, region: np.ndarray
-    ) -> np.ndarray:
-        """Per shortlisted image: the voting features whose nearest image (within the place
-        they voted for) is this one."""
-        counts = np.zeros(best.shape[1])
-        voting = np.flatnonzero(voter_place >= 0)
-        if len(voting) == 0:
-            return counts
-        masked = np.where(image_place[None, :] == voter_place[voting, None], best[voting], np.inf)
-        np.add.at(counts, masked.argmin(axis=1), 1.0)
-        counts[np.setdiff1d(np.arange(len(counts)), region)] *= 0.0
-        return counts
 
     def _verify(
         self, query: np.ndarray, features: Features, ids: np.ndarray, order: list[int]
