@@ -14,15 +14,8 @@ from visloc.mapping.build import IndexRequest, build_map
 from visloc.matching.places import matchable_sift, nearest_in_images
 from visloc.methods import get_method
 from visloc.methods.visloc.index import KEY, RetrievalIndex
-from visloc.methods.visloc.search import (
-    Shard,
-    ShardSet,
-    StoredShard,
-    VerificationOptions,
-    call_directly,
-    partition,
-    word_cells,
-)
+from visloc.methods.visloc.search import Shard, VerificationOptions, word_cells
+from visloc.methods.visloc.sharding import ShardSet, StoredShard, call_directly, partition
 from visloc.store import MapStore
 
 

@@ -8,7 +8,7 @@ geometrically count.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -52,7 +52,7 @@ def geometric_inliers(
     return mask.ravel().astype(bool)
 
 
-def verified_inliers(
+def verified_matches(
     keypoints_a: np.ndarray,
     unit_a: np.ndarray,
     keypoints_b: np.ndarray,
@@ -61,9 +61,9 @@ def verified_inliers(
     ratio_squared: float = 0.64,
     model: Model = "fundamental",
     threshold_px: float = 3.0,
-) -> int:
-    """How many mutual ratio-test matches between two images' unit descriptors (rows of
-    ``unit_a`` and ``unit_b``, e.g. RootSIFT) agree with one two-view model."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mutual ratio-test matches between two images' unit descriptors (e.g. RootSIFT; rows of
+    ``unit_a`` index ``keypoints_a``): their row pairs, and which agree with one model."""
     from visloc.config import MatchOptions
     from visloc.matching.nn import mutual_matches
 
@@ -73,4 +73,15 @@ def verified_inliers(
     inliers = geometric_inliers(
         keypoints_a[rows, :2], keypoints_b[columns, :2], model, threshold_px=threshold_px
     )
-    return int(inliers.sum())
+    return rows, columns, inliers
+
+
+def verified_inliers(
+    keypoints_a: np.ndarray,
+    unit_a: np.ndarray,
+    keypoints_b: np.ndarray,
+    unit_b: np.ndarray,
+    **options: Any,
+) -> int:
+    """How many of :func:`verified_matches` agree with the model."""
+    return int(verified_matches(keypoints_a, unit_a, keypoints_b, unit_b, **options)[2].sum())
