@@ -1,8 +1,9 @@
 """visloc's own default: retrieval, place-level matching, verification, metric pose.
 
 Its stages are modules: ``options`` (every section), ``search`` (the query protocol and the
-in-process shard), ``neighbourhood`` (how far places' neighbourhoods reach), ``decision``
-(the verdict), ``pose`` (PnP from pooled matches) and ``localizer``, which composes them.
+in-process shard), ``sharding`` (the map split into shards, asked as one), ``voting`` (the
+place-level vote), ``neighbourhood`` (how far places' neighbourhoods reach), ``decision`` (the
+verdict), ``pose`` (PnP from pooled matches) and ``localizer``, which composes them.
 """
 
 from __future__ import annotations
