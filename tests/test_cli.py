@@ -473,6 +473,13 @@ def test_serve_on_a_port_in_use_exits_9(built):
     assert "Traceback" not in run.stderr and "serving" not in run.stderr
 
 
+def test_serve_refuses_upload_limits_out_of_range(built):
+    _, db = built
+    for value in ("nan", "0.005", "2000"):
+        run = visloc("serve", "--db", str(db), "--max-upload-mb", value)
+        assert_clean_failure(run, 2, "--max-upload-mb must be 0.01-1024")
+
+
 def test_a_huge_file_is_refused_before_it_is_read(built, tmp_path):
     _, db = built
     sparse = tmp_path / "huge.jpg"

@@ -95,6 +95,9 @@ def serve(
 
     if not 0 <= shards <= 1024:
         raise OptionError(f"--shards must be in 0-1024, got {shards}")
+    # In the user's unit, before it becomes bytes (int() of NaN would be a traceback).
+    if not 0.01 <= max_upload_mb <= 1024:
+        raise OptionError(f"--max-upload-mb must be 0.01-1024, got {max_upload_mb}")
     check_executor(executor)
     options = ServiceOptions(
         workers=workers,

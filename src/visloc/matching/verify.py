@@ -13,6 +13,9 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from visloc.config import MatchOptions
+from visloc.matching.nn import mutual_matches
+
 Model = Literal["fundamental", "homography", "none"]
 
 #: Fewer matches than this cannot support a model (8 for the fundamental matrix).
@@ -64,9 +67,6 @@ def verified_matches(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mutual ratio-test matches between two images' unit descriptors (e.g. RootSIFT; rows of
     ``unit_a`` index ``keypoints_a``): their row pairs, and which agree with one model."""
-    from visloc.config import MatchOptions
-    from visloc.matching.nn import mutual_matches
-
     rows, columns = mutual_matches(
         unit_a, unit_b, MatchOptions(ratio_squared=ratio_squared, matcher="brute")
     )

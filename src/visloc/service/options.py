@@ -18,7 +18,7 @@ from visloc.service.wire import WireLimits
 _FLAGS = {
     "max_waiting": "--queue",
     "deadline_s": "--deadline",
-    "max_upload_bytes": "--max-upload-mb (in bytes)",
+    "max_upload_bytes": "max_upload_bytes (--max-upload-mb x 2^20)",
     "header_timeout_s": "--read-timeout",
     "stall_timeout_s": "--read-timeout",
     "body_timeout_s": "--body-timeout",
@@ -55,7 +55,8 @@ class ServiceOptions:
     max_waiting: int = bounded(0, 0, 100_000)
     #: A query still running after this many seconds is answered 504 and its worker replaced.
     deadline_s: float = bounded(30.0, 0.1, 3600)
-    max_upload_bytes: int = bounded(16 * 2**20, 10_000, 2**30)
+    #: Bytes, as --max-upload-mb's 0.01-1024 MiB.
+    max_upload_bytes: int = bounded(16 * 2**20, 10_486, 2**30)
     #: Seconds for the request headers, and the longest a body may stop arriving.
     header_timeout_s: float = bounded(10.0, 0.1, 600)
     stall_timeout_s: float = bounded(10.0, 0.1, 600)

@@ -141,9 +141,8 @@ def origin_allowed(
     ``own`` None (any Host answered) the request's own ``scheme://host`` counts as its own."""
     if not origin:
         return True
-    try:
-        sent = origin_of(origin)
-    except OptionError:
+    sent = _origin_or_none(origin)
+    if sent is None:
         return False  # "null", a file: page, garbage
     if cors is not None and sent == cors:
         return True

@@ -86,8 +86,7 @@ class VislocLocalizer(FeatureLocalizer):
     def prepare(self, map_data: MapData) -> None:
         """Load the index, or attach to the map's shards on a cluster; features are read on
         demand (``map_data.features`` may be a bounded cache over the store)."""
-        self.use_map_settings(map_data)
-        self._map = map_data
+        self.use_map_settings(map_data)  # also keeps the map (self._map)
         self._images = {i.id: i for i in map_data.images}
         self.search: ImageSearch
         inverted: InvertedFile | None = None
