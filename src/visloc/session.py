@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Literal, Self
+from typing import TYPE_CHECKING, Any, Literal, Self
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from visloc.io.images import decode_query, read_image_bytes
 from visloc.methods import DEFAULT_METHOD, Localizer, configure
 from visloc.store import MapData, MapStore
 from visloc.types import Camera, Localization
+
+if TYPE_CHECKING:
+    from visloc.tracking.tracker import Tracker
 
 #: What a query can be: an RGB uint8 array, a file path, or an encoded image's bytes.
 Query = np.ndarray | str | Path | bytes
@@ -121,16 +124,35 @@ class MapSession:
         ``camera``), a file path, or encoded bytes (decoded within the method's limits;
         ``focal`` in pixels of the image as sent, else its EXIF)."""
         localizer = self.localizer(method, settings, config)
+        rgb, found = self.frame(image, localizer, focal=focal, name=name)
+        return localizer.locate(rgb, camera or found)
+
+    def frame(
+        self,
+        image: Query,
+        localizer: Localizer,
+        *,
+        focal: float | None = None,
+        name: str | None = None,
+    ) -> tuple[np.ndarray, Camera | None]:
+        """A query as RGB uint8 and its camera where the upload tells it (EXIF, ``focal``):
+        an array is checked, a path read, bytes decoded within the localizer's image caps."""
         if isinstance(image, np.ndarray):
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
                 raise OptionError(
                     f"an RGB uint8 image (H, W, 3) is needed, got {image.dtype} {image.shape}"
                 )
-            return localizer.locate(image, camera)
+            return image, None
         data = image if isinstance(image, bytes) else read_image_bytes(image)
         label = name or ("image" if isinstance(image, bytes) else str(image))
-        rgb, decoded = self.decode(data, localizer, name=label, focal=focal)
-        return localizer.locate(rgb, camera or decoded)
+        return self.decode(data, localizer, name=label, focal=focal)
+
+    def tracker(self, settings: list[str] | None = None) -> Tracker:
+        """A tracker for a stream of frames over this map (:mod:`visloc.tracking`); its
+        ``update(frame, timestamp=...)`` answers each frame from the belief so far."""
+        from visloc.tracking.tracker import Tracker
+
+        return Tracker(self, settings)
 
     def close_localizers(self) -> None:
         """Release the prepared localizers (they are made again on next use)."""

@@ -227,3 +227,21 @@ class MapInfo:
     feature_options: dict[str, Any]
     created_at: str
     summary: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class FrameEvidence:
+    """What one frame's single-frame search saw, per shortlisted map image (position k): the
+    observation a tracker weighs (:mod:`visloc.tracking`). Methods that gather it answer
+    ``observe``; the answer itself is unchanged."""
+
+    #: The shortlist's map image ids.
+    image_ids: np.ndarray
+    #: The votes the image's place won on its own (not its neighbourhood's: features whose
+    #: match there was clearly closer than in any competing place), shared among the place's
+    #: images by where those features found their nearest match.
+    votes: np.ndarray
+    #: Verified inliers of the images verification checked, -1 for the others.
+    inliers: np.ndarray
+    #: The chance-level floor of verified inliers the decision was calibrated to.
+    inlier_floor: int

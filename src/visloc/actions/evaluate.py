@@ -283,3 +283,92 @@ def focal(data: Path, stride: int, gap: int, until: int | None = None) -> Outcom
             f"{metrics['shipped_focal']:.0f} px ({metrics['shipped_median_px']:.2f} px)"
         ],
     )
+
+
+TRACK_COLUMNS = [
+    "recall_at_1",
+    "localized_share",
+    "precision_when_localized",
+    "false_positive_rate",
+    "frames_to_first_fix",
+    "pose_share",
+    "pose_position_error_median_m",
+    "median_latency_ms",
+]
+
+
+def track(
+    db: str,
+    map_name: str | None,
+    layout: str,
+    root: Path,
+    layout_options: Any,
+    truth: Path | None,
+    report: Path,
+    *,
+    overrides: list[str] | None,
+    distractors: Path | None,
+    kidnap: bool,
+    progress: ProgressFactory,
+) -> Outcome:
+    """A query sequence as a stream: tracked beside the same frames judged one by one, the
+    kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``)."""
+    from visloc.eval.poses_out import write_poses
+    from visloc.eval.queries import QueryReport, answer_outcome, load_queries, summarise
+    from visloc.eval.studies import queries_section
+    from visloc.eval.track import (
+        TRACKED_SUFFIX,
+        fold_stream,
+        kidnap_metrics,
+        observe_all,
+        off_map_metrics,
+        other_building_frames,
+        stream_metrics,
+    )
+    from visloc.session import MapSession
+    from visloc.tracking.tracker import Observed
+
+    with MapSession(db, map_name) as session:
+        tracker = session.tracker(overrides)
+        map_data = session.data
+        query_list = load_queries(layout, root, layout_options, truth, map_data)
+        poses = {i.name: i.pose for i in map_data.images}
+        with progress(f"{len(query_list)} frames") as bar:
+            seen = observe_all(tracker, [q.path for q in query_list], bar)
+        others = []
+        if distractors is not None:
+            paths = other_building_frames(distractors)
+            if not paths:
+                raise DatasetError(f"no images in {distractors}")
+            with progress(f"{len(paths)} frames of other buildings") as bar:
+                others = observe_all(tracker, paths, bar)
+        single = [
+            answer_outcome(q, s.answer, s.elapsed_ms, poses)
+            for q, s in zip(query_list, seen, strict=True)
+            if isinstance(s, Observed)
+        ]
+        run = fold_stream(tracker, list(query_list), seen, poses)
+        tracked = stream_metrics(run)
+        if kidnap:
+            tracked |= kidnap_metrics(tracker, query_list, seen, poses)
+        if others:
+            tracked |= off_map_metrics(tracker, query_list, seen, others, poses)
+    name = "visloc"
+    reports = [QueryReport(name, single), QueryReport(name + TRACKED_SUFFIX, run.outcomes)]
+    reports[0].metrics, reports[0].pr_curve = summarise(single)
+    _, reports[1].pr_curve = summarise(run.outcomes)
+    reports[1].metrics = tracked
+    metrics = {
+        "map": map_data.info.name,
+        "queries": str(root),
+        "state_bytes": tracker.state.nbytes,
+        "methods": {r.method: r.metrics for r in reports},
+    }
+    table = Table(
+        ["run", *TRACK_COLUMNS],
+        [[r.method, *(r.metrics.get(k) for k in TRACK_COLUMNS)] for r in reports],
+    )
+    section = queries_section(reports, report, root.name or "stream", map_data)
+    for one in reports:
+        write_poses(one.outcomes, report / one.method)
+    return _finish(metrics, [section], report, "visloc stream evaluation", [table])

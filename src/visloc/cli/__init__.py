@@ -14,7 +14,7 @@ import sys
 
 import typer
 
-from visloc.cli import cluster, demo, eval, locate, map, serve
+from visloc.cli import cluster, demo, eval, locate, map, serve, track
 from visloc.cli.common import err_console
 from visloc.errors import VislocError
 
@@ -28,6 +28,7 @@ app.add_typer(map.app, name="map")
 app.add_typer(eval.app, name="eval")
 app.add_typer(cluster.app, name="cluster")
 app.command("locate")(locate.locate)
+app.command("track")(track.track)
 app.command("methods")(locate.list_methods)
 app.command("serve")(serve.serve)
 app.command("demo")(demo.demo)

@@ -1,4 +1,4 @@
-"""visloc eval: loo, mapsize, queries, compact, map3d, focal."""
+"""visloc eval: loo, mapsize, queries, track, compact, map3d, focal."""
 
 from __future__ import annotations
 
@@ -140,6 +140,53 @@ def queries(
         report,
         overrides=overrides,
         config=config_of(config),
+        progress=bars(not as_json),
+    )
+    emit(outcome, as_json)
+
+
+@app.command("track")
+def track(
+    queries: QueriesOption,
+    db: DbOption = "visloc.db",
+    truth: TruthOption = None,
+    layout: QueryLayoutOption = "folder",
+    stride: StrideOption = None,
+    offset: OffsetOption = None,
+    index_file: IndexFileOption = None,
+    place_column: PlaceColumnOption = None,
+    map_name: MapOption = None,
+    overrides: SetOption = None,
+    distractors: Annotated[
+        Path | None,
+        typer.Option(help="Images of other buildings: 30 of them inserted mid-stream."),
+    ] = None,
+    kidnap: Annotated[
+        bool, typer.Option(help="Also the kidnapped camera: the first third, then the last.")
+    ] = True,
+    report: ReportOption = Path("out/track"),
+    as_json: JsonOption = False,
+) -> None:
+    """A query sequence as a stream: tracked frame by frame beside single frames.
+
+    ``--set tracking.field=value`` changes the tracker (``visloc methods`` lists its options
+    under ``tracking``); other ``--set`` values go to the default method.
+    """
+    options = evaluate.query_options(
+        layout,
+        {"stride": stride, "offset": offset, "index": index_file, "place_column": place_column},
+    )
+    outcome = evaluate.track(
+        db,
+        map_name,
+        layout,
+        queries,
+        options,
+        truth,
+        report,
+        overrides=overrides,
+        distractors=distractors,
+        kidnap=kidnap,
         progress=bars(not as_json),
     )
     emit(outcome, as_json)

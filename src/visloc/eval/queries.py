@@ -158,41 +158,52 @@ def run_queries(
             )
             continue
         latency = (time.perf_counter() - started) * 1000.0
-        outcome = QueryOutcome(
-            query=query.name,
-            status=result.status,
-            score=float(result.score or 0.0),
-            correct_at=[is_correct(query, c, poses) for c in result.candidates],
-            place=result.place,
-            image=None if result.view is None else result.view.image,
-            latency_ms=latency,
-            pose=None
-            if result.camera_pose is None
-            else np.array(result.camera_pose.camera_to_world),
-            other_poses={a.estimator: np.array(a.camera_to_world) for a in result.alternatives},
-            timings=dict(result.timings),
-            focal_px=None if result.camera_pose is None else result.camera_pose.focal_px,
-            inliers=None if result.camera_pose is None else result.camera_pose.inliers,
-            evidence=decision_evidence(result),
-        )
-        if query.pose is not None and outcome.pose is not None:
-            outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(
-                outcome.pose, query.pose
-            )
-        if query.truth_place is not None and result.place is not None:
-            outcome.place_correct = result.place == query.truth_place
-        matched_pose = poses.get(outcome.image) if outcome.image else None
-        if query.pose is not None and matched_pose is not None:
-            outcome.position_error_m = float(
-                np.linalg.norm(query.pose[:3, 3] - matched_pose[:3, 3])
-            )
-            outcome.rotation_error_deg = float(rotation_angle_deg(query.pose, matched_pose))
-        outcomes.append(outcome)
+        outcomes.append(answer_outcome(query, result, latency, poses))
         if progress is not None:
             progress(done, len(queries))
     report = QueryReport(localizer.name, outcomes)
     report.metrics, report.pr_curve = summarise(outcomes)
     return report
+
+
+def answer_outcome(
+    query: Query, result: Localization, latency: float, poses: dict[str, np.ndarray | None]
+) -> QueryOutcome:
+    """One answer scored against the query's truth."""
+    outcome = QueryOutcome(
+        query=query.name,
+        status=result.status,
+        score=float(result.score or 0.0),
+        correct_at=[is_correct(query, c, poses) for c in result.candidates],
+        place=result.place,
+        image=None if result.view is None else result.view.image,
+        latency_ms=latency,
+        pose=None if result.camera_pose is None else np.array(result.camera_pose.camera_to_world),
+        other_poses={a.estimator: np.array(a.camera_to_world) for a in result.alternatives},
+        timings=dict(result.timings),
+        focal_px=None if result.camera_pose is None else result.camera_pose.focal_px,
+        inliers=None if result.camera_pose is None else result.camera_pose.inliers,
+        evidence=decision_evidence(result),
+    )
+    return score_errors(outcome, query, poses)
+
+
+def score_errors(
+    outcome: QueryOutcome, query: Query, poses: dict[str, np.ndarray | None]
+) -> QueryOutcome:
+    """The outcome with its errors against the truth filled in: the estimated pose's, the
+    answered place's, and the returned view's distance from the true pose."""
+    if query.pose is not None and outcome.pose is not None:
+        outcome.pose_position_error_m, outcome.pose_rotation_error_deg = pose_error(
+            outcome.pose, query.pose
+        )
+    if query.truth_place is not None and outcome.place is not None:
+        outcome.place_correct = outcome.place == query.truth_place
+    matched_pose = poses.get(outcome.image) if outcome.image else None
+    if query.pose is not None and matched_pose is not None:
+        outcome.position_error_m = float(np.linalg.norm(query.pose[:3, 3] - matched_pose[:3, 3]))
+        outcome.rotation_error_deg = float(rotation_angle_deg(query.pose, matched_pose))
+    return outcome
 
 
 #: (metres, degrees) bands of the metric pose error, as localization benchmarks report them

@@ -46,9 +46,17 @@ from visloc.methods.visloc.neighbourhood import Likeness, auto_hops, neighbour_l
 from visloc.methods.visloc.options import VislocOptions
 from visloc.methods.visloc.pose import pose_from_matches
 from visloc.methods.visloc.search import ImageMatches, ImageSearch, Shard, word_cells
-from visloc.methods.visloc.voting import Voted, vote, votes_per_image
+from visloc.methods.visloc.voting import Voted, image_share_of_votes, vote, votes_per_image
 from visloc.store import MapData
-from visloc.types import Camera, CameraPose, Candidate, Features, Localization, PlaceScore
+from visloc.types import (
+    Camera,
+    CameraPose,
+    Candidate,
+    Features,
+    FrameEvidence,
+    Localization,
+    PlaceScore,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -166,12 +174,19 @@ class VislocLocalizer(FeatureLocalizer):
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Where was this image taken? Retrieve, vote, verify, pose, decide (the module
         docstring)."""
+        return self.observe(rgb, camera)[0]
+
+    def observe(
+        self, rgb: np.ndarray, camera: Camera | None = None
+    ) -> tuple[Localization, FrameEvidence | None]:
+        """The answer of :meth:`locate` and the per-image evidence behind it (None when the
+        image has too few features to search)."""
         options = self.options
         features, timings = self.extract(rgb)
         features = features.subset(options.query.max_features)
         too_few = self.too_few_features(features, timings)
         if too_few is not None:
-            return too_few
+            return too_few, None
         started = time.perf_counter()
         query = rootsift(features.descriptors)
         ids, similarity, query_cells = self._shortlist(query)
@@ -215,6 +230,12 @@ class VislocLocalizer(FeatureLocalizer):
             ),
             options.decision,
         )
+        seen = FrameEvidence(
+            image_ids=voted.ids,
+            votes=image_share_of_votes(voted),
+            inliers=np.array([inliers.get(k, -1) for k in range(len(voted.ids))], np.int64),
+            inlier_floor=options.decision.min_inliers,
+        )
         return self._answer(
             verdict,
             features,
@@ -226,7 +247,7 @@ class VislocLocalizer(FeatureLocalizer):
             view,
             camera_pose,
             timings,
-        )
+        ), seen
 
     def _shortlist(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Retrieval: the shortlist's ids, similarities and the query's vocabulary cells,

@@ -74,3 +74,12 @@ def votes_per_image(voted: Voted, region: np.ndarray) -> np.ndarray:
     np.add.at(counts, masked.argmin(axis=1), 1.0)
     counts[np.setdiff1d(np.arange(len(counts)), region)] *= 0.0
     return counts
+
+
+def image_share_of_votes(voted: Voted) -> np.ndarray:
+    """Per shortlisted image: its place's own votes, shared among the place's images by where
+    the voting features found their nearest match (what a tracker weighs per image)."""
+    counts = votes_per_image(voted, np.arange(len(voted.ids)))
+    per_place = np.bincount(voted.image_place, weights=counts, minlength=len(voted.places))
+    share = counts / np.maximum(per_place[voted.image_place], 1.0)
+    return voted.votes.votes[voted.image_place] * share

@@ -1,0 +1,159 @@
+"""A discrete Bayes filter over a map's images for a moving camera (Markov localization).
+
+The state is a belief over (speed, map image) along the map's capture order, plus one more
+hypothesis: "not in this map". Each frame:
+
+1. **Predict**: the speed mostly persists (``persistence``; a walker or a robot keeps its pace
+   for many frames); each speed moves its belief that many images along the capture order
+   (fractions interpolate), then spreads by ``spread`` images (the pace is not exact). A
+   ``teleport`` share goes anywhere on the map (the camera was carried elsewhere: kidnap), a
+   ``leave`` share to "not in this map", and "not in this map" re-enters the map uniformly
+   at ``enter``.
+2. **Observe**: the single-frame search's evidence (:class:`visloc.types.FrameEvidence`) as a
+   log likelihood per image: its place's own votes (each a log distance ratio; one frame's
+   features are far from independent, hence ``vote_weight`` < 1) and, for verified images, the
+   inliers above the chance-level floor the decision was calibrated to against images of other
+   buildings. "Not in this map" is scored by the frame's own background: the
+   ``background_quantile`` of the shortlist's votes, what an image of the shortlist gets when it
+   is not the place. Images off the shortlist saw nothing (0).
+3. **Estimate**: the image with most belief, and the belief within ``window`` images of it.
+
+Every step is vectorised over the map; a step costs O(speeds x images).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from visloc.config import bounded
+from visloc.types import FrameEvidence
+
+#: Speeds along the capture order, in map images per frame, before ``max_speed`` scales them
+#: (a map sampled every 10th frame is passed at 0.1 by a full-rate stream).
+SPEEDS = (-1.0, -0.5, -0.25, -0.125, -0.05, 0.0, 0.05, 0.125, 0.25, 0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """The tracker's motion and observation models (``--set tracking.field=value``)."""
+
+    #: The fastest pace considered, in map images per frame (speeds from 1/20 of it up).
+    max_speed: float = bounded(2.0, 0.01, 100.0)
+    #: The chance a frame keeps the previous frame's pace.
+    persistence: float = bounded(0.98, 0.0, 1.0)
+    #: How far (map images, one standard deviation) the belief spreads each frame.
+    spread: float = bounded(0.5, 0.05, 50.0)
+    #: Per frame: the share of belief carried anywhere on the map, the share that leaves the
+    #: map, and the share of "not in this map" that comes back.
+    teleport: float = bounded(0.002, 0.0, 0.5)
+    leave: float = bounded(0.02, 0.0, 0.5)
+    enter: float = bounded(0.1, 0.0, 1.0)
+    #: The weight of one vote (a log distance ratio) and of one verified inlier above the
+    #: chance-level floor, in log likelihood; the caps bound what one frame can say.
+    vote_weight: float = bounded(0.5, 0.0, 10.0)
+    inlier_weight: float = bounded(0.2, 0.0, 10.0)
+    vote_cap: float = bounded(30.0, 0.0, 1e6)
+    inlier_cap: int = bounded(100, 0, 100_000)
+    #: "Not in this map" gets the votes of this quantile of the shortlist.
+    background_quantile: float = bounded(0.9, 0.0, 1.0)
+    #: The answer's support: the belief within this many images of the best one...
+    window: int = bounded(2, 0, 1000)
+    #: ...must reach this for ``localized``.
+    localized_mass: float = bounded(0.6, 0.0, 1.0)
+    #: Frames below it in a row, after a fix, before the status is ``lost``.
+    lost_after: int = bounded(3, 1, 10_000)
+    #: ``localized`` also needs a frame among the last this many whose own search verified
+    #: an image near the answer above the chance-level floor (0: belief alone): frames of
+    #: another building otherwise ride on the motion model.
+    support_frames: int = bounded(0, 0, 10_000)
+    #: The most map images a stream may be tracked over (the state's size is bounded by it).
+    max_images: int = bounded(200_000, 1, 10_000_000)
+
+
+def speeds(options: TrackingOptions) -> np.ndarray:
+    """The speeds the belief holds (map images per frame)."""
+    return np.array(SPEEDS) * options.max_speed
+
+
+def uniform_belief(n_speeds: int, n_images: int) -> tuple[np.ndarray, float]:
+    """No idea where: every (speed, image) alike, nothing on "not in this map"."""
+    return np.full((n_speeds, n_images), 1.0 / (n_speeds * n_images)), 0.0
+
+
+def _shifted(row: np.ndarray, by: float) -> np.ndarray:
+    """``row`` moved ``by`` images along the order (linear interpolation; what runs off an
+    end is lost)."""
+    positions = np.arange(len(row), dtype=np.float64)
+    return np.interp(positions - by, positions, row, left=0.0, right=0.0)
+
+
+def predict(
+    belief: np.ndarray, off_map: float, options: TrackingOptions
+) -> tuple[np.ndarray, float]:
+    """The belief one frame later, before the frame is seen (the module docstring, step 1)."""
+    n_speeds, n_images = belief.shape
+    per_image = belief.sum(axis=0)
+    mixed = options.persistence * belief + (1.0 - options.persistence) * per_image / n_speeds
+    moved = np.stack([_shifted(mixed[k], by) for k, by in enumerate(speeds(options)[:n_speeds])])
+    moved = gaussian_filter1d(moved, options.spread, axis=1, mode="constant", truncate=3.0)
+    on_map = float(moved.sum())
+    if on_map > 0:
+        moved *= (1.0 - off_map) / on_map  # what ran off the ends stays on the map
+    uniform = 1.0 / (n_speeds * n_images)
+    stay = 1.0 - options.teleport - options.leave
+    belief = stay * moved + (options.teleport * (1.0 - off_map) + options.enter * off_map) * uniform
+    off_map = (1.0 - options.enter) * off_map + options.leave * (1.0 - off_map)
+    total = float(belief.sum()) + off_map
+    return belief / total, off_map / total
+
+
+def log_likelihood(
+    evidence: FrameEvidence, position: dict[int, int], n_images: int, options: TrackingOptions
+) -> tuple[np.ndarray, float]:
+    """Per map image (capture order) and for "not in this map", the frame's log likelihood
+    (the module docstring, step 2)."""
+    rows = np.array([position.get(int(i), -1) for i in evidence.image_ids], np.int64)
+    known = rows >= 0
+    votes = np.minimum(np.asarray(evidence.votes, np.float64), options.vote_cap)
+    above = np.clip(np.asarray(evidence.inliers) - evidence.inlier_floor, 0, options.inlier_cap)
+    score = options.vote_weight * votes + options.inlier_weight * above
+    per_image = np.zeros(n_images)
+    np.maximum.at(per_image, rows[known], score[known])
+    background = float(np.quantile(votes, options.background_quantile)) if len(votes) else 0.0
+    return per_image, options.vote_weight * background
+
+
+def update(
+    belief: np.ndarray, off_map: float, per_image: np.ndarray, off_map_log: float
+) -> tuple[np.ndarray, float]:
+    """The predicted belief times the frame's likelihood, normalised (in log space: a
+    frame's likelihood ratios can exceed a float's range)."""
+    top = max(float(per_image.max(initial=0.0)), off_map_log)
+    weights = np.exp(per_image - top)
+    posterior = belief * weights[None, :]
+    off = off_map * float(np.exp(off_map_log - top))
+    total = float(posterior.sum()) + off
+    if not np.isfinite(total) or total <= 0:
+        return belief, off_map
+    return posterior / total, off / total
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Where the belief says the camera is: the best image (capture order), the belief within
+    the window around it, and on "not in this map"."""
+
+    image: int
+    mass: float
+    off_map: float
+
+
+def estimate(belief: np.ndarray, off_map: float, options: TrackingOptions) -> Estimate:
+    """The best image and the belief behind it (the module docstring, step 3)."""
+    per_image = belief.sum(axis=0)
+    best = int(per_image.argmax())
+    low, high = max(0, best - options.window), best + options.window + 1
+    return Estimate(best, float(per_image[low:high].sum()), float(off_map))

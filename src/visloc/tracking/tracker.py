@@ -1,0 +1,290 @@
+"""Tracking a stream of frames through a map: each frame's single-frame evidence folded into
+the belief of :mod:`visloc.tracking.belief`, and an answer per frame.
+
+Statuses: ``initializing`` until the belief first gathers behind one image; then
+``localized`` while it stays there, ``ambiguous`` for a frame it does not, and ``lost`` after
+``tracking.lost_after`` such frames in a row or when "not in this map" holds most of it (the
+camera left the map, or was carried elsewhere: the belief relocalizes by itself, since every
+frame is also searched globally). A frame's metric pose is kept only when the frame's own
+answer agrees with the tracked one (the same place, or a view within the answer's window); a
+frame that cannot be read answers its error and the belief stays as it was.
+"""
+
+from __future__ import annotations
+
+import base64
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from visloc.config import apply_overrides
+from visloc.errors import IncompatibleMapError, OptionError
+from visloc.tracking.belief import (
+    SPEEDS,
+    Estimate,
+    TrackingOptions,
+    estimate,
+    log_likelihood,
+    predict,
+    uniform_belief,
+    update,
+)
+from visloc.types import CameraPose, FrameEvidence, Localization
+
+if TYPE_CHECKING:
+    from visloc.session import MapSession, Query
+
+TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
+
+#: Version of a tracked frame's JSON.
+TRACK_SCHEMA = "visloc.track/1"
+
+
+@dataclass
+class TrackState:
+    """Everything the next frame needs, small and explicit: the belief over (speed, map
+    image) as float32, "not in this map", and where the stream stands."""
+
+    belief: np.ndarray
+    off_map: float = 0.0
+    frames: int = 0
+    fixed: bool = False
+    below: int = 0
+    timestamp: float | None = None
+    #: Frames since one whose own search verified an image near the answer (above the
+    #: chance-level floor).
+    unsupported: int = 1_000_000
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the state holds (the belief dominates: 4 x speeds x map images)."""
+        return int(self.belief.nbytes) + 64
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON types; the belief as little-endian float32 bytes (base64) with its shape."""
+        data = np.ascontiguousarray(self.belief, dtype="<f4")
+        return {
+            "belief": base64.b64encode(data.tobytes()).decode("ascii"),
+            "shape": list(data.shape),
+            "off_map": self.off_map,
+            "frames": self.frames,
+            "fixed": self.fixed,
+            "below": self.below,
+            "timestamp": self.timestamp,
+            "unsupported": self.unsupported,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any], n_images: int) -> TrackState:
+        """A state from :meth:`to_json`, checked against the map it tracks over."""
+        shape = tuple(int(v) for v in data["shape"])
+        if shape != (len(SPEEDS), n_images):
+            raise IncompatibleMapError(
+                f"a tracking state over {shape[-1]} images does not fit a map of {n_images}"
+            )
+        raw = base64.b64decode(data["belief"], validate=True)
+        belief = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
+        return cls(
+            belief,
+            float(data["off_map"]),
+            int(data["frames"]),
+            bool(data["fixed"]),
+            int(data["below"]),
+            None if data["timestamp"] is None else float(data["timestamp"]),
+            int(data["unsupported"]),
+        )
+
+
+@dataclass
+class TrackedFrame:
+    """The answer for one frame of a stream."""
+
+    frame: int
+    timestamp: float | None
+    status: TrackStatus | Literal["error"]
+    place: str | None = None
+    #: The map image the belief is behind, and the belief within the window around it.
+    view: str | None = None
+    mass: float = 0.0
+    off_map: float = 0.0
+    camera_pose: CameraPose | None = None
+    #: The frame's own single-frame answer (status, place, view).
+    frame_status: str | None = None
+    frame_place: str | None = None
+    frame_view: str | None = None
+    error: str | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    schema: str = TRACK_SCHEMA
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain dict of JSON types."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """The tracker's section, so that ``--set tracking.field=value`` is named in full."""
+
+    tracking: TrackingOptions = field(default_factory=TrackingOptions)
+
+
+@dataclass(frozen=True)
+class Observed:
+    """One frame's single-frame answer, its evidence (None: too few features) and the time
+    both took."""
+
+    answer: Localization
+    evidence: FrameEvidence | None
+    elapsed_ms: float
+
+
+class Tracker:
+    """A stream's tracker over one map session's default localizer (``Map.tracker()``)."""
+
+    def __init__(
+        self,
+        session: MapSession,
+        settings: list[str] | None = None,
+        state: TrackState | None = None,
+    ) -> None:
+        tracking = [s for s in settings or [] if s.startswith("tracking.")]
+        self.options: TrackingOptions = apply_overrides(TrackerSettings(), tracking).tracking
+        self._settings = [s for s in settings or [] if not s.startswith("tracking.")]
+        self._session = session
+        localizer = session.localizer("visloc", self._settings)
+        if not hasattr(localizer, "observe"):
+            raise OptionError("tracking needs the default method's evidence (method visloc)")
+        images = sorted(session.data.images, key=lambda i: i.id)  # capture order
+        if len(images) > self.options.max_images:
+            raise OptionError(
+                f"map {session.name!r} has {len(images)} images; a stream is tracked over at "
+                f"most tracking.max_images={self.options.max_images}"
+            )
+        self._images = images
+        self._position = {image.id: k for k, image in enumerate(images)}
+        self._place_name = {p.id: p.name for p in session.data.places}
+        self.state = state or self._fresh()
+
+    def reset(self) -> None:
+        """Forget the stream: the next frame starts from no idea where."""
+        self.state = self._fresh()
+
+    def _fresh(self) -> TrackState:
+        """No idea where (the first frame's state)."""
+        return TrackState(uniform_belief(len(SPEEDS), len(self._images))[0].astype(np.float32))
+
+    def update(self, image: Query, *, timestamp: float | None = None) -> TrackedFrame:
+        """Fold one frame (an RGB array, a path or encoded bytes) into the belief and answer
+        for it. Frames must come in time order; a frame that cannot be read raises its error
+        and leaves the state as it was."""
+        self._check_time(timestamp)
+        return self.fold(self.observe(image), timestamp=timestamp)
+
+    def observe(self, image: Query) -> Observed:
+        """The frame's single-frame answer and evidence (the belief is not touched)."""
+        localizer = self._session.localizer("visloc", self._settings)
+        started = time.perf_counter()
+        rgb, camera = self._session.frame(image, localizer)
+        answer, evidence = localizer.observe(rgb, camera)  # type: ignore[attr-defined]
+        return Observed(answer, evidence, (time.perf_counter() - started) * 1000.0)
+
+    def fold(self, seen: Observed, *, timestamp: float | None = None) -> TrackedFrame:
+        """One observed frame folded into the belief (predict, update, estimate, judge)."""
+        self._check_time(timestamp)
+        started = time.perf_counter()
+        state = self.state
+        belief, off_map = predict(state.belief, state.off_map, self.options)
+        if seen.evidence is not None:
+            per_image, off_log = log_likelihood(
+                seen.evidence, self._position, len(self._images), self.options
+            )
+            belief, off_map = update(belief, off_map, per_image, off_log)
+        found = estimate(belief, off_map, self.options)
+        supported = seen.evidence is not None and self._supports(seen.evidence, found.image)
+        unsupported = 0 if supported else state.unsupported + 1
+        status, fixed, below = self._judge(found, unsupported)
+        self.state = replace(
+            state,
+            belief=belief.astype(np.float32),  # the state's stated size: 4 bytes an entry
+            off_map=off_map,
+            frames=state.frames + 1,
+            fixed=fixed,
+            below=below,
+            timestamp=timestamp if timestamp is not None else state.timestamp,
+            unsupported=unsupported,
+        )
+        timings = dict(seen.answer.timings)
+        timings["filter_ms"] = (time.perf_counter() - started) * 1000.0
+        timings["frame_ms"] = seen.elapsed_ms + timings["filter_ms"]
+        return self._answer(found, status, seen.answer, timestamp, timings)
+
+    def _check_time(self, timestamp: float | None) -> None:
+        """Refuse a timestamp that is not a number or comes before the stream's last one."""
+        last = self.state.timestamp
+        if timestamp is not None and not np.isfinite(timestamp):
+            raise OptionError(f"a frame's timestamp must be a finite number, got {timestamp}")
+        if timestamp is not None and last is not None and timestamp < last:
+            raise OptionError(f"frames out of time order: {timestamp} after {last} (reset first)")
+
+    def _supports(self, evidence: FrameEvidence, position: int) -> bool:
+        """Whether the frame's own search verified an image within the answer's window with
+        at least the chance-level floor of inliers."""
+        window = self.options.window
+        for image_id, inliers in zip(evidence.image_ids, evidence.inliers, strict=True):
+            row = self._position.get(int(image_id), -1)
+            if inliers >= evidence.inlier_floor and row >= 0 and abs(row - position) <= window:
+                return True
+        return False
+
+    def _judge(self, found: Estimate, unsupported: int) -> tuple[TrackStatus, bool, int]:
+        """The status, whether the stream has had its fix, and frames in a row without."""
+        state, options = self.state, self.options
+        recent = options.support_frames == 0 or unsupported < options.support_frames
+        behind = found.mass >= options.localized_mass and found.off_map < 0.5 and recent
+        if not state.fixed:
+            return ("localized", True, 0) if behind else ("initializing", False, 0)
+        if behind:
+            return "localized", True, 0
+        below = state.below + 1
+        lost = below >= options.lost_after or found.off_map >= 0.5
+        return ("lost" if lost else "ambiguous"), True, below
+
+    def _answer(
+        self,
+        found: Estimate,
+        status: TrackStatus,
+        answer: Localization,
+        timestamp: float | None,
+        timings: dict[str, float],
+    ) -> TrackedFrame:
+        """The frame's answer: the tracked image and place, and the frame's own pose where
+        its view agrees with the tracked image."""
+        image = self._images[found.image]
+        answered = status != "lost"
+        own_view = answer.view.image if answer.view is not None else None
+        tracked_place = self._place_name[image.place_id]
+        agrees = own_view is not None and (
+            answer.place == tracked_place or self._within_window(own_view, found.image)
+        )
+        return TrackedFrame(
+            frame=self.state.frames - 1,
+            timestamp=timestamp,
+            status=status,
+            place=tracked_place if answered else None,
+            view=image.name if answered else None,
+            mass=found.mass,
+            off_map=found.off_map,
+            camera_pose=answer.camera_pose if status == "localized" and agrees else None,
+            frame_status=answer.status,
+            frame_place=answer.place,
+            frame_view=own_view,
+            timings=timings,
+        )
+
+    def _within_window(self, image_name: str, position: int) -> bool:
+        """Whether a map image lies within the answer's window around ``position``."""
+        low = max(0, position - self.options.window)
+        nearby = self._images[low : position + self.options.window + 1]
+        return any(i.name == image_name for i in nearby)

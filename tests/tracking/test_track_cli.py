@@ -1,0 +1,81 @@
+"""``visloc track`` and ``visloc eval track`` through the real command line on the corridor."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from tests.test_cli import assert_clean_failure, visloc
+
+pytestmark = pytest.mark.data
+
+
+@pytest.fixture(scope="module")
+def corridor_map(shared_data, tmp_path_factory):
+    root = tmp_path_factory.mktemp("track-cli")
+    db = root / "map.db"
+    ref = shared_data / "corridor" / "ref"
+    run = visloc("map", "build", str(ref), "--layout", "sequence", "--db", str(db), "--name", "c")
+    assert run.returncode == 0, run.stderr
+    return root, db
+
+
+def test_track_writes_an_answer_per_frame_and_goes_on_past_a_bad_one(
+    corridor_map, shared_data, tmp_path
+):
+    _, db = corridor_map
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for path in sorted((shared_data / "corridor" / "query").glob("*.jpg"))[:20]:
+        shutil.copy(path, frames / path.name)
+    (frames / "0000007.jpg").write_bytes(b"\xff\xd8 truncated")
+    out = tmp_path / "out"
+    run = visloc("track", str(frames), "--db", str(db), "--map", "c", "--out", str(out), "--json")
+    assert run.returncode == 0, run.stderr
+    data = json.loads(run.stdout)
+    assert data["frames"] == 20
+    statuses = [a["status"] for a in data["answers"]]
+    assert statuses[7] == "error" and "0000007" in data["answers"][7]["error"]
+    assert statuses[0] == "initializing" and "localized" in statuses[8:]
+    lines = (out / "frames.jsonl").read_text().splitlines()
+    assert [json.loads(line)["status"] for line in lines] == statuses
+    assert (out / "queries.csv").read_text().count("\n") == 21
+    assert (out / "poses.tum").exists()
+
+
+def test_track_refuses_bad_input_in_one_line(corridor_map, tmp_path):
+    _, db = corridor_map
+    assert_clean_failure(visloc("track", str(tmp_path / "no"), "--db", str(db)), 4, "no dataset")
+    bad = visloc("track", str(tmp_path), "--db", str(db), "--set", "tracking.window=-1")
+    assert_clean_failure(bad, 2, "tracking.window")
+    assert_clean_failure(
+        visloc("track", str(tmp_path), "--db", str(db), "--layout", "video"), 2, "--layout"
+    )
+
+
+def test_eval_track_reports_the_stream_beside_single_frames(corridor_map, shared_data):
+    root, db = corridor_map
+    corridor = shared_data / "corridor"
+    distractors = root / "others"
+    distractors.mkdir()
+    for path in sorted((shared_data / "distractors").glob("*.jpg"))[::200][:30]:
+        shutil.copy(path, distractors / path.name)
+    run = visloc(
+        "eval", "track", "--db", str(db), "--map", "c",
+        "--queries", str(corridor / "query"), "--truth", str(corridor / "ground_truth.csv"),
+        "--distractors", str(distractors), "--report", str(root / "report"), "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    methods = json.loads(run.stdout)["methods"]
+    single, tracked = methods["visloc"], methods["visloc-track"]
+    # Floors under what the tracker reached (docs/results.md §12): 0.847 / 0.757 / 0.952
+    # against single frames' 0.784 / 0.099 / 0.909.
+    assert tracked["recall_at_1"] >= 0.80 > single["recall_at_1"] - 0.05
+    assert tracked["localized_share"] >= 0.6 > single["localized_share"] + 0.3
+    assert tracked["precision_when_localized"] >= 0.92
+    assert tracked["off_map_localized"] == 0
+    assert tracked["kidnap_recovery_frames"] is not None
+    assert (root / "report" / "visloc-track" / "queries.jsonl").exists()
+    assert (root / "report" / "report.html").exists()

@@ -1,0 +1,87 @@
+"""The tracker on real streams (the corridor's second pass on its first): quality floors,
+bad frames, time order and the state's round trip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from visloc.api import Map
+from visloc.engine import LocalExecutor
+from visloc.errors import ImageError, OptionError
+from visloc.io.layouts import read_dataset
+from visloc.mapping.build import build_map
+from visloc.store import MapStore
+from visloc.tracking.tracker import TrackState
+
+pytestmark = pytest.mark.data
+
+
+@pytest.fixture(scope="module")
+def corridor_db(shared_data, tmp_path_factory) -> str:
+    db = str(tmp_path_factory.mktemp("track") / "map.db")
+    with MapStore.open(db, create=True) as store, LocalExecutor(0) as executor:
+        dataset = read_dataset("sequence", shared_data / "corridor" / "ref")
+        build_map(dataset, store, executor, name="corridor")
+    return db
+
+
+def query_frames(shared_data: Path) -> list[Path]:
+    return sorted((shared_data / "corridor" / "query").glob("*.jpg"))
+
+
+def test_the_corridor_tracked_beats_single_frames(corridor_db, shared_data):
+    # Query k sees reference k (the truth lists k-2..k+2). Single frames: right 0.784,
+    # confident for 0.10 of the frames (docs/results.md).
+    frames = query_frames(shared_data)
+    with Map.open(corridor_db, "corridor") as m:
+        tracker = m.tracker()
+        answers = [tracker.update(p, timestamp=float(k)) for k, p in enumerate(frames)]
+    right = [
+        a.view is not None and abs(int(Path(a.view).stem) - int(p.stem)) <= 2
+        for a, p in zip(answers, frames, strict=True)
+    ]
+    localized = [a.status == "localized" for a in answers]
+    assert np.mean(right) >= 0.8
+    assert np.mean(localized) >= 0.6
+    assert np.mean([r for r, loc in zip(right, localized, strict=True) if loc]) >= 0.92
+    assert answers[0].status == "initializing"
+
+
+def test_a_bad_frame_answers_its_error_and_the_belief_carries_on(corridor_db, shared_data):
+    frames = query_frames(shared_data)[:6]
+    with Map.open(corridor_db, "corridor") as m:
+        tracker = m.tracker()
+        for k, path in enumerate(frames[:5]):
+            tracker.update(path, timestamp=float(k))
+        before = TrackState.from_json(tracker.state.to_json(), len(m.images))
+        with pytest.raises(ImageError):
+            tracker.update(b"\xff\xd8 not really a jpeg", timestamp=5.0)
+        with pytest.raises(OptionError, match="RGB uint8"):
+            tracker.update(np.zeros((1, 2048), np.uint8), timestamp=5.0)
+        with pytest.raises(OptionError, match="out of time order"):
+            tracker.update(frames[5], timestamp=1.0)
+        with pytest.raises(OptionError, match="finite"):
+            tracker.update(frames[5], timestamp=float("nan"))
+        assert tracker.state.frames == before.frames
+        np.testing.assert_allclose(tracker.state.belief, before.belief, rtol=1e-6, atol=1e-12)
+
+
+def test_a_state_taken_elsewhere_answers_the_next_frame_alike(corridor_db, shared_data):
+    frames = query_frames(shared_data)[:12]
+    with Map.open(corridor_db, "corridor") as m:
+        first = m.tracker()
+        for k, path in enumerate(frames[:10]):
+            first.update(path, timestamp=float(k))
+        saved = first.state.to_json()
+        second = m.tracker()
+        second.state = TrackState.from_json(saved, len(m.images))
+        for k, path in enumerate(frames[10:], start=10):
+            a, b = first.update(path, timestamp=float(k)), second.update(path, timestamp=float(k))
+            assert (a.status, a.view) == (b.status, b.view)
+            assert a.mass == pytest.approx(b.mass, rel=1e-4)
+        with pytest.raises(Exception, match="does not fit"):
+            TrackState.from_json({**saved, "shape": [11, 5]}, len(m.images))
+        assert first.state.nbytes < 11 * len(m.images) * 4 + 1024
