@@ -10,6 +10,9 @@
         print(answer.status, answer.place, answer.view and answer.view.image)
         rooms.add("data/more", place="room-3")                   # the index follows
         rooms.index("hierarchical")                              # another method's index
+        tracker = rooms.tracker()                                # a stream, frame by frame
+        for k, frame in enumerate(frames):
+            print(tracker.update(frame, timestamp=k).status)     # localized, ambiguous, ...
 
 Settings are the ``section.field=value`` strings of ``--set`` (or a mapping like a
 ``--config`` file); answers are :class:`visloc.types.Localization`, whose ``to_dict()`` is

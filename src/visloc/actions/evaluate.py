@@ -140,7 +140,7 @@ def queries(
 ) -> Outcome:
     """Locate a query set with ground truth: recall@k, precision/recall, latency, map bytes."""
     from visloc.eval.queries import load_queries
-    from visloc.eval.studies import queries_section, run_methods
+    from visloc.eval.studies import run_methods
 
     configured = [configure(name, overrides, config) for name in methods]
     with MapStore.open(db) as store:
@@ -150,22 +150,40 @@ def queries(
     reports = run_methods(map_data, query_list, configured, progress)
     for run, method in zip(reports, configured, strict=True):
         run.metrics["map_bytes"] = method.spec.map_bytes(stored)
+    return _query_reports(
+        reports, map_data, root, report, ("method", QUERY_COLUMNS), "visloc query evaluation"
+    )
+
+
+def _query_reports(
+    reports: list[Any],
+    map_data: MapData,
+    root: Path,
+    report: Path,
+    columns: tuple[str, list[str]],
+    title: str,
+    extra: dict[str, Any] | None = None,
+) -> Outcome:
+    """The outcome of query-set runs (one per method or run): metrics by run, a table of
+    ``columns`` (the first column's name, then the metrics), the report section, and per
+    query, with the estimated poses as TUM and COLMAP files, in <report>/<run>/."""
+    from visloc.eval.poses_out import write_poses
+    from visloc.eval.studies import queries_section
+
     metrics = {
         "map": map_data.info.name,
         "queries": str(root),
+        **(extra or {}),
         "methods": {r.method: r.metrics for r in reports},
     }
+    first, names = columns
     table = Table(
-        ["method", *QUERY_COLUMNS],
-        [[r.method, *(r.metrics.get(k) for k in QUERY_COLUMNS)] for r in reports],
+        [first, *names], [[r.method, *(r.metrics.get(k) for k in names)] for r in reports]
     )
     section = queries_section(reports, report, root.name or "queries", map_data)
-    from visloc.eval.poses_out import write_poses
-
     for run in reports:
-        # Per query, and the estimated poses as TUM and COLMAP files, in <report>/<method>/.
         write_poses(run.outcomes, report / run.method)
-    return _finish(metrics, [section], report, "visloc query evaluation", [table])
+    return _finish(metrics, [section], report, title, [table])
 
 
 def compact(
@@ -313,9 +331,7 @@ def track(
 ) -> Outcome:
     """A query sequence as a stream: tracked beside the same frames judged one by one, the
     kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``)."""
-    from visloc.eval.poses_out import write_poses
     from visloc.eval.queries import QueryReport, answer_outcome, load_queries, summarise
-    from visloc.eval.studies import queries_section
     from visloc.eval.track import (
         TRACKED_SUFFIX,
         fold_stream,
@@ -353,22 +369,18 @@ def track(
             tracked |= kidnap_metrics(tracker, query_list, seen, poses)
         if others:
             tracked |= off_map_metrics(tracker, query_list, seen, others, poses)
+        state_bytes = tracker.state.nbytes
     name = "visloc"
     reports = [QueryReport(name, single), QueryReport(name + TRACKED_SUFFIX, run.outcomes)]
     reports[0].metrics, reports[0].pr_curve = summarise(single)
     _, reports[1].pr_curve = summarise(run.outcomes)
     reports[1].metrics = tracked
-    metrics = {
-        "map": map_data.info.name,
-        "queries": str(root),
-        "state_bytes": tracker.state.nbytes,
-        "methods": {r.method: r.metrics for r in reports},
-    }
-    table = Table(
-        ["run", *TRACK_COLUMNS],
-        [[r.method, *(r.metrics.get(k) for k in TRACK_COLUMNS)] for r in reports],
+    return _query_reports(
+        reports,
+        map_data,
+        root,
+        report,
+        ("run", TRACK_COLUMNS),
+        "visloc stream evaluation",
+        {"state_bytes": state_bytes},
     )
-    section = queries_section(reports, report, root.name or "stream", map_data)
-    for one in reports:
-        write_poses(one.outcomes, report / one.method)
-    return _finish(metrics, [section], report, "visloc stream evaluation", [table])
