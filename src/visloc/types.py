@@ -241,6 +241,8 @@ class FrameEvidence:
     #: match there was clearly closer than in any competing place), shared among the place's
     #: images by where those features found their nearest match.
     votes: np.ndarray
+    #: The score of the image's place in the decision: its neighbourhood's votes.
+    neighbourhood: np.ndarray
     #: Verified inliers of the images verification checked, -1 for the others.
     inliers: np.ndarray
     #: The chance-level floor of verified inliers the decision was calibrated to.

@@ -16,6 +16,7 @@ from visloc.tracking.belief import (
     speeds,
     uniform_belief,
     update,
+    verify_rate,
 )
 from visloc.types import FrameEvidence
 
@@ -55,7 +56,8 @@ def test_prediction_keeps_the_mass_and_feeds_not_in_this_map():
 
 
 def evidence(ids, votes, inliers, floor=12):
-    return FrameEvidence(np.array(ids), np.array(votes, float), np.array(inliers), floor)
+    votes = np.array(votes, float)
+    return FrameEvidence(np.array(ids), votes, votes, np.array(inliers), floor)
 
 
 def test_the_likelihood_weighs_votes_and_inliers_above_the_floor():
@@ -64,7 +66,18 @@ def test_the_likelihood_weighs_votes_and_inliers_above_the_floor():
     per_image, off = log_likelihood(seen, {10: 0, 11: 1, 12: 2}, 4, options)
     expected = [0.5 * 4 + 0.2 * 8, 0.0, 0.5 * 30, 0.0]  # the vote capped at 30; 5 < floor
     assert per_image == pytest.approx(expected)
-    assert off == pytest.approx(0.5 * np.quantile([4.0, 0.0, 30.0], 0.9))
+    # One image verified above the floor: a frame of another building rarely does that
+    # (0.01), this stream's frames half the time (the rate given).
+    assert off == pytest.approx(0.5 * np.quantile([4.0, 0.0, 30.0], 0.9) + np.log(0.01 / 0.5))
+    silent = evidence([10], [4.0], [3])
+    _, off = log_likelihood(silent, {10: 0}, 4, options, on_map_verify=0.9)
+    assert off == pytest.approx(0.5 * 4.0 + np.log(0.99 / 0.1))
+
+
+def test_the_stream_verification_rate_is_laplaces_estimate_within_bounds():
+    assert verify_rate(0, 0) == pytest.approx(0.5)
+    assert verify_rate(9, 10) == pytest.approx(10 / 12)
+    assert verify_rate(1000, 1000) == pytest.approx(0.99)
 
 
 def test_evidence_concentrates_the_belief_and_unknown_images_are_ignored():

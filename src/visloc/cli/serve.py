@@ -73,6 +73,13 @@ def serve(
         str | None, typer.Option(help="One other origin allowed to call the API (CORS).")
     ] = None,
     docs: Annotated[bool, typer.Option(help="Serve /docs and /openapi.json.")] = True,
+    max_sessions: Annotated[int, typer.Option(help="Tracking sessions open at once, in all.")] = 64,
+    sessions_per_key: Annotated[
+        int, typer.Option(help="Tracking sessions open at once per key or client.")
+    ] = 8,
+    session_ttl: Annotated[
+        float, typer.Option(help="Seconds a tracking session may stay idle before it is freed.")
+    ] = 300.0,
     executor: Annotated[
         str,
         typer.Option(
@@ -87,7 +94,8 @@ def serve(
         int, typer.Option(help="--executor ray: shards of the map (0: one per cluster CPU).")
     ] = 0,
 ) -> None:
-    """Serve localization over HTTP: POST /locate (multipart 'image'), GET / (a page),
+    """Serve localization over HTTP: POST /locate (multipart 'image'), tracking sessions
+    (POST /sessions, POST /sessions/{id}/frames, DELETE /sessions/{id}), GET / (a page),
     /health, /metrics, /docs."""
     from visloc.service.app import LocalizationService, ServiceOptions
     from visloc.service.security import ApiKeys
@@ -122,6 +130,9 @@ def serve(
         docs=docs,
         api_keys=ApiKeys.from_file(api_keys) if api_keys is not None else None,
         shards_on_cluster=executor == "ray",
+        max_sessions=max_sessions,
+        sessions_per_key=sessions_per_key,
+        session_ttl_s=session_ttl,
     )
     warn_if_password_in_argv(db)
     sock = bind(host, port)  # a port in use is an error before anything is announced

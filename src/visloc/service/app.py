@@ -19,6 +19,7 @@ from __future__ import annotations
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse
@@ -32,6 +33,7 @@ from visloc.service.pool import PoolBusyError, QueryTimeoutError, WorkerError, W
 from visloc.service.refusals import add_error_handlers, error
 from visloc.service.routes import add_routes
 from visloc.service.security import RateLimiter
+from visloc.service.sessions import SessionTable
 from visloc.service.topview import top_view
 from visloc.store import MapData, MapStore
 
@@ -74,6 +76,9 @@ class LocalizationService:
             environment={DB_ENVIRONMENT: db},
         )
         self.metrics = ServiceMetrics()
+        self.sessions = SessionTable(
+            self.options.max_sessions, self.options.sessions_per_key, self.options.session_ttl_s
+        )
         self.limiter = RateLimiter(self.options.rate_limit, self.options.burst)
         self.auth_limiter = RateLimiter(self.options.auth_rate_limit, self.options.burst)
 
@@ -87,10 +92,62 @@ class LocalizationService:
 
     async def locate(self, image: bytes, method: str, focal: float | None) -> JSONResponse:
         """One query through the pool, as the response to send."""
+        reply = await self._ask({"op": "locate", "method": method, "focal": focal}, image)
+        if isinstance(reply, JSONResponse):
+            return reply
+        body = reply["body"]
+        if reply["status"] == 200:
+            self.metrics.answer(method, body.get("timings") or {})
+        else:
+            self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
+        return JSONResponse(status_code=reply["status"], content=body)
+
+    def open_session(self, owner: str) -> JSONResponse:
+        """A new tracking session (``POST /sessions``)."""
+        from visloc.tracking.belief import SPEEDS, TrackingOptions
+
+        images = len(self.map_data.images)
+        if images > TrackingOptions().max_images:
+            return error(422, "MapTooLarge", f"a stream is not tracked over {images} images")
+        key = self.sessions.open(owner)
+        self.metrics.sessions.set(len(self.sessions))
+        body = {
+            "session": key,
+            "idle_ttl_s": self.sessions.ttl_s,
+            "state_bytes": 4 * len(SPEEDS) * images + 64,
+        }
+        return JSONResponse(status_code=201, content=body)
+
+    async def track(
+        self, key: str, owner: str, image: bytes, stamp: float | None, focal: float | None
+    ) -> JSONResponse:
+        """One frame of a session's stream through the pool (``POST /sessions/{id}/frames``);
+        the session's state moves on only when the frame was answered."""
+        session = self.sessions.get(key, owner)
+        async with session.lock:
+            header = {"op": "track", "state": session.state, "timestamp": stamp, "focal": focal}
+            reply = await self._ask(header, image)
+            if isinstance(reply, JSONResponse):
+                return reply
+            body = reply["body"]
+            if reply["status"] != 200:
+                self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
+                return JSONResponse(status_code=reply["status"], content=body)
+            session.state = body["state"]
+            session.frames += 1
+        frame = body["frame"]
+        self.metrics.tracked(frame["status"], frame.get("timings") or {})
+        return JSONResponse(content={"session": key, **frame})
+
+    def close_session(self, key: str, owner: str) -> None:
+        """Close a session (``DELETE /sessions/{id}``)."""
+        self.sessions.close(key, owner)
+        self.metrics.sessions.set(len(self.sessions))
+
+    async def _ask(self, header: dict[str, Any], image: bytes) -> dict[str, Any] | JSONResponse:
+        """A worker's reply to one request, or the response that says why there is none."""
         try:
-            reply = await self.pool.locate(
-                {"op": "locate", "method": method, "focal": focal}, image
-            )
+            return await self.pool.locate(header, image)
         except PoolBusyError:
             self.metrics.errors.labels("busy").inc()
             return error(503, "Busy", "every worker is busy: try again shortly", retry_after=1)
@@ -105,12 +162,6 @@ class LocalizationService:
         except WorkerError:
             self.metrics.errors.labels("worker").inc()
             return error(503, "WorkerRestarting", "the worker stopped: try again", retry_after=2)
-        body = reply["body"]
-        if reply["status"] == 200:
-            self.metrics.answer(method, body.get("timings") or {})
-        else:
-            self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
-        return JSONResponse(status_code=reply["status"], content=body)
 
     async def close(self) -> None:
         """Stop the workers."""

@@ -3,6 +3,7 @@ before anything is decoded."""
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Any
 
@@ -63,15 +64,16 @@ def parse_number(text: str, name: str) -> float:
     return float(text)
 
 
-async def read_locate_form(
-    request: Request, max_bytes: int
-) -> tuple[bytes, str | None, float | None]:
-    """The one image, the method and the focal length of a /locate form, each checked."""
+async def read_image_form(
+    request: Request, max_bytes: int, fields: tuple[str, ...]
+) -> tuple[bytes, Any]:
+    """The one ``image`` part of a multipart form whose fields are ``fields`` (each at most
+    once, nothing else), and the form for its other fields."""
     content_type = request.headers.get("content-type", "")
     if not content_type.startswith("multipart/form-data"):
         raise Refused(415, "UnsupportedMediaType", "send a multipart/form-data form with 'image'")
     try:
-        form = await request.form(max_files=1, max_fields=len(FIELDS), max_part_size=1024)
+        form = await request.form(max_files=1, max_fields=len(fields), max_part_size=1024)
     except (BodyTooLarge, BodyStalled, ClientDisconnect):
         raise
     except (StarletteHTTPException, ValueError, KeyError, UnicodeDecodeError) as exc:
@@ -81,10 +83,10 @@ async def read_locate_form(
         if refused == "stalled":
             raise BodyStalled() from exc
         raise Refused(400, "BadForm", str(getattr(exc, "detail", exc))) from exc
-    unknown = sorted(set(form.keys()) - set(FIELDS))
+    unknown = sorted(set(form.keys()) - set(fields))
     if unknown:
-        raise Refused(422, "UnknownField", f"unknown form field {unknown[0][:40]!r}: use {FIELDS}")
-    for name in FIELDS:
+        raise Refused(422, "UnknownField", f"unknown form field {unknown[0][:40]!r}: use {fields}")
+    for name in fields:
         if len(form.getlist(name)) > 1:
             raise Refused(422, "RepeatedField", f"send one {name!r} field, not several")
     upload = form.get("image")
@@ -93,16 +95,61 @@ async def read_locate_form(
     image = await upload.read(max_bytes + 1)
     if len(image) > max_bytes:
         raise BodyTooLarge()
+    return image, form
+
+
+def focal_field(form: Any) -> float | None:
+    """The form's ``focal``, checked as the CLI checks it (finite, within FOCAL_RANGE)."""
+    focal_text = text_field(form.get("focal"), "focal")
+    if focal_text is None:
+        return None
+    focal = parse_number(focal_text, "focal")
+    check_focal(focal, "focal")
+    return focal
+
+
+async def read_locate_form(
+    request: Request, max_bytes: int
+) -> tuple[bytes, str | None, float | None]:
+    """The one image, the method and the focal length of a /locate form, each checked."""
+    image, form = await read_image_form(request, max_bytes, FIELDS)
     method = text_field(form.get("method"), "method")
     if method is not None and method not in methods():
         known = ", ".join(methods())
         raise Refused(422, "OptionError", f"unknown method {method[:40]!r}: choose one of {known}")
-    focal_text = text_field(form.get("focal"), "focal")
-    focal = None
-    if focal_text is not None:
-        focal = parse_number(focal_text, "focal")
-        check_focal(focal, "focal")  # the CLI's check: finite, within FOCAL_RANGE (422)
-    return image, method, focal
+    return image, method, focal_field(form)
+
+
+#: The form of a session's frame: the image, its time (seconds, increasing) and focal length.
+FRAME_FIELDS = ("image", "timestamp", "focal")
+FRAME_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["image"],
+                "properties": {
+                    "image": {"type": "string", "format": "binary"},
+                    "timestamp": {"type": "number"},
+                    "focal": {"type": "number"},
+                },
+            }
+        }
+    },
+}
+
+
+async def read_frame_form(
+    request: Request, max_bytes: int
+) -> tuple[bytes, float | None, float | None]:
+    """The image, timestamp and focal length of a ``/sessions/{id}/frames`` form."""
+    image, form = await read_image_form(request, max_bytes, FRAME_FIELDS)
+    stamp_text = text_field(form.get("timestamp"), "timestamp")
+    stamp = None if stamp_text is None else parse_number(stamp_text, "timestamp")
+    if stamp is not None and not math.isfinite(stamp):
+        raise Refused(422, "OptionError", "timestamp: a finite number of seconds is needed")
+    return image, stamp, focal_field(form)
 
 
 def text_field(value: Any, name: str) -> str | None:

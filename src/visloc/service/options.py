@@ -23,6 +23,7 @@ _FLAGS = {
     "stall_timeout_s": "--read-timeout",
     "body_timeout_s": "--body-timeout",
     "min_body_rate": "--min-body-rate",
+    "session_ttl_s": "--session-ttl",
 }
 #: Names every service answers to, whatever it is bound to.
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
@@ -88,6 +89,11 @@ class ServiceOptions:
     api_keys: ApiKeys | None = field(default=None, compare=False)
     #: Workers read no index: the map is searched in shards on a Ray cluster.
     shards_on_cluster: bool = False
+    #: Tracking sessions open at once, in all and per key (or client address), and the
+    #: seconds one may stay idle before it is freed.
+    max_sessions: int = bounded(64, 1, 100_000)
+    sessions_per_key: int = bounded(8, 1, 100_000)
+    session_ttl_s: float = bounded(300.0, 1.0, 86_400.0)
 
     def __post_init__(self) -> None:
         check_bounds(self, flag_of)

@@ -14,10 +14,17 @@ from fastapi import Depends, FastAPI, Path, Request
 from fastapi.responses import HTMLResponse, Response
 
 from visloc.service.apidocs import api_docs
-from visloc.service.form import LOCATE_BODY, LOCATE_RESPONSES, read_locate_form
+from visloc.service.form import (
+    FRAME_BODY,
+    LOCATE_BODY,
+    LOCATE_RESPONSES,
+    read_frame_form,
+    read_locate_form,
+)
 from visloc.service.page import PAGE
 from visloc.service.refusals import Refused
 from visloc.service.security import key_from_headers, origin_allowed
+from visloc.service.sessions import SESSION_ID
 from visloc.service.topview import thumbnail
 
 if TYPE_CHECKING:
@@ -70,8 +77,14 @@ def access_check(service: LocalizationService) -> Callable[[Request], None]:
             request.scope.setdefault("state", {})["key_id"] = key_id
             client = key_id
         _limit(service, service.limiter, client)
+        request.scope.setdefault("state", {})["owner"] = client
 
     return authorize
+
+
+def owner_of(request: Request) -> str:
+    """Who a guarded request comes from: its API key's id, or its client address."""
+    return str(request.scope.get("state", {}).get("owner", "?"))
 
 
 def _limit(service: LocalizationService, limiter: Any, client: str) -> None:
@@ -108,6 +121,40 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
         image, method, focal = await read_locate_form(request, options.max_upload_bytes)
         return await service.locate(image, method or service.default_method, focal)
 
+    @app.post(
+        "/sessions",
+        dependencies=guarded,
+        status_code=201,
+        summary="Open a tracking session: the frames sent to it are tracked as one stream.",
+    )
+    def open_session(request: Request) -> Response:
+        return service.open_session(owner_of(request))
+
+    @app.post(
+        "/sessions/{session_id}/frames",
+        dependencies=guarded,
+        summary="One frame of a session's stream: its answer from the belief so far.",
+        openapi_extra={"requestBody": FRAME_BODY},
+    )
+    async def frame(
+        request: Request, session_id: Annotated[str, Path(pattern=SESSION_ID)]
+    ) -> Response:
+        image, stamp, focal = await read_frame_form(request, options.max_upload_bytes)
+        return await service.track(session_id, owner_of(request), image, stamp, focal)
+
+    @app.delete(
+        "/sessions/{session_id}",
+        dependencies=guarded,
+        status_code=204,
+        summary="Close a tracking session.",
+        response_class=Response,
+    )
+    def close_session(
+        request: Request, session_id: Annotated[str, Path(pattern=SESSION_ID)]
+    ) -> Response:
+        service.close_session(session_id, owner_of(request))
+        return Response(status_code=204)
+
     @app.get("/map.json", dependencies=guarded, summary="The map's top view, as drawn by the page.")
     def map_json() -> dict[str, Any]:
         return service.top_view
@@ -124,6 +171,7 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
 
     @app.get("/metrics", dependencies=guarded, summary="Prometheus metrics.")
     def metrics() -> Response:
+        service.metrics.sessions.set(len(service.sessions))
         return Response(
             service.metrics.render(service.pool.snapshot()),
             media_type="text/plain; version=0.0.4",

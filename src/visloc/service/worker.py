@@ -75,6 +75,7 @@ class Worker:
         self.session = MapSession.open(
             db, map_name, cache_mb=cache_mb, indexes=indexes, settings=overrides
         )
+        self._tracker: Any = None  # made on the first frame of a stream
 
     def prepare(self, method: str) -> None:
         """Make a method's localizer ready before the first query."""
@@ -110,6 +111,23 @@ class Worker:
         )
         return answer.to_dict()
 
+    def track(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
+        """``track``: one frame of a stream folded into the state the front end sent (none:
+        a fresh one); the frame's answer and the new state. Any worker can take any frame:
+        the state travels with it."""
+        from visloc.tracking.tracker import TrackState
+
+        if self._tracker is None:
+            self._tracker = self.session.tracker()
+        tracker = self._tracker
+        state = header.get("state")
+        if state is None:
+            tracker.reset()
+        else:
+            tracker.state = TrackState.from_json(state, len(self.session.data.images))
+        frame = tracker.update(image, timestamp=header.get("timestamp"), focal=header.get("focal"))
+        return {"frame": frame.to_dict(), "state": tracker.state.to_json()}
+
     def close(self) -> None:
         """Release every localizer and the store."""
         self.session.close()
@@ -118,6 +136,7 @@ class Worker:
 #: What the front end may ask a worker: an op's name -> (worker, header, payload) -> JSON body.
 OPS: dict[str, Callable[[Worker, dict[str, Any], bytes], dict[str, Any]]] = {
     "locate": Worker.locate,
+    "track": Worker.track,
 }
 
 

@@ -10,12 +10,16 @@ hypothesis: "not in this map". Each frame:
    ``leave`` share to "not in this map", and "not in this map" re-enters the map uniformly
    at ``enter``.
 2. **Observe**: the single-frame search's evidence (:class:`visloc.types.FrameEvidence`) as a
-   log likelihood per image: its place's own votes (each a log distance ratio; one frame's
-   features are far from independent, hence ``vote_weight`` < 1) and, for verified images, the
-   inliers above the chance-level floor the decision was calibrated to against images of other
-   buildings. "Not in this map" is scored by the frame's own background: the
-   ``background_quantile`` of the shortlist's votes, what an image of the shortlist gets when it
-   is not the place. Images off the shortlist saw nothing (0).
+   log likelihood per image: its place's score in the decision, the votes of the place's map
+   neighbourhood (each vote a log distance ratio; one frame's features are far from
+   independent, hence ``vote_weight`` < 1; ``evidence = "own"``: the image's share of its
+   place's own votes instead) and, for verified images, the inliers above the chance-level
+   floor the decision was calibrated to against images of other buildings. "Not in this
+   map" is scored by the frame's own background — the ``background_quantile`` of the
+   shortlist's scores, what an image of the shortlist gets when it is not the place — and by
+   whether the frame verified anything at all: a frame of another building rarely does
+   (``chance_verify``), this stream's own frames as often as they have so far. Images off the
+   shortlist saw nothing (0).
 3. **Estimate**: the image with most belief, and the belief within ``window`` images of it.
 
 Every step is vectorised over the map; a step costs O(speeds x images).
@@ -24,6 +28,7 @@ Every step is vectorised over the map; a step costs O(speeds x images).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -56,6 +61,10 @@ class TrackingOptions:
     vote_weight: float = bounded(0.5, 0.0, 10.0)
     inlier_weight: float = bounded(0.2, 0.0, 10.0)
     vote_cap: float = bounded(30.0, 0.0, 1e6)
+    #: What a shortlisted image scores: "neighbourhood", its place's score in the decision
+    #: (the votes of the places within ``voting.hops``: look-alike neighbours share them), or
+    #: "own", its share of its own place's votes (corridor: recall 0.71 against 0.93).
+    evidence: Literal["own", "neighbourhood"] = "neighbourhood"
     inlier_cap: int = bounded(100, 0, 100_000)
     #: "Not in this map" gets the votes of this quantile of the shortlist.
     background_quantile: float = bounded(0.9, 0.0, 1.0)
@@ -66,9 +75,12 @@ class TrackingOptions:
     #: Frames below it in a row, after a fix, before the status is ``lost``.
     lost_after: int = bounded(3, 1, 10_000)
     #: ``localized`` also needs a frame among the last this many whose own search verified
-    #: an image near the answer above the chance-level floor (0: belief alone): frames of
-    #: another building otherwise ride on the motion model.
+    #: an image near the answer above the chance-level floor (0: the belief alone).
     support_frames: int = bounded(0, 0, 10_000)
+    #: How often a frame of another building verifies an image above the floor (the
+    #: decision's calibration, docs/results.md §8): against how often this stream's own
+    #: on-map frames do, a frame that verifies nothing is evidence for "not in this map".
+    chance_verify: float = bounded(0.01, 1e-6, 0.5)
     #: The most map images a stream may be tracked over (the state's size is bounded by it).
     max_images: int = bounded(200_000, 1, 10_000_000)
 
@@ -110,20 +122,37 @@ def predict(
     return belief / total, off_map / total
 
 
+def verify_rate(verified: int, frames: int) -> float:
+    """How often an on-map frame of this stream verifies an image above the floor: Laplace's
+    estimate from ``verified`` of ``frames``, kept within [0.01, 0.99]."""
+    return float(np.clip((verified + 1.0) / (frames + 2.0), 0.01, 0.99))
+
+
 def log_likelihood(
-    evidence: FrameEvidence, position: dict[int, int], n_images: int, options: TrackingOptions
+    evidence: FrameEvidence,
+    position: dict[int, int],
+    n_images: int,
+    options: TrackingOptions,
+    on_map_verify: float = 0.5,
 ) -> tuple[np.ndarray, float]:
     """Per map image (capture order) and for "not in this map", the frame's log likelihood
-    (the module docstring, step 2)."""
+    (the module docstring, step 2); ``on_map_verify`` is how often this stream's on-map
+    frames verify (:func:`verify_rate`)."""
     rows = np.array([position.get(int(i), -1) for i in evidence.image_ids], np.int64)
     known = rows >= 0
-    votes = np.minimum(np.asarray(evidence.votes, np.float64), options.vote_cap)
+    chosen = evidence.neighbourhood if options.evidence == "neighbourhood" else evidence.votes
+    votes = np.minimum(np.asarray(chosen, np.float64), options.vote_cap)
     above = np.clip(np.asarray(evidence.inliers) - evidence.inlier_floor, 0, options.inlier_cap)
     score = options.vote_weight * votes + options.inlier_weight * above
     per_image = np.zeros(n_images)
     np.maximum.at(per_image, rows[known], score[known])
     background = float(np.quantile(votes, options.background_quantile)) if len(votes) else 0.0
-    return per_image, options.vote_weight * background
+    chance = options.chance_verify
+    if bool((np.asarray(evidence.inliers) >= evidence.inlier_floor).any()):
+        verified = np.log(chance / on_map_verify)
+    else:
+        verified = np.log((1.0 - chance) / (1.0 - on_map_verify))
+    return per_image, options.vote_weight * background + float(verified)
 
 
 def update(

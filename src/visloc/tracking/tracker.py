@@ -30,6 +30,7 @@ from visloc.tracking.belief import (
     predict,
     uniform_belief,
     update,
+    verify_rate,
 )
 from visloc.types import CameraPose, FrameEvidence, Localization
 
@@ -56,6 +57,11 @@ class TrackState:
     #: Frames since one whose own search verified an image near the answer (above the
     #: chance-level floor).
     unsupported: int = 1_000_000
+    #: Of the frames searched, how many verified an image above the floor (the stream's
+    #: :func:`~visloc.tracking.belief.verify_rate`: a stream off the map lowers it, and then
+    #: silence counts for less, never more).
+    verified_frames: int = 0
+    observed_frames: int = 0
 
     @property
     def nbytes(self) -> int:
@@ -74,27 +80,49 @@ class TrackState:
             "below": self.below,
             "timestamp": self.timestamp,
             "unsupported": self.unsupported,
+            "verified_frames": self.verified_frames,
+            "observed_frames": self.observed_frames,
         }
 
     @classmethod
     def from_json(cls, data: dict[str, Any], n_images: int) -> TrackState:
         """A state from :meth:`to_json`, checked against the map it tracks over."""
-        shape = tuple(int(v) for v in data["shape"])
-        if shape != (len(SPEEDS), n_images):
+        try:
+            shape = tuple(int(v) for v in data["shape"])
+            raw = base64.b64decode(data["belief"], validate=True)
+            numbers = [data[k] for k in _STATE_NUMBERS]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OptionError(f"not a tracking state: {exc}") from None
+        if shape != (len(SPEEDS), n_images) or len(raw) != 4 * len(SPEEDS) * n_images:
             raise IncompatibleMapError(
-                f"a tracking state over {shape[-1]} images does not fit a map of {n_images}"
+                f"a tracking state over {shape[-1:]} images does not fit a map of {n_images}"
             )
-        raw = base64.b64decode(data["belief"], validate=True)
         belief = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
+        off_map, frames, fixed, below, stamp, unsupported, verified, observed = numbers
         return cls(
             belief,
-            float(data["off_map"]),
-            int(data["frames"]),
-            bool(data["fixed"]),
-            int(data["below"]),
-            None if data["timestamp"] is None else float(data["timestamp"]),
-            int(data["unsupported"]),
+            float(off_map),
+            int(frames),
+            bool(fixed),
+            int(below),
+            None if stamp is None else float(stamp),
+            int(unsupported),
+            int(verified),
+            int(observed),
         )
+
+
+#: The state's fields besides the belief, in their order.
+_STATE_NUMBERS = (
+    "off_map",
+    "frames",
+    "fixed",
+    "below",
+    "timestamp",
+    "unsupported",
+    "verified_frames",
+    "observed_frames",
+)
 
 
 @dataclass
@@ -175,18 +203,20 @@ class Tracker:
         """No idea where (the first frame's state)."""
         return TrackState(uniform_belief(len(SPEEDS), len(self._images))[0].astype(np.float32))
 
-    def update(self, image: Query, *, timestamp: float | None = None) -> TrackedFrame:
-        """Fold one frame (an RGB array, a path or encoded bytes) into the belief and answer
-        for it. Frames must come in time order; a frame that cannot be read raises its error
-        and leaves the state as it was."""
+    def update(
+        self, image: Query, *, timestamp: float | None = None, focal: float | None = None
+    ) -> TrackedFrame:
+        """Fold one frame (an RGB array, a path or encoded bytes; ``focal`` in pixels, else
+        its EXIF) into the belief and answer for it. Frames must come in time order; a frame
+        that cannot be read raises its error and leaves the state as it was."""
         self._check_time(timestamp)
-        return self.fold(self.observe(image), timestamp=timestamp)
+        return self.fold(self.observe(image, focal=focal), timestamp=timestamp)
 
-    def observe(self, image: Query) -> Observed:
+    def observe(self, image: Query, *, focal: float | None = None) -> Observed:
         """The frame's single-frame answer and evidence (the belief is not touched)."""
         localizer = self._session.localizer("visloc", self._settings)
         started = time.perf_counter()
-        rgb, camera = self._session.frame(image, localizer)
+        rgb, camera = self._session.frame(image, localizer, focal=focal)
         answer, evidence = localizer.observe(rgb, camera)  # type: ignore[attr-defined]
         return Observed(answer, evidence, (time.perf_counter() - started) * 1000.0)
 
@@ -196,14 +226,18 @@ class Tracker:
         started = time.perf_counter()
         state = self.state
         belief, off_map = predict(state.belief, state.off_map, self.options)
+        rate = verify_rate(state.verified_frames, state.observed_frames)
         if seen.evidence is not None:
             per_image, off_log = log_likelihood(
-                seen.evidence, self._position, len(self._images), self.options
+                seen.evidence, self._position, len(self._images), self.options, rate
             )
             belief, off_map = update(belief, off_map, per_image, off_log)
         found = estimate(belief, off_map, self.options)
         supported = seen.evidence is not None and self._supports(seen.evidence, found.image)
         unsupported = 0 if supported else state.unsupported + 1
+        verified = seen.evidence is not None and bool(
+            (seen.evidence.inliers >= seen.evidence.inlier_floor).any()
+        )
         status, fixed, below = self._judge(found, unsupported)
         self.state = replace(
             state,
@@ -214,6 +248,8 @@ class Tracker:
             below=below,
             timestamp=timestamp if timestamp is not None else state.timestamp,
             unsupported=unsupported,
+            verified_frames=state.verified_frames + int(verified),
+            observed_frames=state.observed_frames + int(seen.evidence is not None),
         )
         timings = dict(seen.answer.timings)
         timings["filter_ms"] = (time.perf_counter() - started) * 1000.0
@@ -238,11 +274,15 @@ class Tracker:
                 return True
         return False
 
+    def _behind(self, found: Estimate) -> bool:
+        """Whether the belief stands behind one image (and not off the map)."""
+        return found.mass >= self.options.localized_mass and found.off_map < 0.5
+
     def _judge(self, found: Estimate, unsupported: int) -> tuple[TrackStatus, bool, int]:
         """The status, whether the stream has had its fix, and frames in a row without."""
         state, options = self.state, self.options
         recent = options.support_frames == 0 or unsupported < options.support_frames
-        behind = found.mass >= options.localized_mass and found.off_map < 0.5 and recent
+        behind = self._behind(found) and recent
         if not state.fixed:
             return ("localized", True, 0) if behind else ("initializing", False, 0)
         if behind:

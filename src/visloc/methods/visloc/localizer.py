@@ -233,6 +233,7 @@ class VislocLocalizer(FeatureLocalizer):
         seen = FrameEvidence(
             image_ids=voted.ids,
             votes=image_share_of_votes(voted),
+            neighbourhood=voted.scores[voted.image_place],
             inliers=np.array([inliers.get(k, -1) for k in range(len(voted.ids))], np.int64),
             inlier_floor=options.decision.min_inliers,
         )
