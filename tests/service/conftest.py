@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import ssl
 import subprocess
 import sys
 import time
@@ -43,10 +44,16 @@ class Server:
 
 @contextlib.contextmanager
 def running_server(
-    db: Path | str | None, *options: str, log: Path, env: dict[str, str] | None = None
+    db: Path | str | None,
+    *options: str,
+    log: Path,
+    env: dict[str, str] | None = None,
+    scheme: str = "http",
+    verify: ssl.SSLContext | bool = True,
 ) -> Iterator[Server]:
     """Start ``visloc serve`` on a free port and wait for /health; stop it afterwards. With
-    ``db`` None the server finds its database in ``env`` ($VISLOC_DB)."""
+    ``db`` None the server finds its database in ``env`` ($VISLOC_DB); with ``scheme``
+    https, ``verify`` holds the certificate authority to trust."""
     port = free_port()
     where = [] if db is None else ["--db", str(db)]
     with log.open("w") as stderr:
@@ -56,11 +63,11 @@ def running_server(
             stdout=subprocess.DEVNULL,
             env=None if env is None else {**os.environ, **env},
         )
-    url = f"http://127.0.0.1:{port}"
+    url = f"{scheme}://127.0.0.1:{port}"
     deadline = time.monotonic() + 120
     while True:
         try:
-            if httpx.get(f"{url}/health", timeout=1).status_code == 200:
+            if httpx.get(f"{url}/health", timeout=1, verify=verify).status_code == 200:
                 break
         except httpx.TransportError:
             pass

@@ -8,6 +8,7 @@ import shutil
 import time
 
 import cv2
+import httpx
 import numpy as np
 import pytest
 
@@ -163,3 +164,63 @@ def test_the_page_locates_a_real_frame(kitchen_server, shared_data, tmp_path):
     camera = np.array(shown["drawn"]["camera"])
     assert np.linalg.norm(camera - np.array(shown["drawn"]["view"])) < 60
     assert shown["errors"] == []
+
+
+def write_y4m(frames: list, path, fps: int) -> None:
+    """Colour frames as a Y4M video (4:2:0), what chromium's fake camera plays in a loop."""
+    first = cv2.imread(str(frames[0]))
+    height, width = first.shape[:2]
+    with open(path, "wb") as out:
+        out.write(f"YUV4MPEG2 W{width} H{height} F{fps}:1 Ip A1:1 C420jpeg\n".encode())
+        for frame in frames:
+            out.write(b"FRAME\n")
+            out.write(cv2.cvtColor(cv2.imread(str(frame)), cv2.COLOR_BGR2YUV_I420).tobytes())
+
+
+@pytest.mark.data
+def test_follow_me_draws_the_trail_of_a_camera_stream(kitchen_server, shared_data, tmp_path):
+    # The second pass (frames 400-799, every 8th) as the camera, tracked against the map of
+    # the first pass: every point of the trail lies near the recorded trajectory.
+    assert CHROMIUM, "chromium is not installed (make test installs it with apt-get)"
+    from playwright.sync_api import sync_playwright
+
+    scene = shared_data / "7scenes-redkitchen" / "frames"
+    frames = [scene / f"frame-{k:06d}.color.jpg" for k in range(400, 800, 8)]
+    truth = np.array([np.loadtxt(str(f).replace("color.jpg", "pose.txt"))[:3, 3] for f in frames])
+    video = tmp_path / "camera.y4m"
+    write_y4m(frames, video, fps=2)
+    camera = [
+        "--no-sandbox",
+        "--use-fake-ui-for-media-stream",
+        "--use-fake-device-for-media-stream",
+        f"--use-file-for-fake-video-capture={video}",
+    ]
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=camera)
+        try:
+            context = browser.new_context(viewport={"width": 800, "height": 1000})
+            context.grant_permissions(["camera"])
+            page = context.new_page()
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.goto(kitchen_server.url)
+            _wait_for(page, "window.visloc.state === 'ready'", timeout=30_000)
+            page.click("#follow")
+            _wait_for(page, "window.visloc.trail.length >= 16", timeout=120_000)
+            trail = np.array(page.evaluate("window.visloc.trail"))
+            recorded = np.array(page.evaluate(f"{truth.tolist()}.map(p => project(p))"))
+            status = page.text_content("#status")
+            page.screenshot(path=str(tmp_path / "follow.png"), full_page=True)
+            page.click("#follow")
+            _wait_for(page, "window.visloc.state === 'ready'", timeout=30_000)
+        finally:
+            browser.close()
+    nearest = np.linalg.norm(trail[:, None, :] - recorded[None, :, :], axis=2).min(axis=1)
+    assert np.all(nearest < 0.25), nearest
+    # The trail moves along the trajectory (the camera walks several metres in the clip).
+    assert np.linalg.norm(trail.max(axis=0) - trail.min(axis=0)) > 0.3
+    assert status.startswith(("Following you", "Not sure")), status
+    assert errors == []
+    metrics = httpx.get(f"{kitchen_server.url}/metrics").text
+    assert "visloc_sessions 0.0" in metrics  # Stop closed the session

@@ -73,6 +73,10 @@ def serve(
         str | None, typer.Option(help="One other origin allowed to call the API (CORS).")
     ] = None,
     docs: Annotated[bool, typer.Option(help="Serve /docs and /openapi.json.")] = True,
+    tls_cert: Annotated[
+        Path | None, typer.Option(help="Certificate chain (PEM): serve HTTPS (with --tls-key).")
+    ] = None,
+    tls_key: Annotated[Path | None, typer.Option(help="The certificate's key (PEM).")] = None,
     max_sessions: Annotated[int, typer.Option(help="Tracking sessions open at once, in all.")] = 64,
     sessions_per_key: Annotated[
         int, typer.Option(help="Tracking sessions open at once per key or client.")
@@ -133,6 +137,8 @@ def serve(
         max_sessions=max_sessions,
         sessions_per_key=sessions_per_key,
         session_ttl_s=session_ttl,
+        tls_cert=None if tls_cert is None else str(tls_cert),
+        tls_key=None if tls_key is None else str(tls_key),
     )
     warn_if_password_in_argv(db)
     sock = bind(host, port)  # a port in use is an error before anything is announced
@@ -142,7 +148,7 @@ def serve(
     service = LocalizationService(db, map_name, method, overrides, options)
     err_console.print(
         f"serving map {service.map_data.info.name!r} ({method}, {options.pool_size} workers) "
-        f"on http://{host}:{port}",
+        f"on {options.scheme}://{host}:{port}",
         markup=False,
     )
     run(service, sock)

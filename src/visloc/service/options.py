@@ -11,6 +11,7 @@ from urllib.parse import urlsplit
 
 from visloc.config import bounded, check_bounds
 from visloc.engine import default_workers
+from visloc.errors import OptionError
 from visloc.service.security import ApiKeys, bracketed, origin_of
 from visloc.service.wire import WireLimits
 
@@ -27,6 +28,18 @@ _FLAGS = {
 }
 #: Names every service answers to, whatever it is bound to.
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+
+
+def check_tls(cert: str, key: str) -> None:
+    """Refuse (OptionError) a certificate and key that TLS cannot use, before serving."""
+    import ssl
+
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        context.load_cert_chain(cert, key)
+    except (OSError, ssl.SSLError) as exc:
+        reason = getattr(exc, "strerror", None) or getattr(exc, "reason", None) or exc
+        raise OptionError(f"--tls-cert/--tls-key cannot be used: {reason}") from None
 
 
 def flag_of(name: str) -> str:
@@ -94,6 +107,10 @@ class ServiceOptions:
     max_sessions: int = bounded(64, 1, 100_000)
     sessions_per_key: int = bounded(8, 1, 100_000)
     session_ttl_s: float = bounded(300.0, 1.0, 86_400.0)
+    #: A certificate chain and its private key (PEM files): serve HTTPS (a phone's browser
+    #: gives the camera only to a secure context).
+    tls_cert: str | None = None
+    tls_key: str | None = None
 
     def __post_init__(self) -> None:
         check_bounds(self, flag_of)
@@ -103,6 +120,15 @@ class ServiceOptions:
         if self.allowed_hosts is not None:
             hosts = tuple(h.strip().lower().strip("[]") for h in self.allowed_hosts if h.strip())
             object.__setattr__(self, "allowed_hosts", hosts)
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise OptionError("--tls-cert and --tls-key go together")
+        if self.tls_cert is not None:
+            check_tls(self.tls_cert, self.tls_key or "")
+
+    @property
+    def scheme(self) -> str:
+        """``https`` with a certificate, else ``http``."""
+        return "https" if self.tls_cert is not None else "http"
 
     @property
     def pool_size(self) -> int:
@@ -146,4 +172,4 @@ class ServiceOptions:
         names = self.host_names
         if names is None:
             return None
-        return frozenset(origin_of(f"http://{bracketed(n)}:{self.port}") for n in names)
+        return frozenset(origin_of(f"{self.scheme}://{bracketed(n)}:{self.port}") for n in names)

@@ -1,5 +1,6 @@
 # ruff: noqa: E501 - the page is HTML and JavaScript, kept readable as it is
-"""The page ``GET /`` serves: take or pick a photo, see where you are on the map's top view.
+"""The page ``GET /`` serves: take or pick a photo, see where you are on the map's top view;
+or "Follow me": the camera's stream tracked through a session, the trail on the top view.
 
 Self-contained (no external assets) and served with a strict Content-Security-Policy: its
 one script and one style sheet carry the response's nonce (``{nonce}``), nothing inline runs
@@ -35,6 +36,8 @@ figure{margin:0}[hidden]{display:none!important}
 required></label> <button id="usekey">Use key</button></form>
 <form id="form"><input id="file" type="file" name="image" accept="image/*" capture="environment"
 required> <button id="go">Locate</button></form>
+<p><button id="follow" type="button">Follow me</button> <span id="following"></span></p>
+<video id="camera" playsinline muted hidden></video>
 <div id="status" role="status"></div>
 <canvas id="map" width="900" height="600" aria-label="top view of the map"></canvas>
 <div class="row"><figure><img id="view" alt="the matched map view" hidden>
@@ -193,13 +196,121 @@ document.getElementById("form").addEventListener("submit", async (event) => {
   status.className = answer.status; status.textContent = describe(answer);
   if (answer.view) {
     await showView(answer.view.image_id);
-    setText("viewname", "matched view: " + answer.view.image + " (" + answer.view.place + ")");
+    setText("viewname", viewCaption(answer));
   } else { document.getElementById("view").hidden = true; setText("viewname", ""); }
   showTimings(answer.timings);
   if (map) drawAnswer(answer);
   window.visloc.answer = answer;
   window.visloc.state = "answered";
 });
+
+// The answer's place is where the camera is; its matched view can sit across a place
+// boundary (places made from poses): then the caption says so.
+function viewCaption(answer) {
+  const view = answer.view;
+  if (!answer.place || view.place === answer.place) return "matched view: " + view.image + " (" + view.place + ")";
+  return "matched view: " + view.image + ", taken in " + view.place + " next to " + answer.place + ", where the camera pose is";
+}
+
+// "Follow me": the camera's stream tracked through a session, a frame every FRAME_MS (one
+// at a time, so the frames keep their order), the trail drawn on the top view.
+const FRAME_MS = 500;
+let follow = null;
+window.visloc.trail = [];
+
+function describeTracked(a) {
+  if (a.status === "localized") return "Following you: you are in " + a.place;
+  if (a.status === "ambiguous") return "Not sure: perhaps " + a.place + ", keep moving";
+  if (a.status === "lost") return "Lost: looking over the whole map";
+  return "Looking for where you are...";
+}
+
+function drawTrail() {
+  drawMap();
+  const trail = follow ? follow.trail : [];
+  if (trail.length) {
+    ctx.strokeStyle = "#d00"; ctx.lineWidth = 3; ctx.beginPath();
+    trail.forEach(([x, y], k) => { const [u, v] = frame.px(x, y); k ? ctx.lineTo(u, v) : ctx.moveTo(u, v); });
+    ctx.stroke();
+    const [u, v] = frame.px(...trail[trail.length - 1]);
+    ctx.fillStyle = "#d00"; ctx.beginPath(); ctx.arc(u, v, 6, 0, 2 * Math.PI); ctx.fill();
+  }
+}
+
+function showTracked(a) {
+  follow.frames += 1;
+  const status = document.getElementById("status");
+  status.className = a.status === "localized" ? "localized" : (a.status === "lost" ? "not_found" : "ambiguous");
+  status.textContent = describeTracked(a);
+  let point = null;
+  if (a.camera_pose && map.metric) point = project(a.camera_pose.position);
+  else if (a.view_id !== null) { const image = map.images.find(i => i.id === a.view_id); if (image) point = [image.x, image.y]; }
+  if (point && a.status === "localized") follow.trail.push(point);
+  drawTrail();
+  setText("following", follow.frames + " frames");
+  window.visloc.tracked = a;
+  window.visloc.frames = follow.frames;
+}
+
+async function sendFrame() {
+  const video = document.getElementById("camera");
+  if (!follow || follow.busy || !video.videoWidth) return;
+  follow.busy = true;
+  const current = follow;
+  try {
+    const grab = document.createElement("canvas");
+    grab.width = video.videoWidth; grab.height = video.videoHeight;
+    grab.getContext("2d").drawImage(video, 0, 0);
+    const blob = await new Promise(done => grab.toBlob(done, "image/jpeg", 0.9));
+    const body = new FormData();
+    body.append("image", blob, "frame.jpg");
+    body.append("timestamp", ((performance.now() - current.started) / 1000).toFixed(3));
+    const response = await fetch("/sessions/" + current.session + "/frames", {method: "POST", body, headers: headers()});
+    const answer = await response.json();
+    if (follow !== current) return;
+    if (response.ok) showTracked(answer);
+    else if (response.status === 404) { await stopFollow(); setText("following", "the session ended: start again"); }
+    else setText("following", (answer.error || "error") + ": " + (answer.detail || response.status));
+  } catch (problem) {
+    setText("following", "the service did not answer: " + problem);
+  } finally { current.busy = false; }
+}
+
+async function startFollow() {
+  if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
+    setText("following", "this browser gives the camera only to a secure page (https)"); return;
+  }
+  const opened = await fetch("/sessions", {method: "POST", headers: headers()});
+  const reply = await opened.json();
+  if (!opened.ok) { setText("following", (reply.error || "error") + ": " + (reply.detail || opened.status)); return; }
+  let stream;
+  try {
+    stream = await navigator.mediaDevices.getUserMedia({video: {facingMode: "environment"}, audio: false});
+  } catch (problem) {
+    fetch("/sessions/" + reply.session, {method: "DELETE", headers: headers()});
+    setText("following", "no camera: " + problem); return;
+  }
+  const video = document.getElementById("camera");
+  video.srcObject = stream;
+  await video.play();
+  follow = {session: reply.session, stream, trail: [], frames: 0, busy: false, started: performance.now()};
+  window.visloc.trail = follow.trail;
+  follow.timer = setInterval(sendFrame, FRAME_MS);
+  setText("follow", "Stop");
+  window.visloc.state = "following";
+}
+
+async function stopFollow() {
+  const current = follow;
+  follow = null;
+  clearInterval(current.timer);
+  current.stream.getTracks().forEach(track => track.stop());
+  setText("follow", "Follow me");
+  window.visloc.state = "ready";
+  await fetch("/sessions/" + current.session, {method: "DELETE", headers: headers()});
+}
+
+document.getElementById("follow").addEventListener("click", () => (follow ? stopFollow() : startFollow()));
 loadMap();
 </script></body></html>
 """

@@ -51,6 +51,8 @@ async def serve_async(service: LocalizationService, sock: socket.socket) -> None
         timeout_keep_alive=5,
         h11_max_incomplete_event_size=MAX_HEADER_BYTES,
         lifespan="on",
+        ssl_certfile=service.options.tls_cert,
+        ssl_keyfile=service.options.tls_key,
     )
     await uvicorn.Server(config).serve(sockets=[sock])
 

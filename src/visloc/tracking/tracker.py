@@ -135,6 +135,7 @@ class TrackedFrame:
     place: str | None = None
     #: The map image the belief is behind, and the belief within the window around it.
     view: str | None = None
+    view_id: int | None = None
     mass: float = 0.0
     off_map: float = 0.0
     camera_pose: CameraPose | None = None
@@ -314,6 +315,7 @@ class Tracker:
             status=status,
             place=tracked_place if answered else None,
             view=image.name if answered else None,
+            view_id=image.id if answered else None,
             mass=found.mass,
             off_map=found.off_map,
             camera_pose=answer.camera_pose if status == "localized" and agrees else None,
