@@ -25,6 +25,10 @@ def test_answers_in_words():
         "not found: nothing in this map agrees with the image (truth: floor3)"
     )
     assert in_words(_outcome("q", "ambiguous", "floor3"), None).startswith("ambiguous: two or")
+    named = _outcome("q", "ambiguous", "floor3")
+    named.reason = "ambiguous between floor3 (5.0), floor9 (4.1)"
+    said = in_words(named, "floor3")
+    assert said == "ambiguous between floor3 (5.0), floor9 (4.1) (truth: floor3)"
 
 
 def test_failures_come_first_with_thumbnails(tmp_path):

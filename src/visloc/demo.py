@@ -26,7 +26,7 @@ from visloc.eval.calibration import focal_study
 from visloc.eval.queries import QueryOutcome, QueryReport, load_queries
 from visloc.eval.report import Section, Thumbnail, write_report
 from visloc.eval.studies import queries_section, run_methods
-from visloc.io.layouts import Dataset, Query, get_reader
+from visloc.io.layouts import Dataset, Query, get_reader, read_dataset
 from visloc.io.layouts.csv_index import CsvOptions
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import BuildSummary, build_map
@@ -42,6 +42,10 @@ CALIBRATION_STRIDE = 20
 CROSS_STRIDE, CROSS_FROM, CROSS_UNTIL = 20, 400, 800
 #: ie-tower: every 2nd gallery image in the map, every 10th published query.
 TOWER_MAP_EVERY, TOWER_QUERY_EVERY = 2, 10
+#: Streams: the corridor's second pass on its first, and every 4th frame of the kitchen's
+#: second pass on the 3-D map.
+CORRIDOR = "corridor"
+STREAM_STRIDE = 4
 
 ProgressFactory = Callable[[str, bool], AbstractContextManager[Callable[[int, int], None]]]
 
@@ -51,7 +55,12 @@ def run_demo(
 ) -> Path:
     """Run the demo; returns the report path."""
     scene, tower = data / SCENE, data / TOWER
-    for folder, marker in ((scene, "camera-intrinsics.txt"), (tower, "metadata.csv")):
+    markers = (
+        (scene, "camera-intrinsics.txt"),
+        (tower, "metadata.csv"),
+        (data / CORRIDOR, "ground_truth.csv"),
+    )
+    for folder, marker in markers:
         if not (folder / marker).is_file():
             raise NotFoundError(
                 f"no {folder.name} data at {folder}: point VISLOC_DATA (or --data) at the "
@@ -76,6 +85,18 @@ def run_demo(
         )
         _summary(console, f"{SCENE}: second-pass frames", room_reports)
         _poses(console, room_reports[0])
+        corridor_map, _ = _build(
+            read_dataset("sequence", data / CORRIDOR / "ref"),
+            CORRIDOR,
+            store,
+            progress_bar,
+        )
+    streams = [
+        _stream(db, CORRIDOR, _corridor_stream(data, corridor_map), report_dir, bars),
+        _stream(db, SCENE, _room_stream(scene, room_map), report_dir, bars),
+    ]
+    for label, reports, _ in streams:
+        _summary(console, f"{label}: tracked as a stream", reports)
     sections = [
         Section(
             "Maps",
@@ -92,6 +113,7 @@ def run_demo(
         _answers_section(
             f"{SCENE}: every query, failures first", room_reports[0], room_queries, room_map
         ),
+        _streams_section(streams),
     ]
     page = write_report(
         report_dir,
@@ -101,6 +123,7 @@ def run_demo(
             "builds": {TOWER: tower_build.to_dict(), SCENE: room_build.to_dict()},
             TOWER: {r.method: r.metrics for r in tower_report},
             SCENE: {r.method: r.metrics for r in room_reports},
+            "streams": {label: {r.method: r.metrics for r in runs} for label, runs, _ in streams},
             "focal_px": focal,
         },
     )
@@ -184,7 +207,7 @@ def in_words(outcome: QueryOutcome, truth: str | None) -> str:
         verdict = "right" if outcome.place == truth else f"WRONG (truth: {truth})"
         return f"localized in {outcome.place}: {verdict}"
     said = {
-        "ambiguous": "ambiguous: two or more places look alike, no answer given",
+        "ambiguous": outcome.reason or "ambiguous: two or more places look alike",
         "not_found": "not found: nothing in this map agrees with the image",
         "insufficient_features": "too few features: turn and try again",
         "uncertain": "uncertain: the score is below the method's threshold",
@@ -223,4 +246,80 @@ def _answers_section(
         f"{report.method}: {wrong} of {len(report.outcomes)} queries not localized in their true "
         "place (first), then the rest.",
         tables=[("answers", rows)],
+    )
+
+
+def _corridor_stream(data: Path, corridor_map: MapData) -> list[Query]:
+    root = data / CORRIDOR
+    options = get_reader("sequence").options
+    truth = root / "ground_truth.csv"
+    return load_queries("sequence", root / "query", options, truth, corridor_map)
+
+
+def _room_stream(scene: Path, room_map: MapData) -> list[Query]:
+    options = SevenScenesOptions(stride=STREAM_STRIDE, offset=CROSS_FROM, until=CROSS_UNTIL)
+    return load_queries("7scenes", scene, options, None, room_map)
+
+
+def _stream(
+    db: str,
+    name: str,
+    queries: list[Query],
+    report_dir: Path,
+    bars: Callable[[str], AbstractContextManager[Callable[[int, int], None]]],
+) -> tuple[str, list[QueryReport], Path]:
+    """A map's query sequence tracked as one stream beside the same frames judged alone: the
+    two runs, and the trail figure."""
+    from visloc.eval.queries import answer_outcome, summarise
+    from visloc.eval.track import (
+        TRACKED_SUFFIX,
+        StreamFrame,
+        fold_stream,
+        observe_all,
+        stream_metrics,
+        trail_figure,
+    )
+    from visloc.session import MapSession
+    from visloc.tracking.tracker import Observed
+
+    with MapSession(db, name) as session:
+        tracker = session.tracker()
+        poses = {i.name: i.pose for i in session.data.images}
+        with bars(f"{name}: {len(queries)} frames as a stream") as bar:
+            seen = observe_all(tracker, [q.path for q in queries], bar)
+        run = fold_stream(
+            tracker, [StreamFrame(q, q.path, o) for q, o in zip(queries, seen, strict=True)], poses
+        )
+        single = [
+            answer_outcome(q, o.answer, o.elapsed_ms, poses)
+            for q, o in zip(queries, seen, strict=True)
+            if isinstance(o, Observed)
+        ]
+        figure = trail_figure(
+            {"tracked": run.outcomes, "single frames": single},
+            queries,
+            session.data,
+            report_dir / f"trail_{name}.png",
+            f"{name}: the stream, tracked and frame by frame",
+        )
+    alone = QueryReport(DEFAULT_METHOD, single)
+    alone.metrics, alone.pr_curve = summarise(single)
+    tracked = QueryReport(DEFAULT_METHOD + TRACKED_SUFFIX, run.outcomes, stream_metrics(run))
+    return name, [alone, tracked], figure
+
+
+def _streams_section(streams: list[tuple[str, list[QueryReport], Path]]) -> Section:
+    """The tracked streams: their metrics beside single frames, and their trails."""
+    columns = ("recall_at_1", "localized_share", "precision_when_localized", "pose_share")
+    rows = [
+        {"stream": label, "run": r.method, **{c: r.metrics.get(c) for c in columns}}
+        for label, reports, _ in streams
+        for r in reports
+    ]
+    return Section(
+        "Streams: tracked frame by frame",
+        "Each sequence as a camera stream: a belief over the map's images carried from frame to "
+        "frame (visloc.tracking), beside the same frames judged one by one.",
+        tables=[("streams", rows)],
+        figures=[figure for _, _, figure in streams],
     )

@@ -163,6 +163,7 @@ def _query_reports(
     columns: tuple[str, list[str]],
     title: str,
     extra: dict[str, Any] | None = None,
+    figures: list[Path] | None = None,
 ) -> Outcome:
     """The outcome of query-set runs (one per method or run): metrics by run, a table of
     ``columns`` (the first column's name, then the metrics), the report section, and per
@@ -181,6 +182,7 @@ def _query_reports(
         [first, *names], [[r.method, *(r.metrics.get(k) for k in names)] for r in reports]
     )
     section = queries_section(reports, report, root.name or "queries", map_data)
+    section.figures += figures or []
     for run in reports:
         write_poses(run.outcomes, report / run.method)
     return _finish(metrics, [section], report, title, [table])
@@ -327,19 +329,26 @@ def track(
     overrides: list[str] | None,
     distractors: Path | None,
     kidnap: bool,
+    per_sequence: bool = False,
     progress: ProgressFactory,
 ) -> Outcome:
     """A query sequence as a stream: tracked beside the same frames judged one by one, the
-    kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``)."""
+    kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``);
+    ``per_sequence``: each run of frames whose names differ only in their last number is a
+    stream of its own (ie-tower's clips), without the splice and the insertion."""
     from visloc.eval.queries import QueryReport, answer_outcome, load_queries, summarise
     from visloc.eval.track import (
         TRACKED_SUFFIX,
+        StreamFrame,
         fold_stream,
+        fold_streams,
         kidnap_metrics,
         observe_all,
         off_map_metrics,
         other_building_frames,
+        sequences,
         stream_metrics,
+        trail_figure,
     )
     from visloc.session import MapSession
     from visloc.tracking.tracker import Observed
@@ -351,25 +360,35 @@ def track(
         poses = {i.name: i.pose for i in map_data.images}
         with progress(f"{len(query_list)} frames") as bar:
             seen = observe_all(tracker, [q.path for q in query_list], bar)
+        stream = [StreamFrame(q, q.path, s) for q, s in zip(query_list, seen, strict=True)]
         others = []
         if distractors is not None:
             paths = other_building_frames(distractors)
             if not paths:
                 raise DatasetError(f"no images in {distractors}")
             with progress(f"{len(paths)} frames of other buildings") as bar:
-                others = observe_all(tracker, paths, bar)
+                found = observe_all(tracker, paths, bar)
+            others = [StreamFrame(None, p, s) for p, s in zip(paths, found, strict=True)]
         single = [
             answer_outcome(q, s.answer, s.elapsed_ms, poses)
             for q, s in zip(query_list, seen, strict=True)
             if isinstance(s, Observed)
         ]
-        run = fold_stream(tracker, list(query_list), seen, poses)
+        with progress("the stream, tracked") as bar:
+            if per_sequence:
+                run = fold_streams(tracker, sequences(stream), poses)
+            else:
+                run = fold_stream(tracker, stream, poses)
+            bar(1, 1)
         tracked = stream_metrics(run)
-        if kidnap:
-            tracked |= kidnap_metrics(tracker, query_list, seen, poses)
-        if others:
-            tracked |= off_map_metrics(tracker, query_list, seen, others, poses)
+        if kidnap and not per_sequence:
+            tracked |= kidnap_metrics(tracker, stream, poses)
+        if others and not per_sequence:
+            tracked |= off_map_metrics(tracker, stream, others, poses)
         state_bytes = tracker.state.nbytes
+        runs = {"tracked": run.outcomes, "single frames": single}
+        title = f"{root.name} on map {map_data.info.name}"
+        trail = trail_figure(runs, query_list, map_data, report / "trail.png", title)
     name = "visloc"
     reports = [QueryReport(name, single), QueryReport(name + TRACKED_SUFFIX, run.outcomes)]
     reports[0].metrics, reports[0].pr_curve = summarise(single)
@@ -383,4 +402,5 @@ def track(
         ("run", TRACK_COLUMNS),
         "visloc stream evaluation",
         {"state_bytes": state_bytes},
+        [trail],
     )

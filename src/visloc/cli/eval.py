@@ -164,6 +164,10 @@ def track(
     kidnap: Annotated[
         bool, typer.Option(help="Also the kidnapped camera: the first third, then the last.")
     ] = True,
+    per_sequence: Annotated[
+        bool,
+        typer.Option(help="Each run of frames named alike but for a number is its own stream."),
+    ] = False,
     report: ReportOption = Path("out/track"),
     as_json: JsonOption = False,
 ) -> None:
@@ -187,6 +191,7 @@ def track(
         overrides=overrides,
         distractors=distractors,
         kidnap=kidnap,
+        per_sequence=per_sequence,
         progress=bars(not as_json),
     )
     emit(outcome, as_json)

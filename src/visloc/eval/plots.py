@@ -201,3 +201,43 @@ def histogram_plot(
     ax.set(xlabel=xlabel, ylabel="queries", title=title)
     ax.legend()
     return _save(fig, path)
+
+
+def trail_plot(
+    truth: np.ndarray | None,
+    trails: dict[str, list[tuple[int, np.ndarray] | None]],
+    path: Path,
+    *,
+    title: str,
+) -> Path:
+    """A tracked stream over the map. With 3-D positions (N, 3): the true trajectory (grey)
+    and each run's estimated positions, top view. Without: each run's answered map image
+    (capture order) against the frame, ``truth`` holding each frame's true image (or NaN)."""
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    colours = ("#d62728", "#1f77b4", "#2ca02c")
+    if truth is not None and truth.ndim == 2 and truth.shape[1] == 3:
+        origin, axes = top_view_basis(truth)
+        flat = (truth - origin) @ axes.T
+        ax.plot(flat[:, 0], flat[:, 1], color="#999", linewidth=2, label="recorded")
+        for colour, (name, points) in zip(colours, trails.items(), strict=False):
+            kept = np.array([p[1] for p in points if p is not None]).reshape(-1, 3)
+            shown = (kept - origin) @ axes.T
+            ax.plot(shown[:, 0], shown[:, 1], ".", color=colour, markersize=4, label=name)
+        ax.set(xlabel="m", ylabel="m", aspect="equal")
+    else:
+        if truth is not None:
+            ax.plot(np.arange(len(truth)), truth, color="#999", linewidth=3, label="true image")
+        for colour, (name, points) in zip(colours, trails.items(), strict=False):
+            kept = [p for p in points if p is not None]
+            ax.plot(
+                [p[0] for p in kept],
+                [float(p[1]) for p in kept],
+                ".",
+                color=colour,
+                markersize=5,
+                label=name,
+            )
+        ax.set(xlabel="frame", ylabel="map image (capture order)")
+    ax.set_title(title)
+    ax.legend(loc="best")
+    return _save(fig, path)

@@ -122,6 +122,8 @@ class QueryOutcome:
     #: What the default method's decision rests on (score, rival_score, view_inliers,
     #: evidence_inliers), so thresholds can be swept after one run (``visloc.eval.decision``).
     evidence: dict[str, float] = field(default_factory=dict)
+    #: Why the answer is not ``localized`` (an ``ambiguous`` answer names its places).
+    reason: str | None = None
 
     @property
     def right_at_1(self) -> bool:
@@ -184,6 +186,7 @@ def answer_outcome(
         focal_px=None if result.camera_pose is None else result.camera_pose.focal_px,
         inliers=None if result.camera_pose is None else result.camera_pose.inliers,
         evidence=decision_evidence(result),
+        reason=result.reason,
     )
     return score_errors(outcome, query, poses)
 

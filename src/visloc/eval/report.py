@@ -52,13 +52,24 @@ class Section:
     figures: list[Path] = field(default_factory=list)
 
 
+#: A table with more columns than this and few rows is shown turned (a row per column).
+WIDE_COLUMNS = 8
+
+
 def _table(caption: str, rows: list[dict[str, Any]]) -> str:
     if not rows:
         return ""
     columns = list(rows[0])
+    if len(columns) > WIDE_COLUMNS and len(rows) <= WIDE_COLUMNS:
+        # A wide table of a few runs (a metrics table): a row per metric, a column per run.
+        first = columns[0]
+        keys = list(dict.fromkeys(k for r in rows for k in r if k != first))
+        rows = [{first: k, **{_fmt(r.get(first)): r.get(k) for r in rows}} for k in keys]
+        columns = list(rows[0])
     head = "".join(f"<th>{html.escape(str(c))}</th>" for c in columns)
     body = "".join("<tr>" + "".join(_cell(r.get(c)) for c in columns) + "</tr>" for r in rows)
-    return f"<table><caption>{html.escape(caption)}</caption><tr>{head}</tr>{body}</table>"
+    table = f"<table><caption>{html.escape(caption)}</caption><tr>{head}</tr>{body}</table>"
+    return f'<div class="wide">{table}</div>'
 
 
 def _cell(value: Any) -> str:
@@ -67,9 +78,24 @@ def _cell(value: Any) -> str:
     return f"<td>{html.escape(_fmt(value))}</td>"
 
 
+#: Items of a list shown in one cell; the rest are counted.
+LIST_ITEMS = 5
+
+
 def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {_fmt(v)}" for k, v in value.items())
+    if isinstance(value, list | tuple):
+        if not value:
+            return "none"
+        shown = [
+            " ".join(_fmt(v) for v in item.values()) if isinstance(item, dict) else _fmt(item)
+            for item in value[:LIST_ITEMS]
+        ]
+        more = len(value) - LIST_ITEMS
+        return f"{len(value)}: " + "; ".join(shown) + (f"; and {more} more" if more > 0 else "")
     return "" if value is None else str(value)
 
 
@@ -97,7 +123,7 @@ def write_report(
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:3px 8px;
 text-align:right}}caption{{font-weight:bold;text-align:left}}figure{{display:inline-block;
-margin:0.5em}}img{{max-width:520px}}img.thumb{{max-width:120px;display:block}}</style></head><body><h1>{html.escape(title)}</h1>
+margin:0.5em}}.wide{{overflow-x:auto;max-width:100%}}img{{max-width:520px}}img.thumb{{max-width:120px;display:block}}</style></head><body><h1>{html.escape(title)}</h1>
 {"".join(parts)}</body></html>"""
     report = directory / "report.html"
     report.write_text(page, encoding="utf-8")

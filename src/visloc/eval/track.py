@@ -14,8 +14,9 @@ belief); the streams are then folded from those observations:
 from __future__ import annotations
 
 import itertools
+import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ from visloc.errors import VislocError
 from visloc.eval.queries import QueryOutcome, is_correct, score_errors, summarise
 from visloc.io.images import IMAGE_SUFFIXES
 from visloc.io.layouts import Query
+from visloc.store import MapData
 from visloc.tracking.tracker import Observed, TrackedFrame, Tracker
 from visloc.types import Candidate
 
@@ -38,10 +40,17 @@ JUMP_METRES = 0.10
 
 @dataclass
 class TrackRun:
-    """One stream's tracked answers and how they score."""
+    """Tracked answers and how they score: one stream, or several one after another (each
+    from a fresh belief, starting at ``starts``)."""
 
     frames: list[TrackedFrame]
     outcomes: list[QueryOutcome]
+    starts: list[int] = field(default_factory=lambda: [0])
+
+    def streams(self) -> list[range]:
+        """The frames of each stream."""
+        ends = [*self.starts[1:], len(self.frames)]
+        return [range(a, b) for a, b in zip(self.starts, ends, strict=True)]
 
 
 def observe_all(
@@ -59,24 +68,39 @@ def observe_all(
     return seen
 
 
+@dataclass(frozen=True)
+class StreamFrame:
+    """One frame of an evaluated stream: its truth (None: a frame off the map), its file, and
+    its observation over the whole map (or the error reading it gave)."""
+
+    query: Query | None
+    path: Path
+    seen: Observed | str
+
+
 def fold_stream(
-    tracker: Tracker,
-    queries: list[Query | None],
-    seen: list[Observed | str],
-    poses: dict[str, np.ndarray | None],
+    tracker: Tracker, stream: list[StreamFrame], poses: dict[str, np.ndarray | None]
 ) -> TrackRun:
-    """Fold observations into a fresh belief in order; a None query is a frame without
-    truth (off the map)."""
+    """The frames folded into a fresh belief in order; a frame the tracker searches only
+    where its belief is (``tracking.local_images``) is observed afresh, the others reuse
+    their observation over the whole map."""
     tracker.reset()
     frames, outcomes = [], []
-    for k, (query, observed) in enumerate(zip(queries, seen, strict=True)):
-        name = query.name if query is not None else f"off-map-{k}"
+    for k, item in enumerate(stream):
+        name = item.query.name if item.query is not None else f"off-map-{k}"
+        observed = item.seen
+        within = tracker.plan() if not isinstance(observed, str) else None
+        if within is not None:
+            try:
+                observed = tracker.observe(item.path, within=within)
+            except VislocError as exc:
+                observed = str(exc)
         if isinstance(observed, str):
             frame = TrackedFrame(k, float(k), "error", error=observed)
         else:
             frame = tracker.fold(observed, timestamp=float(k))
         frames.append(frame)
-        outcomes.append(tracked_outcome(name, frame, query, poses))
+        outcomes.append(tracked_outcome(name, frame, item.query, poses))
     return TrackRun(frames, outcomes)
 
 
@@ -111,14 +135,29 @@ def stream_metrics(run: TrackRun) -> dict[str, Any]:
     share after it, frame-to-frame pose jumps, latency against extraction."""
     metrics, _ = summarise(run.outcomes)
     statuses = [f.status for f in run.frames]
-    first = next((k for k, s in enumerate(statuses) if s == "localized"), None)
-    metrics["frames_to_first_fix"] = None if first is None else first + 1
     for status in ("localized", "ambiguous", "lost", "initializing", "error"):
         metrics[f"{status}_frames"] = statuses.count(status)
-    if first is not None:
-        after = run.outcomes[first:]
-        metrics["pose_share_after_fix"] = float(np.mean([o.pose is not None for o in after]))
-    metrics |= jump_metrics([o.pose for o in run.outcomes])
+    fixes, after, steps = [], [], []
+    for frames in run.streams():
+        first = next((k for k in frames if statuses[k] == "localized"), None)
+        fixes.append(None if first is None else first - frames.start + 1)
+        after += (
+            []
+            if first is None
+            else [run.outcomes[k].pose is not None for k in frames if k >= first]
+        )
+        steps += pose_steps([run.outcomes[k].pose for k in frames])
+    fixed = [f for f in fixes if f is not None]
+    metrics["streams"] = len(fixes)
+    metrics["frames_to_first_fix"] = float(np.median(fixed)) if fixed else None
+    metrics["streams_never_fixed"] = len(fixes) - len(fixed)
+    if after:
+        metrics["pose_share_after_fix"] = float(np.mean(after))
+    if steps:
+        metrics["pose_step_median_m"] = float(np.median(steps))
+        metrics[f"pose_jumps_over_{JUMP_METRES:g}m_share"] = float(
+            np.mean(np.array(steps) > JUMP_METRES)
+        )
     extraction = [f.timings["features_ms"] for f in run.frames if "features_ms" in f.timings]
     latency = [f.timings["frame_ms"] for f in run.frames if "frame_ms" in f.timings]
     if extraction and latency:
@@ -129,35 +168,51 @@ def stream_metrics(run: TrackRun) -> dict[str, Any]:
     return metrics
 
 
-def jump_metrics(poses: list[np.ndarray | None]) -> dict[str, Any]:
-    """Between consecutive frames that both have a pose: the median step and the share of
-    steps over :data:`JUMP_METRES`."""
-    steps = [
+def pose_steps(poses: list[np.ndarray | None]) -> list[float]:
+    """The camera's step (metres) between consecutive frames that both have a pose."""
+    return [
         float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
         for a, b in itertools.pairwise(poses)
         if a is not None and b is not None
     ]
-    if not steps:
-        return {}
-    return {
-        "pose_step_median_m": float(np.median(steps)),
-        f"pose_jumps_over_{JUMP_METRES:g}m_share": float(np.mean(np.array(steps) > JUMP_METRES)),
-    }
+
+
+def sequences(stream: list[StreamFrame]) -> list[list[StreamFrame]]:
+    """The stream cut where the frames' names stop differing only in their last number
+    (``clip_c030_frame_000006`` and ``clip_c030_frame_000011`` are one sequence)."""
+    runs: list[list[StreamFrame]] = []
+    last = None
+    for item in stream:
+        key = re.sub(r"\d+(?=\D*$)", "#", Path(item.path).name)
+        if key != last:
+            runs.append([])
+            last = key
+        runs[-1].append(item)
+    return runs
+
+
+def fold_streams(
+    tracker: Tracker, streams: list[list[StreamFrame]], poses: dict[str, np.ndarray | None]
+) -> TrackRun:
+    """Each stream from a fresh belief, one after another, as one run."""
+    run = TrackRun([], [], [])
+    for stream in streams:
+        one = fold_stream(tracker, stream, poses)
+        run.starts.append(len(run.frames))
+        run.frames += one.frames
+        run.outcomes += one.outcomes
+    return run
 
 
 def kidnap_metrics(
-    tracker: Tracker,
-    queries: list[Query],
-    seen: list[Observed | str],
-    poses: dict[str, np.ndarray | None],
+    tracker: Tracker, stream: list[StreamFrame], poses: dict[str, np.ndarray | None]
 ) -> dict[str, Any]:
     """The first third of the stream, then its last third: frames until a right
     ``localized`` answer after the splice, and wrong ``localized`` answers before it."""
-    third = len(queries) // 3
+    third = len(stream) // 3
     if third < 2:
         return {}
-    order = [*range(third), *range(len(queries) - third, len(queries))]
-    run = fold_stream(tracker, [queries[k] for k in order], [seen[k] for k in order], poses)
+    run = fold_stream(tracker, [*stream[:third], *stream[len(stream) - third :]], poses)
     after = run.outcomes[third:]
     fix = next((k for k, o in enumerate(after) if o.status == "localized" and o.right_at_1), None)
     before = after if fix is None else after[:fix]
@@ -170,17 +225,14 @@ def kidnap_metrics(
 
 def off_map_metrics(
     tracker: Tracker,
-    queries: list[Query],
-    seen: list[Observed | str],
-    others: list[Observed | str],
+    stream: list[StreamFrame],
+    others: list[StreamFrame],
     poses: dict[str, np.ndarray | None],
 ) -> dict[str, Any]:
     """Frames of other buildings inserted in the middle of the stream: how many of them are
     answered ``localized``, and the stream's recall around them."""
-    middle = len(queries) // 2
-    stream: list[Query | None] = [*queries[:middle], *[None] * len(others), *queries[middle:]]
-    observed = [*seen[:middle], *others, *seen[middle:]]
-    run = fold_stream(tracker, stream, observed, poses)
+    middle = len(stream) // 2
+    run = fold_stream(tracker, [*stream[:middle], *others, *stream[middle:]], poses)
     inserted = run.frames[middle : middle + len(others)]
     rest = run.outcomes[:middle] + run.outcomes[middle + len(others) :]
     return {
@@ -197,3 +249,35 @@ def other_building_frames(folder: Path, count: int = OFF_MAP_FRAMES) -> list[Pat
         return []
     picks = np.linspace(0, len(files) - 1, min(count, len(files))).round().astype(int)
     return [files[k] for k in dict.fromkeys(picks.tolist())]
+
+
+def trail_figure(
+    runs: dict[str, list[QueryOutcome]],
+    queries: list[Query],
+    map_data: MapData,
+    path: Path,
+    title: str,
+) -> Path:
+    """Each run's answers along the stream (:func:`visloc.eval.plots.trail_plot`): estimated
+    positions over the recorded trajectory where the frames have true poses, else the
+    answered map image against the frame."""
+    from visloc.eval.plots import trail_plot
+
+    if queries and all(q.pose is not None for q in queries):
+        truth = np.stack([np.asarray(q.pose)[:3, 3] for q in queries])
+        trails = {
+            name: [None if o.pose is None else (k, o.pose[:3, 3]) for k, o in enumerate(run)]
+            for name, run in runs.items()
+        }
+        return trail_plot(truth, trails, path, title=title)
+    order = {i.name: k for k, i in enumerate(sorted(map_data.images, key=lambda i: i.id))}
+    by_file = {Path(name).name: k for name, k in order.items()}
+    true_rows = [
+        [by_file[Path(t).name] for t in q.truth_images if Path(t).name in by_file] for q in queries
+    ]
+    truth = np.array([np.mean(rows) if rows else np.nan for rows in true_rows])
+    trails = {
+        name: [None if o.image not in order else (k, order[o.image]) for k, o in enumerate(run)]
+        for name, run in runs.items()
+    }
+    return trail_plot(truth, trails, path, title=title)

@@ -81,6 +81,11 @@ class TrackingOptions:
     #: decision's calibration, docs/results.md §8): against how often this stream's own
     #: on-map frames do, a frame that verifies nothing is evidence for "not in this map".
     chance_verify: float = bounded(0.01, 1e-6, 0.5)
+    #: While ``localized``, a frame is searched only in this many map images, those with most
+    #: belief (no retrieval: the cost of a tracked frame), and every ``global_every``-th frame
+    #: over the whole map (a kidnapped camera is noticed). 0: every frame globally.
+    local_images: int = bounded(0, 0, 1000)
+    global_every: int = bounded(5, 1, 10_000)
     #: The most map images a stream may be tracked over (the state's size is bounded by it).
     max_images: int = bounded(200_000, 1, 10_000_000)
 
@@ -128,31 +133,51 @@ def verify_rate(verified: int, frames: int) -> float:
     return float(np.clip((verified + 1.0) / (frames + 2.0), 0.01, 0.99))
 
 
+def scores(evidence: FrameEvidence, options: TrackingOptions) -> np.ndarray:
+    """Each shortlisted image's votes as the observation weighs them (capped)."""
+    chosen = evidence.neighbourhood if options.evidence == "neighbourhood" else evidence.votes
+    return np.minimum(np.asarray(chosen, np.float64), options.vote_cap)
+
+
+def background(evidence: FrameEvidence, options: TrackingOptions) -> float:
+    """What an image of a retrieved shortlist scores when it is not the place: the
+    ``background_quantile`` of the shortlist's scores."""
+    votes = scores(evidence, options)
+    return float(np.quantile(votes, options.background_quantile)) if len(votes) else 0.0
+
+
 def log_likelihood(
     evidence: FrameEvidence,
     position: dict[int, int],
     n_images: int,
     options: TrackingOptions,
     on_map_verify: float = 0.5,
+    local: bool = False,
 ) -> tuple[np.ndarray, float]:
     """Per map image (capture order) and for "not in this map", the frame's log likelihood
     (the module docstring, step 2); ``on_map_verify`` is how often this stream's on-map
-    frames verify (:func:`verify_rate`)."""
+    frames verify (:func:`verify_rate`). A ``local`` frame was searched only where the
+    belief is: its shortlist holds no background and few competing places, so its images
+    are scored against the shortlist's median and say nothing about "not in this map"
+    (only its verification does)."""
     rows = np.array([position.get(int(i), -1) for i in evidence.image_ids], np.int64)
     known = rows >= 0
-    chosen = evidence.neighbourhood if options.evidence == "neighbourhood" else evidence.votes
-    votes = np.minimum(np.asarray(chosen, np.float64), options.vote_cap)
     above = np.clip(np.asarray(evidence.inliers) - evidence.inlier_floor, 0, options.inlier_cap)
+    votes = scores(evidence, options)
+    level = background(evidence, options)
+    if local:
+        level = float(np.median(votes)) if len(votes) else 0.0
+        votes = np.maximum(votes - level, 0.0)
+        level = 0.0
     score = options.vote_weight * votes + options.inlier_weight * above
     per_image = np.zeros(n_images)
     np.maximum.at(per_image, rows[known], score[known])
-    background = float(np.quantile(votes, options.background_quantile)) if len(votes) else 0.0
     chance = options.chance_verify
     if bool((np.asarray(evidence.inliers) >= evidence.inlier_floor).any()):
         verified = np.log(chance / on_map_verify)
     else:
         verified = np.log((1.0 - chance) / (1.0 - on_map_verify))
-    return per_image, options.vote_weight * background + float(verified)
+    return per_image, options.vote_weight * level + float(verified)
 
 
 def update(
@@ -186,3 +211,11 @@ def estimate(belief: np.ndarray, off_map: float, options: TrackingOptions) -> Es
     best = int(per_image.argmax())
     low, high = max(0, best - options.window), best + options.window + 1
     return Estimate(best, float(per_image[low:high].sum()), float(off_map))
+
+
+def most_likely(belief: np.ndarray, count: int) -> np.ndarray:
+    """The ``count`` images (capture order) with most belief, most first."""
+    per_image = belief.sum(axis=0)
+    count = min(count, len(per_image))
+    top = np.argpartition(-per_image, count - 1)[:count]
+    return top[np.argsort(-per_image[top], kind="stable")]

@@ -27,6 +27,7 @@ from visloc.tracking.belief import (
     TrackingOptions,
     estimate,
     log_likelihood,
+    most_likely,
     predict,
     uniform_belief,
     update,
@@ -167,6 +168,8 @@ class Observed:
     answer: Localization
     evidence: FrameEvidence | None
     elapsed_ms: float
+    #: Searched only where the belief is (not over the whole map).
+    local: bool = False
 
 
 class Tracker:
@@ -211,15 +214,31 @@ class Tracker:
         its EXIF) into the belief and answer for it. Frames must come in time order; a frame
         that cannot be read raises its error and leaves the state as it was."""
         self._check_time(timestamp)
-        return self.fold(self.observe(image, focal=focal), timestamp=timestamp)
+        seen = self.observe(image, focal=focal, within=self.plan())
+        return self.fold(seen, timestamp=timestamp)
 
-    def observe(self, image: Query, *, focal: float | None = None) -> Observed:
-        """The frame's single-frame answer and evidence (the belief is not touched)."""
+    def plan(self) -> np.ndarray | None:
+        """Where the next frame is searched: the ``tracking.local_images`` map images with most
+        predicted belief while the stream is localized, else (None) the whole map."""
+        state, options = self.state, self.options
+        localized = state.fixed and state.below == 0 and state.frames > 0
+        if not options.local_images or not localized or state.frames % options.global_every == 0:
+            return None
+        belief, _ = predict(state.belief, state.off_map, options)
+        rows = most_likely(belief, options.local_images)
+        return np.array([self._images[int(k)].id for k in rows], np.int64)
+
+    def observe(
+        self, image: Query, *, focal: float | None = None, within: np.ndarray | None = None
+    ) -> Observed:
+        """The frame's single-frame answer and evidence (the belief is not touched), searched
+        over the whole map or ``within`` these map images."""
         localizer = self._session.localizer("visloc", self._settings)
         started = time.perf_counter()
         rgb, camera = self._session.frame(image, localizer, focal=focal)
-        answer, evidence = localizer.observe(rgb, camera)  # type: ignore[attr-defined]
-        return Observed(answer, evidence, (time.perf_counter() - started) * 1000.0)
+        answer, evidence = localizer.observe(rgb, camera, within)  # type: ignore[attr-defined]
+        elapsed = (time.perf_counter() - started) * 1000.0
+        return Observed(answer, evidence, elapsed, local=within is not None)
 
     def fold(self, seen: Observed, *, timestamp: float | None = None) -> TrackedFrame:
         """One observed frame folded into the belief (predict, update, estimate, judge)."""
@@ -230,7 +249,7 @@ class Tracker:
         rate = verify_rate(state.verified_frames, state.observed_frames)
         if seen.evidence is not None:
             per_image, off_log = log_likelihood(
-                seen.evidence, self._position, len(self._images), self.options, rate
+                seen.evidence, self._position, len(self._images), self.options, rate, seen.local
             )
             belief, off_map = update(belief, off_map, per_image, off_log)
         found = estimate(belief, off_map, self.options)

@@ -177,10 +177,11 @@ class VislocLocalizer(FeatureLocalizer):
         return self.observe(rgb, camera)[0]
 
     def observe(
-        self, rgb: np.ndarray, camera: Camera | None = None
+        self, rgb: np.ndarray, camera: Camera | None = None, within: np.ndarray | None = None
     ) -> tuple[Localization, FrameEvidence | None]:
         """The answer of :meth:`locate` and the per-image evidence behind it (None when the
-        image has too few features to search)."""
+        image has too few features to search). ``within``: search these map images (a
+        tracker's own shortlist, most likely first) instead of retrieving one."""
         options = self.options
         features, timings = self.extract(rgb)
         features = features.subset(options.query.max_features)
@@ -189,7 +190,10 @@ class VislocLocalizer(FeatureLocalizer):
             return too_few, None
         started = time.perf_counter()
         query = rootsift(features.descriptors)
-        ids, similarity, query_cells = self._shortlist(query)
+        if within is None:
+            ids, similarity, query_cells = self._shortlist(query)
+        else:
+            ids, similarity, query_cells = self._given(query, within)
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         voters = self._voters(query)
@@ -269,6 +273,18 @@ class VislocLocalizer(FeatureLocalizer):
                     f"'visloc cluster sync --map {name}'"
                 )
         return ids, similarity, query_cells
+
+    def _given(
+        self, query: np.ndarray, within: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A shortlist the caller chose (the map's images among ``within``, in its order, at
+        most ``retrieval.shortlist``), with no retrieval scores, and the query's cells."""
+        chosen = [int(i) for i in dict.fromkeys(np.asarray(within).tolist()) if i in self._images]
+        if not chosen:
+            raise IncompatibleMapError("none of the images to search are in this map")
+        ids = np.array(chosen[: self.options.retrieval.shortlist], np.int64)
+        cells = self.tree.top_cells(query, max(1, self.options.voting.cells))
+        return ids, np.zeros(len(ids)), cells
 
     def _voters(self, query: np.ndarray) -> np.ndarray:
         """The query features that vote: its ``voting.query_features`` strongest (all: the
