@@ -17,3 +17,8 @@ _NEXT = itertools.cycle(range(len(_IMAGES)))
 def next_query() -> bytes:
     """The next frame's JPEG bytes."""
     return _IMAGES[next(_NEXT)]
+
+
+def stream_frames() -> list[bytes]:
+    """Every frame of the folder in name order (a camera stream for the session client)."""
+    return list(_IMAGES)

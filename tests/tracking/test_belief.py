@@ -61,7 +61,7 @@ def evidence(ids, votes, inliers, floor=12):
 
 
 def test_the_likelihood_weighs_votes_and_inliers_above_the_floor():
-    options = TrackingOptions()
+    options = dataclasses.replace(TrackingOptions(), vote_weight=0.5, inlier_weight=0.2)
     seen = evidence([10, 11, 12], [4.0, 0.0, 100.0], [20, -1, 5])
     per_image, off = log_likelihood(seen, {10: 0, 11: 1, 12: 2}, 4, options)
     expected = [0.5 * 4 + 0.2 * 8, 0.0, 0.5 * 30, 0.0]  # the vote capped at 30; 5 < floor

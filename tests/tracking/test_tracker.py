@@ -85,3 +85,24 @@ def test_a_state_taken_elsewhere_answers_the_next_frame_alike(corridor_db, share
         with pytest.raises(Exception, match="does not fit"):
             TrackState.from_json({**saved, "shape": [11, 5]}, len(m.images))
         assert first.state.nbytes < 11 * len(m.images) * 4 + 1024
+
+
+def test_a_localized_stream_can_be_searched_where_its_belief_is(corridor_db, shared_data):
+    frames = query_frames(shared_data)[:30]
+    settings = ["tracking.local_images=8", "tracking.global_every=5"]
+    with Map.open(corridor_db, "corridor") as m:
+        tracker = m.tracker(settings)
+        searched = []
+        for k, path in enumerate(frames):
+            within = tracker.plan()
+            if within is not None:
+                # The images with most predicted belief, around where the camera was.
+                assert len(within) == 8 and len(set(within.tolist())) == 8
+            seen = tracker.observe(path, within=within)
+            searched.append((within is not None, seen.answer.details["shortlist"]))
+            tracker.fold(seen, timestamp=float(k))
+        local = [n for is_local, n in searched if is_local]
+        assert local and all(n == 8 for n in local)
+        # Every 5th frame, and every frame while not localized, searches the whole map.
+        assert all(not is_local for k, (is_local, _) in enumerate(searched) if k % 5 == 0)
+        assert any(n > 8 for is_local, n in searched if not is_local)

@@ -58,7 +58,7 @@ class TrackingOptions:
     enter: float = bounded(0.1, 0.0, 1.0)
     #: The weight of one vote (a log distance ratio) and of one verified inlier above the
     #: chance-level floor, in log likelihood; the caps bound what one frame can say.
-    vote_weight: float = bounded(0.5, 0.0, 10.0)
+    vote_weight: float = bounded(0.35, 0.0, 10.0)
     inlier_weight: float = bounded(0.2, 0.0, 10.0)
     vote_cap: float = bounded(30.0, 0.0, 1e6)
     #: What a shortlisted image scores: "neighbourhood", its place's score in the decision

@@ -328,6 +328,9 @@ class Tracker:
         agrees = own_view is not None and (
             answer.place == tracked_place or self._within_window(own_view, found.image)
         )
+        pose = answer.camera_pose if status == "localized" and agrees else None
+        if pose is not None and answer.place is not None:
+            tracked_place = answer.place  # named by the pose, as the single-frame answer is
         return TrackedFrame(
             frame=self.state.frames - 1,
             timestamp=timestamp,
@@ -337,7 +340,7 @@ class Tracker:
             view_id=image.id if answered else None,
             mass=found.mass,
             off_map=found.off_map,
-            camera_pose=answer.camera_pose if status == "localized" and agrees else None,
+            camera_pose=pose,
             frame_status=answer.status,
             frame_place=answer.place,
             frame_view=own_view,
