@@ -12,16 +12,17 @@ from typing import Any
 import numpy as np
 
 from visloc.errors import DatasetError, VislocError
-from visloc.geometry.places import assign_to_places, rotation_angle_deg
+from visloc.geometry.places import (
+    NEAR_DEGREES,
+    NEAR_METRES,
+    assign_to_places,
+    rotation_angle_deg,
+)
 from visloc.io.images import load_image
 from visloc.io.layouts import Query, get_reader
 from visloc.methods import Localizer
 from visloc.store import MapData
 from visloc.types import NOT_CONFIDENT, Candidate, Localization
-
-#: A returned view is "near" the query when within these of its true pose (every method uses it).
-NEAR_METRES = 0.5
-NEAR_DEGREES = 30.0
 
 
 def load_queries(

@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+#: A view is "near" a camera when within these of its pose (every method's correct view, and
+#: the tracker's check that a frame's own pose agrees with the tracked view).
+NEAR_METRES = 0.5
+NEAR_DEGREES = 30.0
+
 
 def pose_embedding(poses: np.ndarray, heading_weight: float) -> np.ndarray:
     """(N, 6) rows (x, y, z, w·dx, w·dy, w·dz) from (N, 4, 4) camera-to-world poses."""

@@ -21,6 +21,7 @@ import numpy as np
 
 from visloc.config import apply_overrides
 from visloc.errors import IncompatibleMapError, OptionError
+from visloc.geometry.places import NEAR_METRES
 from visloc.tracking.belief import (
     SPEEDS,
     Estimate,
@@ -326,7 +327,9 @@ class Tracker:
         own_view = answer.view.image if answer.view is not None else None
         tracked_place = self._place_name[image.place_id]
         agrees = own_view is not None and (
-            answer.place == tracked_place or self._within_window(own_view, found.image)
+            answer.place == tracked_place
+            or self._within_window(own_view, found.image)
+            or self._near_view(answer, image.pose)
         )
         pose = answer.camera_pose if status == "localized" and agrees else None
         if pose is not None and answer.place is not None:
@@ -346,6 +349,15 @@ class Tracker:
             frame_view=own_view,
             timings=timings,
         )
+
+    @staticmethod
+    def _near_view(answer: Localization, view_pose: np.ndarray | None) -> bool:
+        """Whether the frame's own pose lies within :data:`NEAR_METRES` of the tracked view's
+        (the one definition of a view near a camera, for every method)."""
+        if answer.camera_pose is None or view_pose is None:
+            return False
+        where = np.asarray(answer.camera_pose.position, np.float64)
+        return float(np.linalg.norm(where - np.asarray(view_pose)[:3, 3])) <= NEAR_METRES
 
     def _within_window(self, image_name: str, position: int) -> bool:
         """Whether a map image lies within the answer's window around ``position``."""

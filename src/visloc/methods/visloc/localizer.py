@@ -190,10 +190,8 @@ class VislocLocalizer(FeatureLocalizer):
             return too_few, None
         started = time.perf_counter()
         query = rootsift(features.descriptors)
-        if within is None:
-            ids, similarity, query_cells = self._shortlist(query)
-        else:
-            ids, similarity, query_cells = self._given(query, within)
+        found = self._shortlist(query) if within is None else self._given(query, within)
+        ids, similarity, query_cells = found
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         voters = self._voters(query)
@@ -234,13 +232,6 @@ class VislocLocalizer(FeatureLocalizer):
             ),
             options.decision,
         )
-        seen = FrameEvidence(
-            image_ids=voted.ids,
-            votes=image_share_of_votes(voted),
-            neighbourhood=voted.scores[voted.image_place],
-            inliers=np.array([inliers.get(k, -1) for k in range(len(voted.ids))], np.int64),
-            inlier_floor=options.decision.min_inliers,
-        )
         return self._answer(
             verdict,
             features,
@@ -252,7 +243,17 @@ class VislocLocalizer(FeatureLocalizer):
             view,
             camera_pose,
             timings,
-        ), seen
+        ), self._frame_evidence(voted, inliers)
+
+    def _frame_evidence(self, voted: Voted, inliers: dict[int, int]) -> FrameEvidence:
+        """What a tracker weighs of this search, per shortlisted image."""
+        return FrameEvidence(
+            image_ids=voted.ids,
+            votes=image_share_of_votes(voted),
+            neighbourhood=voted.scores[voted.image_place],
+            inliers=np.array([inliers.get(k, -1) for k in range(len(voted.ids))], np.int64),
+            inlier_floor=self.options.decision.min_inliers,
+        )
 
     def _shortlist(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Retrieval: the shortlist's ids, similarities and the query's vocabulary cells,
