@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -258,5 +259,9 @@ def test_fuzzing_every_route_finds_no_server_error(server, tmp_path):
     command += ["--report-dir", str(tmp_path)]
     run = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
-    assert "No issues found" in run.stdout
+    # Every generated case passed (warnings about test data, such as frames sent to sessions
+    # that do not exist, are no failures).
+    counted = re.search(r"(\d+) generated, (\d+) passed", run.stdout)
+    assert counted and counted[1] == counted[2], run.stdout[-3000:]
+    assert "failed" not in run.stdout.split("Test cases:")[-1], run.stdout[-3000:]
     assert httpx.get(f"{server.url}/health").json()["pool"]["restarts"] == 0

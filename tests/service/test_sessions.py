@@ -69,6 +69,11 @@ def test_a_stream_is_tracked_through_a_session(corridor_db, shared_data, tmp_pat
         assert late.status_code == 422 and "out of time order" in late.json()["detail"]
         nan = send(client, server.url, session, frames[-1], "nan")
         assert nan.status_code == 422
+        for odometry, said in (("nan", "finite"), ("0.5", "poses"), ("-1", "odometry")):
+            files = {"image": ("f.jpg", frames[-1].read_bytes(), "image/jpeg")}
+            data = {"timestamp": "101", "odometry": odometry}
+            moved = client.post(f"{server.url}/sessions/{session}/frames", files=files, data=data)
+            assert moved.status_code == 422 and said in moved.json()["detail"], moved.text
         again = send(client, server.url, session, frames[-1], "102").json()
         assert again["frame"] == before["frame"] + 1
         metrics = client.get(f"{server.url}/metrics").text

@@ -12,6 +12,7 @@ from visloc.tracking.belief import (
     TrackingOptions,
     estimate,
     log_likelihood,
+    pace_weights,
     predict,
     speeds,
     uniform_belief,
@@ -96,3 +97,15 @@ def test_a_frame_weaker_than_its_background_moves_belief_off_the_map():
     belief, off = 0.5 * belief, 0.5
     belief, off = update(belief, off, np.zeros(5), 3.0)
     assert off == pytest.approx(np.exp(3) / (np.exp(3) + 1))
+
+
+def test_odometry_picks_the_pace_either_way_along_the_map():
+    weights = pace_weights(STILL, 1.0)  # speeds -2 ... 2 map images a frame
+    assert weights[np.argmax(weights)] == pytest.approx(1.0)
+    assert {float(abs(v)) for v in speeds(STILL)[weights > 0.5]} == {1.0}
+    belief = np.zeros((len(SPEEDS), 20))
+    belief[:, 10] = 1.0 / len(SPEEDS)  # at image 10, any pace
+    moved, _ = predict(belief, 0.0, STILL, pace=1.0)
+    per_image = moved.sum(axis=0)
+    assert per_image[9] + per_image[11] > 0.9 and per_image[9] == pytest.approx(per_image[11])
+    assert moved.sum() == pytest.approx(1.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import cv2
 import pytest
 
 from tests.test_cli import assert_clean_failure, visloc
@@ -51,7 +52,7 @@ def test_track_refuses_bad_input_in_one_line(corridor_map, tmp_path):
     bad = visloc("track", str(tmp_path), "--db", str(db), "--set", "tracking.window=-1")
     assert_clean_failure(bad, 2, "tracking.window")
     assert_clean_failure(
-        visloc("track", str(tmp_path), "--db", str(db), "--layout", "video"), 2, "--layout"
+        visloc("track", str(tmp_path), "--db", str(db), "--layout", "colmap"), 2, "--layout"
     )
 
 
@@ -79,3 +80,62 @@ def test_eval_track_reports_the_stream_beside_single_frames(corridor_map, shared
     assert tracked["kidnap_recovery_frames"] is not None
     assert (root / "report" / "visloc-track" / "queries.jsonl").exists()
     assert (root / "report" / "report.html").exists()
+
+
+def test_track_follows_a_video_and_refuses_one_it_cannot_open(corridor_map, shared_data, tmp_path):
+    from tests.io.test_video import write_video
+
+    _, db = corridor_map
+    frames = sorted((shared_data / "corridor" / "query").glob("*.jpg"))[:24]
+    rgb = [cv2.imread(str(p))[:, :, ::-1] for p in frames]
+    video = tmp_path / "walk.avi"
+    write_video(video, rgb, fps=10)
+    out = tmp_path / "out"
+    run = visloc(
+        "track", str(video), "--layout", "video", "--fps", "5",
+        "--db", str(db), "--map", "c", "--out", str(out), "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    data = json.loads(run.stdout)
+    assert data["frames"] == 12
+    stamps = [a["timestamp"] for a in data["answers"]]
+    assert stamps == pytest.approx([k / 5 for k in range(12)])
+    assert "localized" in [a["status"] for a in data["answers"]]
+    rows = (out / "queries.csv").read_text().splitlines()
+    assert rows[1].startswith("frame-000000,") and rows[2].startswith("frame-000002,")
+    broken = tmp_path / "broken.avi"
+    broken.write_bytes(b"RIFF not really a video")
+    failed = visloc("track", str(broken), "--layout", "video", "--db", str(db), "--map", "c")
+    assert_clean_failure(failed, 3, "not a video")
+    odd = visloc("track", str(tmp_path), "--fps", "5", "--db", str(db), "--map", "c")
+    assert_clean_failure(odd, 2, "--fps")
+
+
+def test_track_reads_a_bags_image_topic(shared_data, tmp_path):
+    import numpy as np
+
+    from tests.io.test_rosbag import write_bag
+
+    scene = shared_data / "7scenes-redkitchen"
+    db = tmp_path / "kitchen.db"
+    built = visloc(
+        "map", "build", str(scene), "--layout", "7scenes", "--stride", "40", "--until", "400",
+        "--db", str(db), "--name", "k",
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    frames = sorted((scene / "frames").glob("frame-*.color.jpg"))[400:800:40]
+    K = np.loadtxt(scene / "camera-intrinsics.txt")
+    bag = write_bag(frames, K, tmp_path / "walk", ros1=False, compressed=True)
+    topic, written = "layout.image_topic=/camera/color", f"layout.frames={tmp_path / 'f'}"
+    run = visloc(
+        "track", str(bag), "--layout", "rosbag", "--db", str(db), "--map", "k",
+        "--set", topic, "--set", written, "--out", str(tmp_path / "out"), "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    answers = json.loads(run.stdout)["answers"]
+    assert len(answers) == 10
+    assert sum(a["status"] == "localized" for a in answers) >= 7
+    assert sum(a["camera_pose"] is not None for a in answers) >= 6
+    unknown = visloc("track", str(bag), "--layout", "rosbag", "--db", str(db), "--map", "k",
+                     "--set", "layout.no_such=1")  # fmt: skip
+    assert_clean_failure(unknown, 2, "no_such")

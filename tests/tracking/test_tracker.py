@@ -12,6 +12,7 @@ from visloc.api import Map
 from visloc.engine import LocalExecutor
 from visloc.errors import ImageError, OptionError
 from visloc.io.layouts import read_dataset
+from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import build_map
 from visloc.store import MapStore
 from visloc.tracking.tracker import TrackState
@@ -106,3 +107,29 @@ def test_a_localized_stream_can_be_searched_where_its_belief_is(corridor_db, sha
         # Every 5th frame, and every frame while not localized, searches the whole map.
         assert all(not is_local for k, (is_local, _) in enumerate(searched) if k % 5 == 0)
         assert any(n > 8 for is_local, n in searched if not is_local)
+
+
+def test_odometry_moves_the_belief_on_a_posed_map_and_is_checked(
+    corridor_db, shared_data, tmp_path
+):
+    scene = shared_data / "7scenes-redkitchen"
+    db = str(tmp_path / "kitchen.db")
+    options = SevenScenesOptions(stride=40, until=400)
+    with MapStore.open(db, create=True) as store, LocalExecutor(0) as executor:
+        build_map(read_dataset("7scenes", scene, options), store, executor, name="k")
+    frames = [scene / "frames" / f"frame-{k:06d}.color.jpg" for k in range(400, 800, 20)]
+    truth = [np.loadtxt(str(f).replace("color.jpg", "pose.txt"))[:3, 3] for f in frames]
+    with Map.open(db, "k") as m:
+        tracker = m.tracker()
+        answers = []
+        for k, path in enumerate(frames):
+            moved = 0.0 if k == 0 else float(np.linalg.norm(truth[k] - truth[k - 1]))
+            answers.append(tracker.update(path, timestamp=float(k), odometry=moved))
+        assert sum(a.status == "localized" for a in answers) >= 15
+        before = tracker.state.to_json()
+        for bad in (float("nan"), -0.1, 11.0):
+            with pytest.raises(OptionError, match="odometry"):
+                tracker.update(frames[-1], timestamp=30.0, odometry=bad)
+        assert tracker.state.to_json() == before
+    with Map.open(corridor_db, "corridor") as m, pytest.raises(OptionError, match="poses"):
+        m.tracker().update(query_frames(shared_data)[0], odometry=0.5)

@@ -1,18 +1,21 @@
-"""``visloc track``: a stream of frames (a folder in order, a 7-Scenes or TUM sequence)
-tracked through a map, one answer per frame."""
+"""``visloc track``: a stream of frames (a folder in order, a video, a 7-Scenes or TUM
+sequence, a ROS bag's image topic) tracked through a map, one answer per frame."""
 
 from __future__ import annotations
 
 import json
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
-from visloc.errors import DatasetError, VislocError
+import numpy as np
+
+from visloc.errors import DatasetError, OptionError, VislocError
 from visloc.io.layouts import Query, get_reader
 from visloc.io.layouts.base import image_files, require_folder
+from visloc.io.video import Video
 from visloc.results import Outcome, Table
 from visloc.session import MapSession
 from visloc.tracking.tracker import TrackedFrame
@@ -20,15 +23,30 @@ from visloc.tracking.tracker import TrackedFrame
 Progress = Callable[[int, int], None]
 
 
-def stream_frames(source: Path, layout: str, layout_options: Any) -> list[Query]:
-    """The frames of a stream in capture order: a folder's images by name (numbers by
-    value), or a layout's own frames (7-Scenes, TUM: by time)."""
+#: One frame of a stream: its name, the image (a path or RGB pixels) and its time (s).
+StreamItem = tuple[str, Path | np.ndarray, float]
+
+
+def stream_frames(
+    source: Path, layout: str, layout_options: Any, fps: float | None = None
+) -> tuple[Iterator[StreamItem], int]:
+    """The frames of a stream in capture order, and how many there are (about, for a
+    video): a folder's images by name (numbers by value), a video's frames (every 1/``fps``
+    s), or a layout's own frames (7-Scenes, TUM: by time; a ROS bag's image topic)."""
+    if layout == "video":
+        video = Video(source, fps)
+        frames = ((f.name, f.rgb, f.timestamp) for f in video.frames())
+        return frames, video.expected_frames
+    if fps is not None:
+        raise OptionError("--fps subsamples a video (--layout video)")
     if layout == "sequence":
         files = image_files(require_folder(source))
         if not files:
             raise DatasetError(f"no images in {source}")
-        return [Query(p.name, p) for p in files]
-    return get_reader(layout).queries(source, layout_options, None)
+        queries = [Query(p.name, p) for p in files]
+    else:
+        queries = get_reader(layout).queries(source, layout_options, None)
+    return ((q.name, q.path, float(k)) for k, q in enumerate(queries)), len(queries)
 
 
 def track(
@@ -41,6 +59,7 @@ def track(
     *,
     overrides: list[str] | None,
     progress: Callable[[str], AbstractContextManager[Progress]],
+    fps: float | None = None,
 ) -> Outcome:
     """Track every frame of ``source`` in capture order; per-frame answers into ``out`` as
     frames.jsonl, and queries.csv/.jsonl, poses.tum, images.txt as ``eval queries`` writes
@@ -49,22 +68,24 @@ def track(
     from visloc.eval.track import tracked_outcome
 
     answers: list[TrackedFrame] = []
+    names: list[str] = []
     with MapSession(db, map_name) as session:
         tracker = session.tracker(overrides)
-        frames = stream_frames(source, layout, layout_options)
-        with progress(f"{len(frames)} frames") as bar:
-            for k, frame in enumerate(frames):
+        frames, expected = stream_frames(source, layout, layout_options, fps)
+        with progress(f"{expected or '?'} frames") as bar:
+            for k, (name, image, stamp) in enumerate(frames):
                 try:
-                    answers.append(tracker.update(frame.path, timestamp=float(k)))
+                    answers.append(tracker.update(image, timestamp=stamp))
                 except VislocError as exc:
-                    answers.append(TrackedFrame(k, float(k), "error", error=str(exc)))
-                bar(k + 1, len(frames))
+                    answers.append(TrackedFrame(k, stamp, "error", error=str(exc)))
+                names.append(name)
+                bar(k + 1, max(expected, k + 1))
         state_bytes = tracker.state.nbytes
     out.mkdir(parents=True, exist_ok=True)
     (out / "frames.jsonl").write_text(
         "".join(json.dumps(a.to_dict(), default=str) + "\n" for a in answers)
     )
-    outcomes = [tracked_outcome(f.name, a, None, {}) for f, a in zip(frames, answers, strict=True)]
+    outcomes = [tracked_outcome(n, a, None, {}) for n, a in zip(names, answers, strict=True)]
     write_poses(outcomes, out)
     counts = Counter(a.status for a in answers)
     data = {

@@ -10,12 +10,16 @@ import typer
 from visloc.actions import evaluate
 from visloc.actions.track import track as track_action
 from visloc.cli.common import DbOption, JsonOption, MapOption, SetOption, bars, emit
+from visloc.config import apply_overrides
+from visloc.errors import OptionError
 
-TRACK_LAYOUTS = ("sequence", "7scenes", "tum")
+TRACK_LAYOUTS = ("sequence", "video", "7scenes", "tum", "rosbag")
 
 
 def track(
-    source: Annotated[Path, typer.Argument(help="The frames: a folder in order, 7-Scenes, TUM.")],
+    source: Annotated[
+        Path, typer.Argument(help="The frames: a folder in order, a video, 7-Scenes, TUM, a bag.")
+    ],
     db: DbOption = "visloc.db",
     map_name: MapOption = None,
     layout: Annotated[
@@ -23,6 +27,9 @@ def track(
     ] = "sequence",
     stride: Annotated[int | None, typer.Option(help="7scenes: every N-th frame.")] = None,
     offset: Annotated[int | None, typer.Option(help="7scenes: first frame.")] = None,
+    fps: Annotated[
+        float | None, typer.Option(help="video: frames a second to track (default: every one).")
+    ] = None,
     out: Annotated[Path, typer.Option(help="Folder for the per-frame answers.")] = Path(
         "out/track"
     ),
@@ -30,12 +37,21 @@ def track(
     as_json: JsonOption = False,
 ) -> None:
     """Track a stream of frames: an answer per frame (status, place, view, belief, pose)
-    from the belief so far, in frames.jsonl, queries.csv/.jsonl and poses.tum."""
-    if layout not in TRACK_LAYOUTS:
-        from visloc.errors import OptionError
+    from the belief so far, in frames.jsonl, queries.csv/.jsonl and poses.tum.
 
+    ``--set layout.field=value`` sets the layout's options (a ROS bag's
+    ``layout.image_topic``), ``--set tracking.field=value`` the tracker's, others the method's.
+    """
+    if layout not in TRACK_LAYOUTS:
         raise OptionError(f"--layout must be one of {', '.join(TRACK_LAYOUTS)}, got {layout!r}")
-    options = evaluate.query_options(layout, {"stride": stride, "offset": offset})
+    settings = overrides or []
+    layout_settings = [a.removeprefix("layout.") for a in settings if a.startswith("layout.")]
+    options = None
+    if layout != "video":
+        options = evaluate.query_options(layout, {"stride": stride, "offset": offset})
+        options = apply_overrides(options, layout_settings)
+    elif layout_settings or stride is not None or offset is not None:
+        raise OptionError("a video takes --fps, not --stride, --offset or layout settings")
     outcome = track_action(
         source,
         db,
@@ -43,7 +59,8 @@ def track(
         layout,
         options,
         out,
-        overrides=overrides,
+        overrides=[a for a in settings if not a.startswith("layout.")],
         progress=bars(not as_json),
+        fps=fps,
     )
     emit(outcome, as_json)

@@ -27,6 +27,7 @@ from fastapi.responses import JSONResponse
 from visloc.config import DB_ENVIRONMENT
 from visloc.errors import ServiceError
 from visloc.methods import DEFAULT_METHOD, configure
+from visloc.service.form import FrameForm
 from visloc.service.metrics import ServiceMetrics
 from visloc.service.options import ServiceOptions
 from visloc.service.pool import PoolBusyError, QueryTimeoutError, WorkerError, WorkerPool
@@ -118,15 +119,19 @@ class LocalizationService:
         }
         return JSONResponse(status_code=201, content=body)
 
-    async def track(
-        self, key: str, owner: str, image: bytes, stamp: float | None, focal: float | None
-    ) -> JSONResponse:
+    async def track(self, key: str, owner: str, form: FrameForm) -> JSONResponse:
         """One frame of a session's stream through the pool (``POST /sessions/{id}/frames``);
         the session's state moves on only when the frame was answered."""
         session = self.sessions.get(key, owner)
         async with session.lock:
-            header = {"op": "track", "state": session.state, "timestamp": stamp, "focal": focal}
-            reply = await self._ask(header, image)
+            header = {
+                "op": "track",
+                "state": session.state,
+                "timestamp": form.timestamp,
+                "focal": form.focal,
+                "odometry": form.odometry,
+            }
+            reply = await self._ask(header, form.image)
             if isinstance(reply, JSONResponse):
                 return reply
             body = reply["body"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from typing import Any
 
 from fastapi import Request
@@ -24,22 +25,17 @@ MAX_FIELD_CHARS = 64
 #: "1_000", "١٢٣" (Arabic-Indic digits) and "infinity".
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
 
-LOCATE_BODY = {
-    "required": True,
-    "content": {
-        "multipart/form-data": {
-            "schema": {
-                "type": "object",
-                "required": ["image"],
-                "properties": {
-                    "image": {"type": "string", "format": "binary"},
-                    "method": {"type": "string", "enum": list(methods())},
-                    "focal": {"type": "number"},
-                },
-            }
-        }
-    },
-}
+
+def form_body(fields: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The OpenAPI request body of a multipart form: a required ``image`` file and ``fields``."""
+    properties = {"image": {"type": "string", "format": "binary"}, **fields}
+    schema = {"type": "object", "required": ["image"], "properties": properties}
+    return {"required": True, "content": {"multipart/form-data": {"schema": schema}}}
+
+
+LOCATE_BODY = form_body(
+    {"method": {"type": "string", "enum": list(methods())}, "focal": {"type": "number"}}
+)
 
 
 #: The answer's matched view is a thumbnail to fetch: a link for stateful clients (and fuzzers).
@@ -120,36 +116,36 @@ async def read_locate_form(
     return image, method, focal_field(form)
 
 
-#: The form of a session's frame: the image, its time (seconds, increasing) and focal length.
-FRAME_FIELDS = ("image", "timestamp", "focal")
-FRAME_BODY = {
-    "required": True,
-    "content": {
-        "multipart/form-data": {
-            "schema": {
-                "type": "object",
-                "required": ["image"],
-                "properties": {
-                    "image": {"type": "string", "format": "binary"},
-                    "timestamp": {"type": "number"},
-                    "focal": {"type": "number"},
-                },
-            }
-        }
-    },
-}
+#: The form of a session's frame: the image, its time (seconds, increasing), focal length
+#: and odometry (metres moved since the previous frame).
+FRAME_FIELDS = ("image", "timestamp", "focal", "odometry")
+FRAME_BODY = form_body(
+    {"timestamp": {"type": "number"}, "focal": {"type": "number"}, "odometry": {"type": "number"}}
+)
 
 
-async def read_frame_form(
-    request: Request, max_bytes: int
-) -> tuple[bytes, float | None, float | None]:
-    """The image, timestamp and focal length of a ``/sessions/{id}/frames`` form."""
+@dataclass(frozen=True)
+class FrameForm:
+    """A ``/sessions/{id}/frames`` form, checked."""
+
+    image: bytes
+    timestamp: float | None
+    focal: float | None
+    odometry: float | None
+
+
+async def read_frame_form(request: Request, max_bytes: int) -> FrameForm:
+    """The image, timestamp, focal length and odometry of a ``/sessions/{id}/frames`` form
+    (the numbers finite; the tracker checks odometry's range)."""
     image, form = await read_image_form(request, max_bytes, FRAME_FIELDS)
-    stamp_text = text_field(form.get("timestamp"), "timestamp")
-    stamp = None if stamp_text is None else parse_number(stamp_text, "timestamp")
-    if stamp is not None and not math.isfinite(stamp):
-        raise Refused(422, "OptionError", "timestamp: a finite number of seconds is needed")
-    return image, stamp, focal_field(form)
+    numbers = {}
+    for name in ("timestamp", "odometry"):
+        text = text_field(form.get(name), name)
+        value = None if text is None else parse_number(text, name)
+        if value is not None and not math.isfinite(value):
+            raise Refused(422, "OptionError", f"{name}: a finite number is needed")
+        numbers[name] = value
+    return FrameForm(image, numbers["timestamp"], focal_field(form), numbers["odometry"])
 
 
 def text_field(value: Any, name: str) -> str | None:

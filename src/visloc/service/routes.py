@@ -34,6 +34,19 @@ if TYPE_CHECKING:
 VIEW_ID = r"^[0-9]{1,18}$"
 
 
+#: A new session's id is where its frames go, and what closes it: links for stateful
+#: clients (and fuzzers).
+SESSION_RESPONSES = {
+    "201": {
+        "description": "The session's id, its idle TTL and the size of its state.",
+        "links": {
+            name: {"operationId": op, "parameters": {"session_id": "$response.body#/session"}}
+            for name, op in (("SendFrame", "track_frame"), ("Close", "close_session"))
+        },
+    }
+}
+
+
 def html_page(body: str, nonce: str) -> HTMLResponse:
     """An HTML page whose only script and style are those carrying ``nonce``, that no other
     site may frame, and that sends no referrer."""
@@ -126,6 +139,8 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
         dependencies=guarded,
         status_code=201,
         summary="Open a tracking session: the frames sent to it are tracked as one stream.",
+        operation_id="open_session",
+        openapi_extra={"responses": SESSION_RESPONSES},
     )
     def open_session(request: Request) -> Response:
         return service.open_session(owner_of(request))
@@ -134,13 +149,14 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
         "/sessions/{session_id}/frames",
         dependencies=guarded,
         summary="One frame of a session's stream: its answer from the belief so far.",
+        operation_id="track_frame",
         openapi_extra={"requestBody": FRAME_BODY},
     )
     async def frame(
         request: Request, session_id: Annotated[str, Path(pattern=SESSION_ID)]
     ) -> Response:
-        image, stamp, focal = await read_frame_form(request, options.max_upload_bytes)
-        return await service.track(session_id, owner_of(request), image, stamp, focal)
+        form = await read_frame_form(request, options.max_upload_bytes)
+        return await service.track(session_id, owner_of(request), form)
 
     @app.delete(
         "/sessions/{session_id}",
@@ -148,6 +164,7 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
         status_code=204,
         summary="Close a tracking session.",
         response_class=Response,
+        operation_id="close_session",
     )
     def close_session(
         request: Request, session_id: Annotated[str, Path(pattern=SESSION_ID)]

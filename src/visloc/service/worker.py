@@ -125,7 +125,12 @@ class Worker:
             tracker.reset()
         else:
             tracker.state = TrackState.from_json(state, len(self.session.data.images))
-        frame = tracker.update(image, timestamp=header.get("timestamp"), focal=header.get("focal"))
+        frame = tracker.update(
+            image,
+            timestamp=header.get("timestamp"),
+            focal=header.get("focal"),
+            odometry=header.get("odometry"),
+        )
         return {"frame": frame.to_dict(), "state": tracker.state.to_json()}
 
     def close(self) -> None:

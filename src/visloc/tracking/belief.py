@@ -4,8 +4,9 @@ The state is a belief over (speed, map image) along the map's capture order, plu
 hypothesis: "not in this map". Each frame:
 
 1. **Predict**: the speed mostly persists (``persistence``; a walker or a robot keeps its pace
-   for many frames); each speed moves its belief that many images along the capture order
-   (fractions interpolate), then spreads by ``spread`` images (the pace is not exact). A
+   for many frames), or follows the distance odometry measured where it is given; each speed
+   moves its belief that many images along the capture order (fractions interpolate), then
+   spreads by ``spread`` images (the pace is not exact). A
    ``teleport`` share goes anywhere on the map (the camera was carried elsewhere: kidnap), a
    ``leave`` share to "not in this map", and "not in this map" re-enters the map uniformly
    at ``enter``.
@@ -107,13 +108,27 @@ def _shifted(row: np.ndarray, by: float) -> np.ndarray:
     return np.interp(positions - by, positions, row, left=0.0, right=0.0)
 
 
+def pace_weights(options: TrackingOptions, pace: float) -> np.ndarray:
+    """How well each speed fits a pace measured by odometry (map images this frame, either
+    way along the capture order): a Gaussian on the speed's magnitude, a quarter of the pace
+    wide (at least 0.05 images)."""
+    width = max(0.25 * pace, 0.05)
+    return np.exp(-0.5 * ((np.abs(speeds(options)) - pace) / width) ** 2)
+
+
 def predict(
-    belief: np.ndarray, off_map: float, options: TrackingOptions
+    belief: np.ndarray, off_map: float, options: TrackingOptions, pace: float | None = None
 ) -> tuple[np.ndarray, float]:
-    """The belief one frame later, before the frame is seen (the module docstring, step 1)."""
+    """The belief one frame later, before the frame is seen (the module docstring, step 1);
+    ``pace``: how far odometry says the camera moved, in map images (:func:`pace_weights`)."""
     n_speeds, n_images = belief.shape
     per_image = belief.sum(axis=0)
     mixed = options.persistence * belief + (1.0 - options.persistence) * per_image / n_speeds
+    if pace is not None:
+        weighted = mixed * pace_weights(options, pace)[:n_speeds, None]
+        total = float(weighted.sum())
+        if total > 0:
+            mixed = weighted * (float(mixed.sum()) / total)
     moved = np.stack([_shifted(mixed[k], by) for k, by in enumerate(speeds(options)[:n_speeds])])
     moved = gaussian_filter1d(moved, options.spread, axis=1, mode="constant", truncate=3.0)
     on_map = float(moved.sum())

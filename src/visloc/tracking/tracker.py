@@ -43,6 +43,19 @@ TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
 
 #: Version of a tracked frame's JSON.
 TRACK_SCHEMA = "visloc.track/1"
+#: More than this between two frames is not odometry but a mistake (metres).
+MAX_ODOMETRY_M = 10.0
+
+
+def map_spacing(images: list[Any]) -> float | None:
+    """The median distance between consecutive posed map images in capture order (metres),
+    None where the map has no poses (or no step between them)."""
+    positions = np.array([i.pose[:3, 3] for i in images if i.pose is not None])
+    if len(positions) < 2:
+        return None
+    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+    step = float(np.median(steps))
+    return step if step > 0 else None
 
 
 @dataclass
@@ -197,6 +210,7 @@ class Tracker:
             )
         self._images = images
         self._position = {image.id: k for k, image in enumerate(images)}
+        self._spacing = map_spacing(images)
         self._place_name = {p.id: p.name for p in session.data.places}
         self.state = state or self._fresh()
 
@@ -209,14 +223,35 @@ class Tracker:
         return TrackState(uniform_belief(len(SPEEDS), len(self._images))[0].astype(np.float32))
 
     def update(
-        self, image: Query, *, timestamp: float | None = None, focal: float | None = None
+        self,
+        image: Query,
+        *,
+        timestamp: float | None = None,
+        focal: float | None = None,
+        odometry: float | None = None,
     ) -> TrackedFrame:
         """Fold one frame (an RGB array, a path or encoded bytes; ``focal`` in pixels, else
-        its EXIF) into the belief and answer for it. Frames must come in time order; a frame
-        that cannot be read raises its error and leaves the state as it was."""
+        its EXIF; ``odometry``: metres moved since the previous frame) into the belief and
+        answer for it. Frames must come in time order; a frame that cannot be read, or bad
+        odometry, raises its error and leaves the state as it was."""
         self._check_time(timestamp)
+        self._pace(odometry)
         seen = self.observe(image, focal=focal, within=self.plan())
-        return self.fold(seen, timestamp=timestamp)
+        return self.fold(seen, timestamp=timestamp, odometry=odometry)
+
+    def _pace(self, odometry: float | None) -> float | None:
+        """Odometry's distance as map images along the capture order (the map's median step
+        between consecutive posed images), checked."""
+        if odometry is None:
+            return None
+        if not (np.isfinite(odometry) and 0.0 <= odometry <= MAX_ODOMETRY_M):
+            raise OptionError(
+                f"odometry is the metres moved since the previous frame, 0-{MAX_ODOMETRY_M:g}; "
+                f"got {odometry}"
+            )
+        if self._spacing is None:
+            raise OptionError("odometry needs a map with camera poses to scale it by")
+        return float(odometry) / self._spacing
 
     def plan(self) -> np.ndarray | None:
         """Where the next frame is searched: the ``tracking.local_images`` map images with most
@@ -241,12 +276,15 @@ class Tracker:
         elapsed = (time.perf_counter() - started) * 1000.0
         return Observed(answer, evidence, elapsed, local=within is not None)
 
-    def fold(self, seen: Observed, *, timestamp: float | None = None) -> TrackedFrame:
+    def fold(
+        self, seen: Observed, *, timestamp: float | None = None, odometry: float | None = None
+    ) -> TrackedFrame:
         """One observed frame folded into the belief (predict, update, estimate, judge)."""
         self._check_time(timestamp)
+        pace = self._pace(odometry)
         started = time.perf_counter()
         state = self.state
-        belief, off_map = predict(state.belief, state.off_map, self.options)
+        belief, off_map = predict(state.belief, state.off_map, self.options, pace)
         rate = verify_rate(state.verified_frames, state.observed_frames)
         if seen.evidence is not None:
             per_image, off_log = log_likelihood(
