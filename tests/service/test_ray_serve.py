@@ -90,6 +90,17 @@ def test_a_front_end_starts_its_own_cluster(tmp_path):
     options = ["--executor", "ray", "--shards", "2", "--workers", "1"]
     with running_server(db, *options, log=tmp_path / "s.log") as server:
         assert _locate(server.url, 1)["place"] == "room-1"
+        # A tracking session's frames go to the worker, whose localizer asks the shards.
+        session = httpx.post(f"{server.url}/sessions", timeout=30).json()["session"]
+        for k in range(3):
+            frame = httpx.post(
+                f"{server.url}/sessions/{session}/frames",
+                files={"image": ("q.png", _query(1))},
+                data={"timestamp": str(k)},
+                timeout=120,
+            )
+            assert frame.status_code == 200, frame.text
+        assert frame.json()["place"] == "room-1" and frame.json()["status"] == "localized"
 
 
 def test_cluster_options_are_checked(tmp_path):
