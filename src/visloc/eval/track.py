@@ -1,9 +1,12 @@
 """Stream evaluation: a query sequence tracked frame by frame, beside the same frames judged
 one by one, and the kidnapped-camera protocol.
 
-Every frame is observed once (its single-frame answer and evidence do not depend on the
-belief); the streams are then folded from those observations:
-- ``stream``: the frames in order;
+Every frame is observed once over the whole map (its single-frame answer and evidence do not
+depend on the belief; a frame the tracker searches only where its belief is, with
+``tracking.local_images``, is observed again that way); the streams are then folded from
+those observations:
+- ``stream``: the frames in order (or, ``--per-sequence``, each run of frames named alike
+  but for a number from a fresh belief: ie-tower's clips);
 - ``kidnap``: the first third of the frames, then the last third (the camera carried from
   one part of the map to a distant one): how many frames until the tracker answers right
   again, and how many frames in between it answered ``localized`` in the wrong place;

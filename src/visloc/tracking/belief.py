@@ -62,11 +62,11 @@ class TrackingOptions:
     vote_weight: float = bounded(0.35, 0.0, 10.0)
     inlier_weight: float = bounded(0.2, 0.0, 10.0)
     vote_cap: float = bounded(30.0, 0.0, 1e6)
+    inlier_cap: int = bounded(100, 0, 100_000)
     #: What a shortlisted image scores: "neighbourhood", its place's score in the decision
     #: (the votes of the places within ``voting.hops``: look-alike neighbours share them), or
     #: "own", its share of its own place's votes (corridor: recall 0.71 against 0.93).
     evidence: Literal["own", "neighbourhood"] = "neighbourhood"
-    inlier_cap: int = bounded(100, 0, 100_000)
     #: "Not in this map" gets the votes of this quantile of the shortlist.
     background_quantile: float = bounded(0.9, 0.0, 1.0)
     #: The answer's support: the belief within this many images of the best one...
@@ -78,9 +78,10 @@ class TrackingOptions:
     #: ``localized`` also needs a frame among the last this many whose own search verified
     #: an image near the answer above the chance-level floor (0: the belief alone).
     support_frames: int = bounded(0, 0, 10_000)
-    #: How often a frame of another building verifies an image above the floor (the
-    #: decision's calibration, docs/results.md §8): against how often this stream's own
-    #: on-map frames do, a frame that verifies nothing is evidence for "not in this map".
+    #: How often a frame of another building verifies an image above the floor: none of 900
+    #: did in the decision's calibration (docs/results.md §8), so 1 % bounds it from above.
+    #: Against how often this stream's own frames do, a frame that verifies nothing is
+    #: evidence for "not in this map".
     chance_verify: float = bounded(0.01, 1e-6, 0.5)
     #: While ``localized``, a frame is searched only in this many map images, those with most
     #: belief (no retrieval: the cost of a tracked frame), and every ``global_every``-th frame
