@@ -55,3 +55,28 @@ def test_failures_come_first_with_thumbnails(tmp_path):
     page = write_report(tmp_path / "r", "t", [section], {}).read_text()
     assert page.count('<img class="thumb" src="data:image/jpeg;base64,') == 6
     assert Thumbnail.of(tmp_path / "missing.png") is None
+
+
+def test_the_streams_table_reads_maps_without_places_or_poses(tmp_path):
+    from io import StringIO
+
+    from rich.console import Console
+
+    from visloc.demo import _stream_summary, _streams_section
+
+    corridor = QueryReport(
+        "visloc-track",
+        [],
+        {"recall_at_1": 0.919, "localized_share": 0.829, "median_latency_ms": 35.2},
+    )
+    figure = tmp_path / "trail.png"
+    figure.write_bytes(b"png")
+    streams = [("corridor", [corridor], figure)]
+    out = StringIO()
+    _stream_summary(Console(file=out, width=200), streams)
+    printed = out.getvalue()
+    assert "corridor" in printed and "0.919" in printed and "35" in printed
+    section = _streams_section(streams)
+    row = section.tables[0][1][0]
+    assert row["recall_at_1"] == 0.919 and row["pose_share"] is None
+    assert section.figures == [figure]

@@ -95,8 +95,7 @@ def run_demo(
         _stream(db, CORRIDOR, _corridor_stream(data, corridor_map), report_dir, bars),
         _stream(db, SCENE, _room_stream(scene, room_map), report_dir, bars),
     ]
-    for label, reports, _ in streams:
-        _summary(console, f"{label}: tracked as a stream", reports)
+    _stream_summary(console, streams)
     sections = [
         Section(
             "Maps",
@@ -186,6 +185,29 @@ def _summary(console: Console, title: str, reports: list[QueryReport]) -> None:
             f"{m.get('pose_share', 0.0):.3f}",
             f"{m['median_latency_ms']:.0f}",
         )
+    console.print(table)
+
+
+#: The streams' columns: (heading, metric).
+STREAM_COLUMNS = (
+    ("right", "recall_at_1"),
+    ("localized", "localized_share"),
+    ("precision when localized", "precision_when_localized"),
+    ("metric pose", "pose_share"),
+    ("median ms", "median_latency_ms"),
+)
+
+
+def _stream_summary(console: Console, streams: list[tuple[str, list[QueryReport], Path]]) -> None:
+    table = Table("stream", "run", *(h for h, _ in STREAM_COLUMNS), title="streams, tracked")
+    for label, reports, _ in streams:
+        for r in reports:
+            values = [r.metrics.get(key) for _, key in STREAM_COLUMNS]
+            cells = [
+                "" if v is None else f"{v:.0f}" if k == "median_latency_ms" else f"{v:.3f}"
+                for v, (_, k) in zip(values, STREAM_COLUMNS, strict=True)
+            ]
+            table.add_row(label, r.method, *cells)
     console.print(table)
 
 
@@ -310,9 +332,8 @@ def _stream(
 
 def _streams_section(streams: list[tuple[str, list[QueryReport], Path]]) -> Section:
     """The tracked streams: their metrics beside single frames, and their trails."""
-    columns = ("recall_at_1", "localized_share", "precision_when_localized", "pose_share")
     rows = [
-        {"stream": label, "run": r.method, **{c: r.metrics.get(c) for c in columns}}
+        {"stream": label, "run": r.method, **{c: r.metrics.get(c) for _, c in STREAM_COLUMNS}}
         for label, reports, _ in streams
         for r in reports
     ]
