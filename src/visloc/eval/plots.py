@@ -214,30 +214,31 @@ def trail_plot(
     and each run's estimated positions, top view. Without: each run's answered map image
     (capture order) against the frame, ``truth`` holding each frame's true image (or NaN)."""
     fig, ax = plt.subplots(figsize=(6.5, 5))
-    colours = ("#d62728", "#1f77b4", "#2ca02c")
-    if truth is not None and truth.ndim == 2 and truth.shape[1] == 3:
+    metric = truth is not None and truth.ndim == 2 and truth.shape[1] == 3
+    runs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if metric:
         origin, axes = top_view_basis(truth)
         flat = (truth - origin) @ axes.T
         ax.plot(flat[:, 0], flat[:, 1], color="#999", linewidth=2, label="recorded")
-        for colour, (name, points) in zip(colours, trails.items(), strict=False):
+        for name, points in trails.items():
             kept = np.array([p[1] for p in points if p is not None]).reshape(-1, 3)
             shown = (kept - origin) @ axes.T
-            ax.plot(shown[:, 0], shown[:, 1], ".", color=colour, markersize=4, label=name)
-        ax.set(xlabel="m", ylabel="m", aspect="equal")
+            runs[name] = (shown[:, 0], shown[:, 1])
+        ax.set(xlabel="m", ylabel="m")
+        ax.set_aspect("equal", adjustable="datalim")
     else:
         if truth is not None:
             ax.plot(np.arange(len(truth)), truth, color="#999", linewidth=3, label="true image")
-        for colour, (name, points) in zip(colours, trails.items(), strict=False):
+        for name, points in trails.items():
             kept = [p for p in points if p is not None]
-            ax.plot(
-                [p[0] for p in kept],
-                [float(p[1]) for p in kept],
-                ".",
-                color=colour,
-                markersize=5,
-                label=name,
-            )
+            runs[name] = (np.array([p[0] for p in kept]), np.array([float(p[1]) for p in kept]))
         ax.set(xlabel="frame", ylabel="map image (capture order)")
+    # The first run is drawn last, as rings, so that runs which agree all show.
+    styles = (("#d62728", "o", "none"), ("#1f77b4", ".", None), ("#2ca02c", ".", None))
+    for (colour, marker, face), (name, (xs, ys)) in reversed(
+        list(zip(styles, runs.items(), strict=False))
+    ):
+        ax.plot(xs, ys, marker, color=colour, markersize=5, label=name, markerfacecolor=face)
     ax.set_title(title)
     ax.legend(loc="best")
     return _save(fig, path)
