@@ -27,7 +27,7 @@ from visloc.mapping.build import (
 from visloc.mapping.extract import in_world
 from visloc.mapping.places import PlaceOptions, assign_places
 from visloc.methods import methods
-from visloc.methods.base import ARTEFACT_NAME, Indexer
+from visloc.methods.base import ARTEFACT_NAME, IncrementalIndexer, Indexer
 from visloc.store import MapData, MapStore
 
 
@@ -47,7 +47,7 @@ def _follow(
     known = _indexers()
     for key, name in sorted(map_data.artefacts):
         indexer = known.get(key)
-        if name == ARTEFACT_NAME and indexer is not None and hasattr(indexer, "update"):
+        if name == ARTEFACT_NAME and isinstance(indexer, IncrementalIndexer):
             options, arrays = map_data.artefacts[(key, name)]
             artefact = indexer.artefact.from_arrays(options, arrays)
             artefact = indexer.update(artefact, added, removed)

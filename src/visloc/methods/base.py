@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol, Self, TypeVar
+from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -122,8 +122,10 @@ class Indexer(Protocol):
         """The artefact of a map."""
 
 
+@runtime_checkable
 class IncrementalIndexer(Indexer, Protocol):
-    """An indexer whose artefact follows images being added and removed, untrained."""
+    """An indexer whose artefact follows images being added and removed, untrained (what
+    ``map add`` and ``map remove`` keep up to date; others' artefacts are dropped)."""
 
     def update(self, artefact: Any, added: IndexInput | None, removed: list[int]) -> Any:
         """The artefact with images added (their features in ``added``) and removed."""
