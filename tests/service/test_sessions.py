@@ -89,6 +89,8 @@ def test_a_stream_is_tracked_through_a_session(corridor_db, shared_data, tmp_pat
 def test_sessions_are_bounded_and_freed_after_their_ttl(corridor_db, shared_data, tmp_path):
     frame = sorted((shared_data / "corridor" / "query").glob("*.jpg"))[0]
     options = ("--workers", "1", "--sessions-per-key", "2", "--max-sessions", "3")
+    # The tracker's options go with the service's --set, checked before it serves.
+    options += ("--set", "tracking.localized_mass=0.7", "--set", "decision.top_k=3")
     with (
         running_server(corridor_db, *options, "--session-ttl", "2", log=tmp_path / "log") as server,
         httpx.Client(timeout=60) as client,
@@ -102,3 +104,10 @@ def test_sessions_are_bounded_and_freed_after_their_ttl(corridor_db, shared_data
         assert send(client, server.url, first, frame, "0").status_code == 404
         assert "visloc_sessions 0.0" in client.get(f"{server.url}/metrics").text
         assert client.post(f"{server.url}/sessions").status_code == 201
+
+
+def test_a_bad_tracking_option_stops_the_service_before_it_serves(corridor_db):
+    from tests.test_cli import assert_clean_failure, visloc
+
+    run = visloc("serve", "--db", str(corridor_db), "--set", "tracking.window=-1")
+    assert_clean_failure(run, 2, "tracking.window")

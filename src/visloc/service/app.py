@@ -37,6 +37,7 @@ from visloc.service.security import RateLimiter
 from visloc.service.sessions import SessionTable
 from visloc.service.topview import top_view
 from visloc.store import MapData, MapStore
+from visloc.tracking.tracker import split_settings, tracking_options
 
 __all__ = ["LocalizationService", "ServiceOptions", "create_app"]
 
@@ -54,7 +55,10 @@ class LocalizationService:
     ) -> None:
         self.options = options or ServiceOptions()
         self.overrides = overrides or []
-        configure(method, self.overrides)  # refuse a bad default or override before serving
+        # Refuse a bad default or override before serving: the tracker's, and the method's.
+        tracking, method_settings = split_settings(self.overrides)
+        self.tracking = tracking_options(tracking)
+        configure(method, method_settings)
         with MapStore.open(db) as store:
             self.map_data: MapData = store.load_map(map_name, features="none", artefacts=False)
         self.default_method = method
@@ -105,10 +109,10 @@ class LocalizationService:
 
     def open_session(self, owner: str) -> JSONResponse:
         """A new tracking session (``POST /sessions``)."""
-        from visloc.tracking.belief import SPEEDS, TrackingOptions
+        from visloc.tracking.belief import SPEEDS
 
         images = len(self.map_data.images)
-        if images > TrackingOptions().max_images:
+        if images > self.tracking.max_images:
             return error(422, "MapTooLarge", f"a stream is not tracked over {images} images")
         key = self.sessions.open(owner)
         self.metrics.sessions.set(len(self.sessions))

@@ -71,9 +71,12 @@ class Worker:
         indexes: bool = True,
     ) -> None:
         from visloc.session import MapSession
+        from visloc.tracking.tracker import split_settings
 
+        # The service's --set: the tracker's section for sessions, the rest for every method.
+        self._tracking, method_settings = split_settings(overrides)
         self.session = MapSession.open(
-            db, map_name, cache_mb=cache_mb, indexes=indexes, settings=overrides
+            db, map_name, cache_mb=cache_mb, indexes=indexes, settings=method_settings
         )
         self._tracker: Any = None  # made on the first frame of a stream
 
@@ -118,7 +121,7 @@ class Worker:
         from visloc.tracking.tracker import TrackState
 
         if self._tracker is None:
-            self._tracker = self.session.tracker()
+            self._tracker = self.session.tracker(self._tracking)
         tracker = self._tracker
         state = header.get("state")
         if state is None:

@@ -174,6 +174,18 @@ class TrackerSettings:
     tracking: TrackingOptions = field(default_factory=TrackingOptions)
 
 
+def split_settings(settings: list[str]) -> tuple[list[str], list[str]]:
+    """``--set`` assignments as (the tracker's ``tracking.*``, the method's others)."""
+    tracking = [s for s in settings if s.strip().startswith("tracking.")]
+    return tracking, [s for s in settings if not s.strip().startswith("tracking.")]
+
+
+def tracking_options(settings: list[str]) -> TrackingOptions:
+    """The tracker's options with ``tracking.*`` assignments applied (an OptionError names a
+    bad one)."""
+    return apply_overrides(TrackerSettings(), settings).tracking
+
+
 @dataclass(frozen=True)
 class Observed:
     """One frame's single-frame answer, its evidence (None: too few features) and the time
@@ -195,9 +207,8 @@ class Tracker:
         settings: list[str] | None = None,
         state: TrackState | None = None,
     ) -> None:
-        tracking = [s for s in settings or [] if s.startswith("tracking.")]
-        self.options: TrackingOptions = apply_overrides(TrackerSettings(), tracking).tracking
-        self._settings = [s for s in settings or [] if not s.startswith("tracking.")]
+        tracking, self._settings = split_settings(settings or [])
+        self.options: TrackingOptions = tracking_options(tracking)
         self._session = session
         localizer = session.localizer("visloc", self._settings)
         if not hasattr(localizer, "observe"):
