@@ -25,11 +25,11 @@ import psutil
 import ray
 
 from common import machine, resident_mib
-from visloc.engine.ray_shards import connect, shard_status, stop_shards
 from visloc.io.images import load_image
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 from visloc.methods import configure
+from visloc.methods.visloc.ray_shards import connect, shard_status, stop_shards
 from visloc.store import MapData, MapStore
 
 SCALE = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"

@@ -99,7 +99,7 @@ class VislocLocalizer(FeatureLocalizer):
         self.search: ImageSearch
         inverted: InvertedFile | None = None
         if self.options.shards.executor == "ray":
-            from visloc.engine.ray_shards import attach_shards
+            from visloc.methods.visloc.ray_shards import attach_shards
 
             self.tree, self.search = attach_shards(map_data, self.options.shards, self.options)
             indexed = set(self.search.owner)

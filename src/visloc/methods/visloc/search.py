@@ -5,8 +5,9 @@ inverted file, their features' words. The localizer asks: which images does the 
 score highest (``top``), how near is each query feature to each shortlisted image
 (``nearest``), and which matches of a few images agree geometrically (``verify``). Over the
 whole map that is one shard in this process; on a cluster it is several shards, each in its
-own actor (``visloc.engine.ray_shards``), and :class:`~visloc.methods.visloc.sharding.ShardSet`
-fans the questions out and merges the answers.
+own actor (:mod:`visloc.methods.visloc.ray_shards`), and
+:class:`~visloc.methods.visloc.sharding.ShardSet` fans the questions out and merges the
+answers.
 
 The merged answers are bit-identical to one shard's: a shard scores with the whole map's idf
 and each image's own norm; the top-k selection breaks ties by image id; each image's

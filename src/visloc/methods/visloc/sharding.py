@@ -1,6 +1,6 @@
 """The default's map split into shards and asked as one: which shard holds which image
 (:func:`partition`), a shard that loads its share from the database by itself
-(:class:`StoredShard`, the state of a cluster actor in :mod:`visloc.engine.ray_shards`), and
+(:class:`StoredShard`, the state of a cluster actor in :mod:`visloc.methods.visloc.ray_shards`), and
 :class:`ShardSet`, which fans the localizer's questions (:class:`~visloc.methods.visloc.search.
 ImageSearch`) out to several shards and merges their answers bit-identically to one shard's.
 """
