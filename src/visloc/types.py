@@ -247,3 +247,8 @@ class FrameEvidence:
     inliers: np.ndarray
     #: The chance-level floor of verified inliers the decision was calibrated to.
     inlier_floor: int
+
+    @property
+    def verified(self) -> np.ndarray:
+        """Which shortlisted images verification found above the floor."""
+        return np.asarray(self.inliers) >= self.inlier_floor

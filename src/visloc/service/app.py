@@ -109,7 +109,7 @@ class LocalizationService:
 
     def open_session(self, owner: str) -> JSONResponse:
         """A new tracking session (``POST /sessions``)."""
-        from visloc.tracking.belief import SPEEDS
+        from visloc.tracking.tracker import state_bytes
 
         images = len(self.map_data.images)
         if images > self.tracking.max_images:
@@ -119,7 +119,7 @@ class LocalizationService:
         body = {
             "session": key,
             "idle_ttl_s": self.sessions.ttl_s,
-            "state_bytes": 4 * len(SPEEDS) * images + 64,
+            "state_bytes": state_bytes(images),
         }
         return JSONResponse(status_code=201, content=body)
 
@@ -143,7 +143,6 @@ class LocalizationService:
                 self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
                 return JSONResponse(status_code=reply["status"], content=body)
             session.state = body["state"]
-            session.frames += 1
         frame = body["frame"]
         self.metrics.tracked(frame["status"], frame.get("timings") or {})
         return JSONResponse(content={"session": key, **frame})

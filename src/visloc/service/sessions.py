@@ -29,7 +29,6 @@ class TrackSession:
     owner: str
     state: dict[str, Any] | None = None
     last_used: float = field(default_factory=time.monotonic)
-    frames: int = 0
     #: Frames of one stream are folded one at a time, in the order they arrive.
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
 

@@ -149,6 +149,11 @@ def verify_rate(verified: int, frames: int) -> float:
     return float(np.clip((verified + 1.0) / (frames + 2.0), 0.01, 0.99))
 
 
+def image_rows(evidence: FrameEvidence, position: dict[int, int]) -> np.ndarray:
+    """Each shortlisted image's row in the belief (capture order; -1: not tracked over)."""
+    return np.array([position.get(int(i), -1) for i in evidence.image_ids], np.int64)
+
+
 def scores(evidence: FrameEvidence, options: TrackingOptions) -> np.ndarray:
     """Each shortlisted image's votes as the observation weighs them (capped)."""
     chosen = evidence.neighbourhood if options.evidence == "neighbourhood" else evidence.votes
@@ -176,7 +181,7 @@ def log_likelihood(
     belief is: its shortlist holds no background and few competing places, so its images
     are scored against the shortlist's median and say nothing about "not in this map"
     (only its verification does)."""
-    rows = np.array([position.get(int(i), -1) for i in evidence.image_ids], np.int64)
+    rows = image_rows(evidence, position)
     known = rows >= 0
     above = np.clip(np.asarray(evidence.inliers) - evidence.inlier_floor, 0, options.inlier_cap)
     votes = scores(evidence, options)
@@ -189,7 +194,7 @@ def log_likelihood(
     per_image = np.zeros(n_images)
     np.maximum.at(per_image, rows[known], score[known])
     chance = options.chance_verify
-    if bool((np.asarray(evidence.inliers) >= evidence.inlier_floor).any()):
+    if bool(evidence.verified.any()):
         verified = np.log(chance / on_map_verify)
     else:
         verified = np.log((1.0 - chance) / (1.0 - on_map_verify))

@@ -6,8 +6,9 @@ Statuses: ``initializing`` until the belief first gathers behind one image; then
 ``tracking.lost_after`` such frames in a row or when "not in this map" holds most of it (the
 camera left the map, or was carried elsewhere: the belief relocalizes by itself, since every
 frame is also searched globally). A frame's metric pose is kept only when the frame's own
-answer agrees with the tracked one (the same place, or a view within the answer's window); a
-frame that cannot be read answers its error and the belief stays as it was.
+answer agrees with the tracked one (the same place, a view within the answer's window, or the
+pose near the tracked view); a frame that cannot be read answers its error and the belief
+stays as it was.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from visloc.tracking.belief import (
     Estimate,
     TrackingOptions,
     estimate,
+    image_rows,
     log_likelihood,
     most_likely,
     predict,
@@ -45,6 +47,16 @@ TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
 TRACK_SCHEMA = "visloc.track/1"
 #: More than this between two frames is not odometry but a mistake (metres).
 MAX_ODOMETRY_M = 10.0
+
+
+#: The state's bytes besides the belief (its counters and times).
+STATE_OVERHEAD_BYTES = 64
+
+
+def state_bytes(n_images: int) -> int:
+    """What a stream's state holds over a map of ``n_images``: the float32 belief over
+    (pace, image), 4 x 11 x images, and its counters."""
+    return 4 * len(SPEEDS) * n_images + STATE_OVERHEAD_BYTES
 
 
 def map_spacing(images: list[Any]) -> float | None:
@@ -80,24 +92,15 @@ class TrackState:
 
     @property
     def nbytes(self) -> int:
-        """Bytes the state holds (the belief dominates: 4 x speeds x map images)."""
-        return int(self.belief.nbytes) + 64
+        """Bytes the state holds (:func:`state_bytes`)."""
+        return int(self.belief.nbytes) + STATE_OVERHEAD_BYTES
 
     def to_json(self) -> dict[str, Any]:
         """JSON types; the belief as little-endian float32 bytes (base64) with its shape."""
         data = np.ascontiguousarray(self.belief, dtype="<f4")
-        return {
-            "belief": base64.b64encode(data.tobytes()).decode("ascii"),
-            "shape": list(data.shape),
-            "off_map": self.off_map,
-            "frames": self.frames,
-            "fixed": self.fixed,
-            "below": self.below,
-            "timestamp": self.timestamp,
-            "unsupported": self.unsupported,
-            "verified_frames": self.verified_frames,
-            "observed_frames": self.observed_frames,
-        }
+        numbers = {name: getattr(self, name) for name in _STATE_NUMBERS}
+        belief = base64.b64encode(data.tobytes()).decode("ascii")
+        return {"belief": belief, "shape": list(data.shape), **numbers}
 
     @classmethod
     def from_json(cls, data: dict[str, Any], n_images: int) -> TrackState:
@@ -105,7 +108,7 @@ class TrackState:
         try:
             shape = tuple(int(v) for v in data["shape"])
             raw = base64.b64decode(data["belief"], validate=True)
-            numbers = [data[k] for k in _STATE_NUMBERS]
+            numbers = {name: _STATE_NUMBERS[name](data[name]) for name in _STATE_NUMBERS}
         except (KeyError, TypeError, ValueError) as exc:
             raise OptionError(f"not a tracking state: {exc}") from None
         if shape != (len(SPEEDS), n_images) or len(raw) != 4 * len(SPEEDS) * n_images:
@@ -113,38 +116,33 @@ class TrackState:
                 f"a tracking state over {shape[-1:]} images does not fit a map of {n_images}"
             )
         belief = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
-        off_map, frames, fixed, below, stamp, unsupported, verified, observed = numbers
-        return cls(
-            belief,
-            float(off_map),
-            int(frames),
-            bool(fixed),
-            int(below),
-            None if stamp is None else float(stamp),
-            int(unsupported),
-            int(verified),
-            int(observed),
-        )
+        return cls(belief, **numbers)
 
 
-#: The state's fields besides the belief, in their order.
-_STATE_NUMBERS = (
-    "off_map",
-    "frames",
-    "fixed",
-    "below",
-    "timestamp",
-    "unsupported",
-    "verified_frames",
-    "observed_frames",
-)
+def _seconds(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+#: The state's fields besides the belief, and how each is read back from JSON.
+_STATE_NUMBERS: dict[str, Any] = {
+    "off_map": float,
+    "frames": int,
+    "fixed": bool,
+    "below": int,
+    "timestamp": _seconds,
+    "unsupported": int,
+    "verified_frames": int,
+    "observed_frames": int,
+}
 
 
 @dataclass
 class TrackedFrame:
     """The answer for one frame of a stream."""
 
-    frame: int
+    #: The frame's number among those this belief has folded (None: a frame that could not
+    #: be read, which the belief never saw).
+    frame: int | None
     timestamp: float | None
     status: TrackStatus | Literal["error"]
     place: str | None = None
@@ -222,7 +220,6 @@ class Tracker:
         self._images = images
         self._position = {image.id: k for k, image in enumerate(images)}
         self._spacing = map_spacing(images)
-        self._place_name = {p.id: p.name for p in session.data.places}
         self.state = state or self._fresh()
 
     def reset(self) -> None:
@@ -305,9 +302,7 @@ class Tracker:
         found = estimate(belief, off_map, self.options)
         supported = seen.evidence is not None and self._supports(seen.evidence, found.image)
         unsupported = 0 if supported else state.unsupported + 1
-        verified = seen.evidence is not None and bool(
-            (seen.evidence.inliers >= seen.evidence.inlier_floor).any()
-        )
+        verified = seen.evidence is not None and bool(seen.evidence.verified.any())
         status, fixed, below = self._judge(found, unsupported)
         self.state = replace(
             state,
@@ -337,12 +332,9 @@ class Tracker:
     def _supports(self, evidence: FrameEvidence, position: int) -> bool:
         """Whether the frame's own search verified an image within the answer's window with
         at least the chance-level floor of inliers."""
-        window = self.options.window
-        for image_id, inliers in zip(evidence.image_ids, evidence.inliers, strict=True):
-            row = self._position.get(int(image_id), -1)
-            if inliers >= evidence.inlier_floor and row >= 0 and abs(row - position) <= window:
-                return True
-        return False
+        rows = image_rows(evidence, self._position)
+        near = (rows >= 0) & (np.abs(rows - position) <= self.options.window)
+        return bool((near & evidence.verified).any())
 
     def _behind(self, found: Estimate) -> bool:
         """Whether the belief stands behind one image (and not off the map)."""
@@ -374,10 +366,11 @@ class Tracker:
         image = self._images[found.image]
         answered = status != "lost"
         own_view = answer.view.image if answer.view is not None else None
-        tracked_place = self._place_name[image.place_id]
+        tracked_place = self._session.data.place_name(image.place_id)
+        own_row = self._position.get(answer.view.image_id, -1) if answer.view else -1
         agrees = own_view is not None and (
             answer.place == tracked_place
-            or self._within_window(own_view, found.image)
+            or (own_row >= 0 and abs(own_row - found.image) <= self.options.window)
             or self._near_view(answer, image.pose)
         )
         pose = answer.camera_pose if status == "localized" and agrees else None
@@ -407,9 +400,3 @@ class Tracker:
             return False
         where = np.asarray(answer.camera_pose.position, np.float64)
         return float(np.linalg.norm(where - np.asarray(view_pose)[:3, 3])) <= NEAR_METRES
-
-    def _within_window(self, image_name: str, position: int) -> bool:
-        """Whether a map image lies within the answer's window around ``position``."""
-        low = max(0, position - self.options.window)
-        nearby = self._images[low : position + self.options.window + 1]
-        return any(i.name == image_name for i in nearby)
