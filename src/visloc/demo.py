@@ -292,31 +292,21 @@ def _stream(
 ) -> tuple[str, list[QueryReport], Path]:
     """A map's query sequence tracked as one stream beside the same frames judged alone: the
     two runs, and the trail figure."""
-    from visloc.eval.queries import answer_outcome, summarise
     from visloc.eval.track import (
-        TRACKED_SUFFIX,
-        StreamFrame,
         fold_stream,
-        observe_all,
+        observe_stream,
         stream_metrics,
+        stream_reports,
         trail_figure,
     )
     from visloc.session import MapSession
-    from visloc.tracking.tracker import Observed
 
     with MapSession(db, name) as session:
         tracker = session.tracker()
         poses = {i.name: i.pose for i in session.data.images}
         with bars(f"{name}: {len(queries)} frames as a stream") as bar:
-            seen = observe_all(tracker, [q.path for q in queries], bar)
-        run = fold_stream(
-            tracker, [StreamFrame(q, q.path, o) for q, o in zip(queries, seen, strict=True)], poses
-        )
-        single = [
-            answer_outcome(q, o.answer, o.elapsed_ms, poses)
-            for q, o in zip(queries, seen, strict=True)
-            if isinstance(o, Observed)
-        ]
+            stream, single = observe_stream(tracker, queries, poses, bar)
+        run = fold_stream(tracker, stream, poses)
         figure = trail_figure(
             {"tracked": run.outcomes, "single frames": single},
             queries,
@@ -324,10 +314,7 @@ def _stream(
             report_dir / f"trail_{name}.png",
             f"{name}: the stream, tracked and frame by frame",
         )
-    alone = QueryReport(DEFAULT_METHOD, single)
-    alone.metrics, alone.pr_curve = summarise(single)
-    tracked = QueryReport(DEFAULT_METHOD + TRACKED_SUFFIX, run.outcomes, stream_metrics(run))
-    return name, [alone, tracked], figure
+    return name, stream_reports(DEFAULT_METHOD, single, run, stream_metrics(run)), figure
 
 
 def _streams_section(streams: list[tuple[str, list[QueryReport], Path]]) -> Section:

@@ -139,3 +139,15 @@ def test_track_reads_a_bags_image_topic(shared_data, tmp_path):
     unknown = visloc("track", str(bag), "--layout", "rosbag", "--db", str(db), "--map", "k",
                      "--set", "layout.no_such=1")  # fmt: skip
     assert_clean_failure(unknown, 2, "no_such")
+
+
+def test_eval_track_checks_its_inputs_before_searching(corridor_map, shared_data, tmp_path):
+    _, db = corridor_map
+    corridor = shared_data / "corridor"
+    run = visloc(
+        "eval", "track", "--db", str(db), "--map", "c", "--queries", str(corridor / "query"),
+        "--truth", str(corridor / "ground_truth.csv"), "--distractors", str(tmp_path / "none"),
+        "--report", str(tmp_path / "r"),
+    )  # fmt: skip
+    assert_clean_failure(run, 4, "no dataset folder")
+    assert not (tmp_path / "r").exists()

@@ -336,44 +336,39 @@ def track(
     kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``);
     ``per_sequence``: each run of frames whose names differ only in their last number is a
     stream of its own (ie-tower's clips), without the splice and the insertion."""
-    from visloc.eval.queries import QueryReport, answer_outcome, load_queries, summarise
+    from visloc.eval.queries import load_queries
     from visloc.eval.track import (
-        TRACKED_SUFFIX,
         StreamFrame,
         fold_stream,
         fold_streams,
         kidnap_metrics,
         observe_all,
+        observe_stream,
         off_map_metrics,
         other_building_frames,
         sequences,
         stream_metrics,
+        stream_reports,
         trail_figure,
     )
     from visloc.session import MapSession
-    from visloc.tracking.tracker import Observed
 
     with MapSession(db, map_name) as session:
         tracker = session.tracker(overrides)
         map_data = session.data
         query_list = load_queries(layout, root, layout_options, truth, map_data)
         poses = {i.name: i.pose for i in map_data.images}
+        # Every input checked before the first frame is searched.
+        paths = [] if distractors is None else other_building_frames(distractors)
+        if distractors is not None and not paths:
+            raise DatasetError(f"no images in {distractors}")
         with progress(f"{len(query_list)} frames") as bar:
-            seen = observe_all(tracker, [q.path for q in query_list], bar)
-        stream = [StreamFrame(q, q.path, s) for q, s in zip(query_list, seen, strict=True)]
+            stream, single = observe_stream(tracker, query_list, poses, bar)
         others = []
-        if distractors is not None:
-            paths = other_building_frames(distractors)
-            if not paths:
-                raise DatasetError(f"no images in {distractors}")
+        if paths:
             with progress(f"{len(paths)} frames of other buildings") as bar:
                 found = observe_all(tracker, paths, bar)
             others = [StreamFrame(None, p, s) for p, s in zip(paths, found, strict=True)]
-        single = [
-            answer_outcome(q, s.answer, s.elapsed_ms, poses)
-            for q, s in zip(query_list, seen, strict=True)
-            if isinstance(s, Observed)
-        ]
         with progress("the stream, tracked") as bar:
             if per_sequence:
                 run = fold_streams(tracker, sequences(stream), poses)
@@ -389,13 +384,8 @@ def track(
         runs = {"tracked": run.outcomes, "single frames": single}
         title = f"{root.name} on map {map_data.info.name}"
         trail = trail_figure(runs, query_list, map_data, report / "trail.png", title)
-    name = "visloc"
-    reports = [QueryReport(name, single), QueryReport(name + TRACKED_SUFFIX, run.outcomes)]
-    reports[0].metrics, reports[0].pr_curve = summarise(single)
-    _, reports[1].pr_curve = summarise(run.outcomes)
-    reports[1].metrics = tracked
     return _query_reports(
-        reports,
+        stream_reports("visloc", single, run, tracked),
         map_data,
         root,
         report,

@@ -67,33 +67,32 @@ def track(
     from visloc.eval.poses_out import write_poses
     from visloc.eval.track import tracked_outcome
 
-    answers: list[TrackedFrame] = []
-    names: list[str] = []
+    answers: list[dict[str, Any]] = []
+    outcomes = []
     with MapSession(db, map_name) as session:
         tracker = session.tracker(overrides)
         frames, expected = stream_frames(source, layout, layout_options, fps)
-        with progress(f"{expected or '?'} frames") as bar:
+        out.mkdir(parents=True, exist_ok=True)
+        with progress(f"{expected or '?'} frames") as bar, (out / "frames.jsonl").open("w") as log:
             for k, (name, image, stamp) in enumerate(frames):
                 try:
-                    answers.append(tracker.update(image, timestamp=stamp))
+                    frame = tracker.update(image, timestamp=stamp)
                 except VislocError as exc:
-                    answers.append(TrackedFrame(k, stamp, "error", error=str(exc)))
-                names.append(name)
+                    frame = TrackedFrame(None, stamp, "error", error=str(exc))
+                answer = frame.to_dict()
+                log.write(json.dumps(answer, default=str) + "\n")  # as it goes: a long stream
+                answers.append(answer)
+                outcomes.append(tracked_outcome(name, frame, None, {}))
                 bar(k + 1, max(expected, k + 1))
         state_bytes = tracker.state.nbytes
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "frames.jsonl").write_text(
-        "".join(json.dumps(a.to_dict(), default=str) + "\n" for a in answers)
-    )
-    outcomes = [tracked_outcome(n, a, None, {}) for n, a in zip(names, answers, strict=True)]
     write_poses(outcomes, out)
-    counts = Counter(a.status for a in answers)
+    counts = Counter(a["status"] for a in answers)
     data = {
         "frames": len(answers),
         "statuses": dict(counts),
         "state_bytes": state_bytes,
         "out": str(out),
-        "answers": [a.to_dict() for a in answers],
+        "answers": answers,
     }
     table = Table(["status", "frames"], [[s, n] for s, n in counts.most_common()])
     return Outcome(data, lines=[f"{len(answers)} frames tracked; answers in {out}"], tables=[table])

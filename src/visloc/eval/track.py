@@ -26,9 +26,16 @@ from typing import Any
 import numpy as np
 
 from visloc.errors import VislocError
-from visloc.eval.queries import QueryOutcome, is_correct, score_errors, summarise
-from visloc.io.images import IMAGE_SUFFIXES
+from visloc.eval.queries import (
+    QueryOutcome,
+    QueryReport,
+    answer_outcome,
+    is_correct,
+    score_errors,
+    summarise,
+)
 from visloc.io.layouts import Query
+from visloc.io.layouts.base import image_files, require_folder
 from visloc.store import MapData
 from visloc.tracking.tracker import Observed, TrackedFrame, Tracker
 from visloc.types import Candidate
@@ -81,6 +88,35 @@ class StreamFrame:
     seen: Observed | str
 
 
+def observe_stream(
+    tracker: Tracker,
+    queries: list[Query],
+    poses: dict[str, np.ndarray | None],
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[StreamFrame], list[QueryOutcome]]:
+    """Each query frame observed once over the whole map: the stream to fold, and the same
+    frames judged one by one (a frame that cannot be read is in the stream as its error)."""
+    seen = observe_all(tracker, [q.path for q in queries], progress)
+    stream = [StreamFrame(q, q.path, s) for q, s in zip(queries, seen, strict=True)]
+    single = [
+        answer_outcome(q, s.answer, s.elapsed_ms, poses)
+        for q, s in zip(queries, seen, strict=True)
+        if isinstance(s, Observed)
+    ]
+    return stream, single
+
+
+def stream_reports(
+    method: str, single: list[QueryOutcome], run: TrackRun, tracked: dict[str, Any]
+) -> list[QueryReport]:
+    """The single-frame run and the tracked one (its ``tracked`` metrics) as query reports."""
+    alone = QueryReport(method, single)
+    alone.metrics, alone.pr_curve = summarise(single)
+    followed = QueryReport(method + TRACKED_SUFFIX, run.outcomes, tracked)
+    _, followed.pr_curve = summarise(run.outcomes)
+    return [alone, followed]
+
+
 def fold_stream(
     tracker: Tracker, stream: list[StreamFrame], poses: dict[str, np.ndarray | None]
 ) -> TrackRun:
@@ -99,7 +135,7 @@ def fold_stream(
             except VislocError as exc:
                 observed = str(exc)
         if isinstance(observed, str):
-            frame = TrackedFrame(k, float(k), "error", error=observed)
+            frame = TrackedFrame(None, float(k), "error", error=observed)
         else:
             frame = tracker.fold(observed, timestamp=float(k))
         frames.append(frame)
@@ -247,7 +283,7 @@ def off_map_metrics(
 
 def other_building_frames(folder: Path, count: int = OFF_MAP_FRAMES) -> list[Path]:
     """``count`` images of ``folder`` spread over it (name order), for the off-map stream."""
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    files = image_files(require_folder(folder))
     if not files:
         return []
     picks = np.linspace(0, len(files) - 1, min(count, len(files))).round().astype(int)
