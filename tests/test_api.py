@@ -15,7 +15,7 @@ from tests.synthetic import (
     write_image,
     write_places,
 )
-from visloc.errors import OptionError
+from visloc.errors import ImageError, OptionError
 
 
 def test_the_api_round_trip(tmp_path):
@@ -41,6 +41,10 @@ def test_the_api_round_trip(tmp_path):
         assert rooms.locate(query, method="thesis-sift").method == "thesis-sift"
         with pytest.raises(OptionError, match="RGB uint8"):
             rooms.locate(query.astype(np.float32))
+        with pytest.raises(ImageError, match="empty image"):
+            rooms.locate(np.zeros((0, 0, 3), np.uint8))
+        thin = rooms.locate(np.full((1, 2048, 3), 128, np.uint8))  # a thin image answers
+        assert thin.status == "insufficient_features"
         # A new place, then the old room-1 removed: the answer follows the map.
         write_places(tmp_path / "more", n_places=2, views=3)
         done = rooms.add(tmp_path / "more" / "room-1", layout="sequence", place="room-9")

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, Literal, Self
 import numpy as np
 
 from visloc.config import ImageOptions
-from visloc.errors import OptionError
+from visloc.errors import ImageError, OptionError
 from visloc.io.images import decode_query, read_image_bytes
 from visloc.methods import DEFAULT_METHOD, Localizer, configure
 from visloc.store import MapData, MapStore
@@ -142,6 +142,8 @@ class MapSession:
                 raise OptionError(
                     f"an RGB uint8 image (H, W, 3) is needed, got {image.dtype} {image.shape}"
                 )
+            if image.size == 0:
+                raise ImageError(f"an empty image ({image.shape[0]}x{image.shape[1]} pixels)")
             return image, None
         data = image if isinstance(image, bytes) else read_image_bytes(image)
         label = name or ("image" if isinstance(image, bytes) else str(image))
