@@ -310,7 +310,14 @@ async function stopFollow() {
   await fetch("/sessions/" + current.session, {method: "DELETE", headers: headers()});
 }
 
-document.getElementById("follow").addEventListener("click", () => (follow ? stopFollow() : startFollow()));
+// One start at a time: a second click while the camera opens must not open a second session.
+let starting = false;
+document.getElementById("follow").addEventListener("click", async () => {
+  if (follow) return stopFollow();
+  if (starting) return;
+  starting = true;
+  try { await startFollow(); } finally { starting = false; }
+});
 loadMap();
 </script></body></html>
 """
