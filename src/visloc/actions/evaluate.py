@@ -338,11 +338,10 @@ def track(
     stream of its own (ie-tower's clips), without the splice and the insertion."""
     from visloc.eval.queries import load_queries
     from visloc.eval.track import (
-        StreamFrame,
         fold_stream,
         fold_streams,
         kidnap_metrics,
-        observe_all,
+        observe_other_buildings,
         observe_stream,
         off_map_metrics,
         other_building_frames,
@@ -367,8 +366,7 @@ def track(
         others = []
         if paths:
             with progress(f"{len(paths)} frames of other buildings") as bar:
-                found = observe_all(tracker, paths, bar)
-            others = [StreamFrame(None, p, s) for p, s in zip(paths, found, strict=True)]
+                others = observe_other_buildings(tracker, paths, bar)
         with progress("the stream, tracked") as bar:
             if per_sequence:
                 run = fold_streams(tracker, sequences(stream), poses)

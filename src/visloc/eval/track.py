@@ -106,6 +106,14 @@ def observe_stream(
     return stream, single
 
 
+def observe_other_buildings(
+    tracker: Tracker, paths: list[Path], progress: Callable[[int, int], None] | None = None
+) -> list[StreamFrame]:
+    """Frames of other buildings observed once, as frames without truth to insert."""
+    seen = observe_all(tracker, paths, progress)
+    return [StreamFrame(None, p, s) for p, s in zip(paths, seen, strict=True)]
+
+
 def stream_reports(
     method: str, single: list[QueryOutcome], run: TrackRun, tracked: dict[str, Any]
 ) -> list[QueryReport]:
