@@ -15,9 +15,9 @@ from contextlib import closing
 import numpy as np
 
 from common import data_root, machine, median_ms
-from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine import create_executor
 from visloc.features.asift import affine_views, extract_asift
+from visloc.features.options import AsiftOptions, SiftOptions
 from visloc.io.images import load_image, to_gray
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.io.layouts.sevenscenes import frames as seven_scenes_frames

@@ -20,7 +20,7 @@ import json, sys, time
 from pathlib import Path
 import cv2
 import numpy as np
-from visloc.config import SiftOptions
+from visloc.features.options import SiftOptions
 from visloc.engine.threads import single_thread_blas
 from visloc.features.sift import extract_sift
 

@@ -12,12 +12,11 @@ import argparse
 import numpy as np
 
 from common import data_root, machine
-from visloc.config import ColourClusterOptions, SegmentOptions
-from visloc.features.colour import segment_signature
+from visloc.features.colour import SegmentOptions, segment_signature
 from visloc.io.images import load_image
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.io.layouts.sevenscenes import frames as seven_scenes_frames
-from visloc.methods.hierarchical.places import colour_labels
+from visloc.methods.hierarchical.places import ColourClusterOptions, colour_labels
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ RUN = r"""
 import dataclasses, json, resource, sys, time
 from pathlib import Path
 import visloc.mapping.extract as extract
-from visloc.config import FeatureSettings
+from visloc.features.options import FeatureSettings
 from visloc.engine import LocalExecutor
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions

@@ -10,10 +10,11 @@ and reads both directions from it.
 from __future__ import annotations
 
 from common import data_root, machine, median_ms
-from visloc.config import MatchOptions, SiftOptions
+from visloc.features.options import SiftOptions
 from visloc.features.sift import extract_sift
 from visloc.io.images import load_image, to_gray
 from visloc.matching.nn import KdTreeIndex, match_counts
+from visloc.matching.options import MatchOptions
 
 SIZES = (100, 250, 500, 1000, 1500, 2000)
 

@@ -12,8 +12,8 @@ import dataclasses
 import time
 
 from common import data_root, machine
-from visloc.config import FeatureSettings
 from visloc.engine import LocalExecutor
+from visloc.features.options import FeatureSettings
 from visloc.io.layouts import read_dataset
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.extract import extract_image

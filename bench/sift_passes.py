@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from common import data_root, machine
-from visloc.config import SiftOptions
+from visloc.features.options import SiftOptions
 from visloc.features.sift import (
     contrast_thresholds,
     extract_sift,

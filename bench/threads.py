@@ -21,9 +21,9 @@ from threadpoolctl import threadpool_limits
 
 import visloc.engine.executor as executor_module
 from common import data_root, machine
-from visloc.config import FeatureSettings, SiftOptions
 from visloc.engine import LocalExecutor
 from visloc.eval.loo import pairwise_counts
+from visloc.features.options import FeatureSettings, SiftOptions
 from visloc.features.sift import descriptors_for_matching, extract_sift
 from visloc.io.images import load_image, to_gray
 from visloc.io.layouts import get_reader

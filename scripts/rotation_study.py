@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from visloc.config import FeatureSettings
 from visloc.eval.map3d import SceneDepth
+from visloc.features.options import FeatureSettings
 from visloc.geometry.places import rotation_angle_deg
 from visloc.io.images import load_image
 from visloc.io.layouts import Query

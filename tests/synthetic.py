@@ -135,7 +135,7 @@ def wall_texture(seed: int = 3) -> np.ndarray:
 def seed_build_options():
     """The feature settings the seed methods were measured with: one SIFT pass at OpenCV's
     contrast threshold, every feature (no feature budget)."""
-    from visloc.config import SiftOptions
+    from visloc.features.options import SiftOptions
     from visloc.mapping.build import BuildOptions
 
     return BuildOptions(sift=SiftOptions(target_features=0, n_features=0))

@@ -155,7 +155,7 @@ def test_loop_revisits(loop):
 @pytest.fixture(scope="module")
 def kitchen_hierarchical(shared_data, tmp_path_factory):
     """Every 10th 7-Scenes frame with colour-derived Places and per-Place vocabularies."""
-    from visloc.config import VocabularyOptions
+    from visloc.index.vocabulary import VocabularyOptions
 
     scene = shared_data / "7scenes-redkitchen"
     db = str(tmp_path_factory.mktemp("kitchen-h") / "map.db")

@@ -16,9 +16,8 @@ from typing import TYPE_CHECKING, Any, Literal, Self
 
 import numpy as np
 
-from visloc.config import ImageOptions
 from visloc.errors import ImageError, OptionError
-from visloc.io.images import decode_query, read_image_bytes
+from visloc.io.images import ImageOptions, decode_query, read_image_bytes
 from visloc.methods import DEFAULT_METHOD, Localizer, configure
 from visloc.store import MapData, MapStore
 from visloc.types import Camera, Localization

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from tests.synthetic import textured_scene, write_places
-from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine import LocalExecutor, create_executor
 from visloc.errors import ImageError
 from visloc.features.asift import extract_asift
+from visloc.features.options import AsiftOptions, SiftOptions
 from visloc.io.images import to_gray
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import build_map

@@ -1,9 +1,9 @@
 import numpy as np
 
-from visloc.config import MatchOptions
 from visloc.engine import LocalExecutor
 from visloc.eval.loo import PairwiseCounts, evaluate_loo, pairwise_counts, per_place_table
 from visloc.matching.nn import match_counts
+from visloc.matching.options import MatchOptions
 
 
 def test_classification_by_each_score():

@@ -4,9 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
-from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine import LocalExecutor
 from visloc.features.asift import MIN_VIEW_SIDE, affine_views, extract_asift, views_for_size
+from visloc.features.options import AsiftOptions, SiftOptions
 from visloc.features.sift import features_from_table, keypoint_table
 from visloc.io.images import to_gray
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from visloc.config import ColourClusterOptions, SegmentOptions
 from visloc.features.colour import (
+    SegmentOptions,
     SegmentSignature,
     dissimilarities,
     expanded_histograms,
@@ -11,7 +11,7 @@ from visloc.features.colour import (
     matching_segments,
     segment_signature,
 )
-from visloc.methods.hierarchical.places import colour_labels
+from visloc.methods.hierarchical.places import ColourClusterOptions, colour_labels
 
 
 def _rgb(*pixels):

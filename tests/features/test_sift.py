@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 
 from tests.synthetic import random_homography, textured_scene, warped_view
-from visloc.config import ImageOptions, MatchOptions, SiftOptions
 from visloc.features import extract_features
+from visloc.features.options import SiftOptions
 from visloc.features.sift import extract_sift, rootsift
-from visloc.io.images import to_gray
+from visloc.io.images import ImageOptions, to_gray
 from visloc.matching.nn import squared_distances, two_nearest
+from visloc.matching.options import MatchOptions
 
 
 def test_sift_returns_uint8_descriptors_strongest_first():

@@ -115,8 +115,7 @@ def test_a_large_jpeg_is_decoded_small_and_its_camera_scaled():
 
     from PIL import Image
 
-    from visloc.config import ImageOptions
-    from visloc.io.images import decode_query, decode_reduced
+    from visloc.io.images import ImageOptions, decode_query, decode_reduced
 
     big = Image.fromarray(np.random.default_rng(0).integers(0, 255, (3000, 4000, 3), np.uint8))
     data = io.BytesIO()

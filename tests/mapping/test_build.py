@@ -8,9 +8,9 @@ import pytest
 
 from tests.conftest import REPO
 from tests.synthetic import write_image, write_places
-from visloc.config import FeatureSettings
 from visloc.engine import LocalExecutor
 from visloc.errors import DatasetError, ImageError
+from visloc.features.options import FeatureSettings
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import build_map
 from visloc.store import MapStore

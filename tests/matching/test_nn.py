@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from visloc.config import MatchOptions
 from visloc.matching.nn import (
     KdTreeIndex,
     count_from_neighbours,
@@ -10,6 +9,7 @@ from visloc.matching.nn import (
     squared_distances,
     two_nearest,
 )
+from visloc.matching.options import MatchOptions
 from visloc.matching.scores import image_scores
 
 

@@ -1,8 +1,9 @@
 import numpy as np
 
 from tests.synthetic import random_homography, textured_scene, warped_view
-from visloc.config import ImageOptions, SiftOptions
 from visloc.features import extract_features
+from visloc.features.options import SiftOptions
+from visloc.io.images import ImageOptions
 from visloc.matching.places import matchable_unit
 from visloc.matching.verify import geometric_inliers, verified_inliers
 

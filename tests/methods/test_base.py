@@ -2,7 +2,7 @@ import textwrap
 import threading
 
 from tests.subprocess_probe import fresh_python
-from visloc.config import FeatureSettings
+from visloc.features.options import FeatureSettings
 from visloc.methods.base import IndexImage, IndexInput
 
 
@@ -35,7 +35,7 @@ FIRST_QUERY = textwrap.dedent(
     """
     import types
     import numpy as np
-    from visloc.config import FeatureSettings
+    from visloc.features.options import FeatureSettings
     from visloc.engine import heap, threads
     from visloc.methods import configure
     def calls():

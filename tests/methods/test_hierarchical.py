@@ -11,9 +11,9 @@ from tests.synthetic import (
     warped_view,
     write_image,
 )
-from visloc.config import ColourClusterOptions, VocabularyOptions
 from visloc.engine import LocalExecutor
 from visloc.errors import IncompatibleMapError
+from visloc.index.vocabulary import VocabularyOptions
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
 from visloc.mapping.index import index_map
@@ -21,6 +21,7 @@ from visloc.methods import configure
 from visloc.methods.hierarchical import INDEXER
 from visloc.methods.hierarchical import index as hierarchical_index
 from visloc.methods.hierarchical.index import HierarchicalIndexOptions
+from visloc.methods.hierarchical.places import ColourClusterOptions
 from visloc.store import MapStore
 
 SMALL_VOCABULARY = VocabularyOptions(

@@ -5,9 +5,9 @@ import numpy as np
 
 from tests.synthetic import random_homography, textured_scene, warped_view, write_places
 from visloc.actions import maps
-from visloc.config import FeatureSettings
 from visloc.engine import LocalExecutor
 from visloc.features import extract_features
+from visloc.features.options import FeatureSettings
 from visloc.features.sift import rootsift
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map

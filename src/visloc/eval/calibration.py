@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import ImageOptions, MatchOptions, SiftOptions
 from visloc.errors import DatasetError
 from visloc.features import extract_features
+from visloc.features.options import SiftOptions
 from visloc.features.sift import rootsift
 from visloc.geometry.calibration import (
     PairObservations,
@@ -17,10 +17,11 @@ from visloc.geometry.calibration import (
     intrinsics_with_focal,
     reprojection_errors,
 )
-from visloc.io.images import load_depth, load_image
+from visloc.io.images import ImageOptions, load_depth, load_image
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.io.layouts.sevenscenes import records as seven_scenes_records
 from visloc.matching.nn import mutual_matches
+from visloc.matching.options import MatchOptions
 
 #: A frame pair with fewer mutual matches says too little about the focal length.
 MIN_PAIR_MATCHES = 20

@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import FeatureSettings
 from visloc.errors import DatasetError
 from visloc.eval import plots
 from visloc.eval.queries import names_image
 from visloc.eval.report import Section
 from visloc.features import extract_features
+from visloc.features.options import FeatureSettings
 from visloc.io.images import load_image
 from visloc.io.layouts import Query
 from visloc.methods import configure

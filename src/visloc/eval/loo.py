@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visloc.config import MatchOptions
 from visloc.engine import Executor
 from visloc.matching.nn import KdTreeIndex, match_counts, use_brute_force
+from visloc.matching.options import MatchOptions
 from visloc.matching.scores import image_scores
 
 LOO_SCORES = ("sum", "max", "2min")

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from visloc.config import AsiftOptions, ImageOptions, SiftOptions
 from visloc.engine.executor import Executor
+from visloc.features.options import AsiftOptions, SiftOptions
 from visloc.features.sift import extract_sift
-from visloc.io.images import limit_size, to_gray
+from visloc.io.images import ImageOptions, limit_size, to_gray
 from visloc.types import Features
 
 

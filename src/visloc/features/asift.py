@@ -14,8 +14,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from visloc.config import AsiftOptions, SiftOptions
 from visloc.engine.executor import Executor
+from visloc.features.options import AsiftOptions, SiftOptions
 from visloc.features.sift import features_from_table, keypoints_to_arrays, sift_detector
 from visloc.types import Features
 

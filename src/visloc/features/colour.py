@@ -23,7 +23,24 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from visloc.config import SegmentOptions
+from visloc.config import bounded
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Colour-segment signatures (Tseng et al.): segmentation and expanded colour histograms."""
+
+    width: int = bounded(320, 8, 4096)
+    height: int = bounded(240, 8, 4096)
+    #: Felzenszwalb-Huttenlocher: Gaussian sigma, the scale k and the minimum segment size.
+    sigma: float = bounded(0.5, 0.0, 100.0)
+    k: float = bounded(500.0, 0.0, 1e6)
+    min_size: int = bounded(50, 1, 1_000_000)
+    #: The S largest segments are kept per image.
+    n_segments: int = bounded(12, 1, 1000)
+    #: Hue bins (plus one achromatic bin for pixels below this HSI saturation).
+    n_bins: int = bounded(8, 1, 360)
+    achromatic_saturation: float = bounded(0.1, 0.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import dataclasses
 import cv2
 import numpy as np
 
-from visloc.config import SiftOptions
+from visloc.features.options import SiftOptions
 from visloc.types import Features
 
 

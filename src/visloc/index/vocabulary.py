@@ -21,6 +21,25 @@ import faiss
 import numpy as np
 from scipy import sparse
 
+from visloc.config import bounded
+
+
+@dataclass(frozen=True)
+class VocabularyOptions:
+    """Visual vocabularies by Lloyd's k-means (per Place and global)."""
+
+    features_per_word: float = bounded(10.0, 0.001, 1e9)
+    min_words: int = bounded(50, 1, 10_000_000)
+    max_words: int = bounded(1000, 1, 10_000_000)
+    global_max_words: int = bounded(4096, 1, 10_000_000)
+    iterations: int = bounded(20, 1, 1000)
+    #: Each vocabulary is trained on at most this many features, drawn evenly over its
+    #: images (0: every feature); every feature is still assigned a word. Lloyd's iterations
+    #: cost features x words, and the global vocabulary of a building has millions of each.
+    training_sample: int = bounded(300_000, 0, 100_000_000)
+    seed: int = 0
+
+
 Weighting = Literal["paper", "idf"]
 
 

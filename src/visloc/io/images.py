@@ -5,15 +5,32 @@ from __future__ import annotations
 import io
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from visloc.config import DEFAULT_MAX_PIXELS, ImageOptions
+from visloc.config import bounded
 from visloc.errors import ImageError, NotFoundError, OptionError
 from visloc.types import Camera, CameraSource
+
+#: Images wider or taller than this are refused before decoding (decompression bombs).
+DEFAULT_MAX_PIXELS = 50_000_000
+
+
+@dataclass(frozen=True)
+class ImageOptions:
+    """Decoding limits and the working resolution."""
+
+    max_pixels: int = bounded(DEFAULT_MAX_PIXELS, 1, 500_000_000)
+    #: Pixels actually decoded, at most (after a JPEG's in-decoder reduction; other formats
+    #: decode whole): bounds a query's decoding memory to ~4 bytes a pixel.
+    max_decoded_pixels: int = bounded(25_000_000, 1, 500_000_000)
+    #: The longer side is scaled down to this many pixels before feature extraction (0 = never).
+    max_side: int = bounded(1024, 0, 16384)
+
 
 #: File endings the dataset readers pick up as images.
 IMAGE_SUFFIXES = frozenset(

@@ -14,9 +14,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from visloc.config import FeatureSettings, ImageOptions, SiftOptions
 from visloc.engine import Executor
 from visloc.errors import DatasetError
+from visloc.features.options import FeatureSettings, SiftOptions
+from visloc.io.images import ImageOptions
 from visloc.io.layouts import Dataset
 from visloc.mapping.extract import ExtractedImage, extract_image, in_world
 from visloc.mapping.places import PlaceOptions, assign_places

@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import FeatureSettings
 from visloc.engine.heap import retain_freed_memory
 from visloc.errors import ImageError
 from visloc.features import extract_features
+from visloc.features.options import FeatureSettings
 from visloc.geometry.rgbd import back_project, colour_to_depth_pixels, sample_depth, to_world
 from visloc.io.images import decode_image, load_depth, read_image_bytes
 from visloc.io.layouts import ImageRecord

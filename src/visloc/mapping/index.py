@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from visloc.config import FeatureSettings
+from visloc.features.options import FeatureSettings
 from visloc.mapping.build import IndexRequest
 from visloc.methods.base import ARTEFACT_NAME, IndexImage, IndexInput, ProgressCallback
 from visloc.store import MapData, MapStore

@@ -9,13 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from visloc.config import MatchOptions, bounded
+from visloc.config import bounded
 from visloc.errors import DatasetError
 from visloc.features.sift import descriptors_for_matching
 from visloc.geometry.posegraph import Constraint, optimise_pose_graph, trajectory_errors
 from visloc.geometry.rigid import ransac_rigid
 from visloc.index.vocabulary import InvertedIndex, Quantizer, train_vocabulary
 from visloc.matching.nn import ratio_matches
+from visloc.matching.options import MatchOptions
 from visloc.types import Features
 
 

@@ -14,9 +14,9 @@ import dataclasses
 import time
 from typing import Any
 
-from visloc.config import FeatureSettings
 from visloc.engine import Executor
 from visloc.errors import DatasetError, IncompatibleMapError, NotFoundError
+from visloc.features.options import FeatureSettings
 from visloc.io.layouts import Dataset, PlaceSpec
 from visloc.mapping.build import (
     ProgressCallback,

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from visloc.config import MatchOptions
+from visloc.matching.options import MatchOptions
 
 #: Below this many distance evaluations (n_a * n_b) the exact matrix product beats building and
 #: querying k-d trees on this class of machine; measured by ``bench/matching.py``

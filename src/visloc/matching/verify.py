@@ -13,8 +13,8 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from visloc.config import MatchOptions
 from visloc.matching.nn import mutual_matches
+from visloc.matching.options import MatchOptions
 
 Model = Literal["fundamental", "homography", "none"]
 

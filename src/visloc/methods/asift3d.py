@@ -22,10 +22,11 @@ from typing import Literal
 
 import numpy as np
 
-from visloc.config import AsiftOptions, MatchOptions, bounded
+from visloc.config import bounded
 from visloc.engine.executor import create_executor
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
+from visloc.features.options import AsiftOptions
 from visloc.features.sift import descriptors_for_matching, rootsift
 from visloc.geometry.pose import (
     PoseEstimate,
@@ -35,6 +36,7 @@ from visloc.geometry.pose import (
 )
 from visloc.io.images import centred_camera
 from visloc.matching.nn import KdTreeIndex, ratio_matches, tree_if_needed
+from visloc.matching.options import MatchOptions
 from visloc.methods.base import FeatureLocalizer, elapsed_ms
 from visloc.methods.registry import MethodSpec
 from visloc.store import MapData

@@ -10,12 +10,13 @@ from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
 
-from visloc.config import FeatureSettings, bounded
+from visloc.config import bounded
 from visloc.engine.executor import LocalExecutor
 from visloc.engine.heap import retain_freed_memory
 from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
+from visloc.features.options import FeatureSettings
 from visloc.io.layouts import Dataset
 from visloc.matching.places import matchable_unit
 from visloc.matching.verify import verified_inliers

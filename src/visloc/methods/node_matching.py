@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from visloc.config import EXTRACTOR, MatchOptions, bounded
+from visloc.config import bounded
 from visloc.engine import default_workers
 from visloc.engine.executor import single_threaded_libraries
 from visloc.errors import IncompatibleMapError
+from visloc.features.options import EXTRACTOR
 from visloc.features.sift import descriptors_for_matching
 from visloc.matching.nn import (
     KdTreeIndex,
@@ -26,6 +27,7 @@ from visloc.matching.nn import (
     tree_if_needed,
     use_brute_force,
 )
+from visloc.matching.options import MatchOptions
 from visloc.matching.scores import ScoreName, image_scores
 from visloc.methods.base import FeatureLocalizer, StructureGuardOptions, elapsed_ms
 from visloc.methods.registry import MethodSpec

@@ -20,12 +20,12 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy import sparse
 
-from visloc.config import ColourClusterOptions, SegmentOptions, VocabularyOptions
-from visloc.features.colour import SegmentSignature, segment_signature
+from visloc.features.colour import SegmentOptions, SegmentSignature, segment_signature
 from visloc.features.sift import descriptors_for_matching
 from visloc.index.vocabulary import (
     InvertedIndex,
     Quantizer,
+    VocabularyOptions,
     even_sample,
     train_vocabulary,
     vocabulary_size,
@@ -33,7 +33,7 @@ from visloc.index.vocabulary import (
 from visloc.io.images import load_image
 from visloc.io.layouts import Dataset
 from visloc.methods.base import IndexImage, IndexInput, ProgressCallback
-from visloc.methods.hierarchical.places import colour_labels, colour_places
+from visloc.methods.hierarchical.places import ColourClusterOptions, colour_labels, colour_places
 
 KEY = "hierarchical"
 SIGNATURE = "colour_signature"

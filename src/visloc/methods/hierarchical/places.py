@@ -3,12 +3,23 @@ image shares too few colour segments with the current Place's images."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from visloc.config import ColourClusterOptions
+from visloc.config import bounded
 from visloc.features.colour import SegmentSignature, matching_segments
 from visloc.io.layouts import Dataset, PlaceSpec
 from visloc.mapping.places import labelled_places
+
+
+@dataclass(frozen=True)
+class ColourClusterOptions:
+    """Algorithm 1's thresholds: centroid distance, histogram dissimilarity, similar segments."""
+
+    max_distance: float = bounded(0.1, 0.0, 10.0)
+    max_difference: float = bounded(0.1, 0.0, 10.0)
+    min_similar: int = bounded(4, 0, 10_000)
 
 
 def colour_places(
