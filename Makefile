@@ -22,6 +22,7 @@ demo: install
 ## stop the PostgreSQL server again (pass or fail)
 test: install
 	$(BIN)/ruff check src tests bench scripts
+	$(BIN)/mypy
 	scripts/chromium.sh
 	url="$$(scripts/postgres.sh start)" && trap 'scripts/postgres.sh stop' EXIT && \
 		VISLOC_TEST_POSTGRES_URL="$$url" $(BIN)/python -m pytest -ra
@@ -29,6 +30,7 @@ test: install
 lint: install
 	$(BIN)/ruff check src tests bench scripts
 	$(BIN)/ruff format --check src tests bench
+	$(BIN)/mypy
 
 bench: install
 	$(BIN)/pip install --quiet -e ".[test,bench]"

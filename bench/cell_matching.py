@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import visloc.api as visloc
-import visloc.methods.visloc.search as search
+import visloc.methods.placevote.search as search
 from common import machine, resident_mib
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions

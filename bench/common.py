@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import platform
@@ -22,6 +23,25 @@ def data_root() -> Path:
     if not (root / "7scenes-redkitchen").is_dir():
         raise SystemExit(f"benchmark data not found at {root}: set VISLOC_DATA")
     return root
+
+
+def image_sets(every: int) -> dict[str, list[Path]]:
+    """Every ``every``-th image of each shared set (query sets more densely), by set."""
+    data = data_root()
+    with (data / "ie-tower" / "metadata.csv").open() as handle:
+        ie = [
+            data / "ie-tower" / r["image"] for r in csv.DictReader(handle) if r["split"] == "query"
+        ]
+    return {
+        "ie-tower queries": ie[:: max(1, every // 2)],
+        "ie-tower gallery": sorted((data / "ie-tower").glob("*/*.jpg"))[::every],
+        "corridor": sorted((data / "corridor" / "query").glob("*.jpg"))[:: max(1, every // 6)],
+        "7-Scenes": sorted((data / "7scenes-redkitchen" / "frames").glob("*.color.jpg"))[
+            :: every * 2
+        ],
+        "distractors": sorted((data / "distractors").glob("*.jpg"))[:: every * 8],
+        "loop": sorted((data / "rtabmap-loop" / "samples").glob("*.jpg"))[:: max(1, every // 2)],
+    }
 
 
 def machine() -> str:

@@ -18,7 +18,7 @@ import psutil
 from common import machine
 from shards import scale_map
 from visloc.methods import configure
-from visloc.methods.visloc.ray_shards import connect, stop_shards
+from visloc.methods.placevote.ray_shards import connect, stop_shards
 
 
 def stage_medians(localizer, images: list[np.ndarray], passes: int) -> dict[str, float]:

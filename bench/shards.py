@@ -29,7 +29,7 @@ from visloc.io.images import load_image
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
 from visloc.methods import configure
-from visloc.methods.visloc.ray_shards import connect, shard_status, stop_shards
+from visloc.methods.placevote.ray_shards import connect, shard_status, stop_shards
 from visloc.store import MapData, MapStore
 
 SCALE = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"

@@ -12,14 +12,13 @@ the ladder's pass counts on ie-tower.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import time
 
 import cv2
 import numpy as np
 
-from common import data_root, machine
+from common import image_sets, machine
 from visloc.features.options import SiftOptions
 from visloc.features.sift import (
     contrast_thresholds,
@@ -46,23 +45,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--every", type=int, default=25, help="Every N-th image of each set.")
     args = parser.parse_args()
-    data = data_root()
-    with (data / "ie-tower" / "metadata.csv").open() as handle:
-        ie = [
-            data / "ie-tower" / r["image"] for r in csv.DictReader(handle) if r["split"] == "query"
-        ]
-    sets = {
-        "ie-tower queries": ie[:: max(1, args.every // 2)],
-        "ie-tower gallery": sorted((data / "ie-tower").glob("*/*.jpg"))[:: args.every],
-        "corridor": sorted((data / "corridor" / "query").glob("*.jpg"))[:: max(1, args.every // 6)],
-        "7-Scenes": sorted((data / "7scenes-redkitchen" / "frames").glob("*.color.jpg"))[
-            :: args.every * 2
-        ],
-        "distractors": sorted((data / "distractors").glob("*.jpg"))[:: args.every * 8],
-        "loop": sorted((data / "rtabmap-loop" / "samples").glob("*.jpg"))[
-            :: max(1, args.every // 2)
-        ],
-    }
+    sets = image_sets(args.every)
     options = SiftOptions()
     print(f"machine: {machine()}")
     print("| set | images | identical | ladder s | one floor pass s | median ms ladder / floor |")

@@ -18,7 +18,7 @@ import numpy as np
 from common import machine, resident_mib
 from visloc.features.sift import rootsift
 from visloc.methods.base import stored_artefact
-from visloc.methods.visloc.index import KEY, RetrievalIndex
+from visloc.methods.placevote.index import KEY, RetrievalIndex
 from visloc.store import MapStore
 
 

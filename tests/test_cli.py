@@ -245,6 +245,39 @@ def test_map_from_unknown_settings_is_refused(tmp_path, built):
     assert_clean_failure(visloc("locate", query, "--db", str(copy)), 6, "rebuild the map")
 
 
+def test_a_map_of_another_local_feature_is_built_and_located(tmp_path):
+    write_places(tmp_path / "data", n_places=3, views=3)
+    db, data = str(tmp_path / "orb.db"), str(tmp_path / "data")
+    chosen = ["--set", "features.extractor=orb-teblid"]
+    built = visloc("map", "build", data, "--db", db, "--name", "orb", *chosen, "--json")
+    assert built.returncode == 0, built.stderr
+    scene = textured_scene(101)
+    query = write_image(
+        tmp_path / "q.jpg", warped_view(scene, random_homography(5, scene.shape[:2]))
+    )
+    located = visloc("locate", str(query), "--db", db, "--json")
+    assert located.returncode == 0, located.stderr
+    assert json.loads(located.stdout)["place"] == "room-1"
+    info = visloc("map", "info", "--db", db, "--json")
+    assert json.loads(info.stdout)[0]["feature_options"]["extractor"] == "orb-teblid"
+    assert_clean_failure(
+        visloc("locate", str(query), "--db", db, "--method", "thesis-sift"),
+        6,
+        "method 'thesis-sift' works with 'sift' features only",
+    )
+    other = ["--db", str(tmp_path / "other.db"), "--name", "x"]
+    assert_clean_failure(
+        visloc("map", "build", data, *other, "--set", "features.extractor=surf"),
+        2,
+        "unknown local feature 'surf'",
+    )
+    assert_clean_failure(
+        visloc("map", "build", data, *other, "--method", "hierarchical", *chosen),
+        6,
+        "method 'hierarchical' works with 'sift' features only",
+    )
+
+
 def test_hierarchical_build_and_locate(tmp_path):
     data = tmp_path / "seq"
     for room in range(2):

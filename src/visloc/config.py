@@ -106,7 +106,9 @@ def _field_type(cls: type, name: str) -> Any:
     return typing.get_type_hints(cls)[name]
 
 
-def _checked(value: Any, current: Any, hint: Any, spec: dataclasses.Field, key: str, raw: str):
+def _checked(
+    value: Any, current: Any, hint: Any, spec: dataclasses.Field[Any], key: str, raw: str
+) -> Any:
     allowed = _literal_values(hint)
     if allowed is not None:
         if value not in allowed:

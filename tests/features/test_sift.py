@@ -6,7 +6,7 @@ import pytest
 
 from tests.synthetic import random_homography, textured_scene, warped_view
 from visloc.features import extract_features
-from visloc.features.options import SiftOptions
+from visloc.features.options import FeatureSettings, SiftOptions
 from visloc.features.sift import extract_sift, rootsift
 from visloc.io.images import ImageOptions, to_gray
 from visloc.matching.nn import squared_distances, two_nearest
@@ -83,9 +83,9 @@ def test_rootsift_is_unit_norm_and_hellinger():
 def test_working_resolution_maps_keypoints_back_to_original_pixels():
     scene = textured_scene(5, (480, 640))
     big = cv2.resize(scene, (1280, 960), interpolation=cv2.INTER_CUBIC)
-    at_half = extract_features(big, ImageOptions(max_side=640), SiftOptions())
+    at_half = extract_features(big, FeatureSettings(ImageOptions(max_side=640)))
     small_gray = cv2.resize(to_gray(big), (640, 480), interpolation=cv2.INTER_AREA)
-    direct = extract_features(small_gray, ImageOptions(max_side=0), SiftOptions())
+    direct = extract_features(small_gray, FeatureSettings(ImageOptions(max_side=0)))
     assert np.allclose(at_half.keypoints[:, :2], direct.keypoints[:, :2] * 2.0, atol=1e-3)
     assert np.array_equal(at_half.descriptors, direct.descriptors)
     assert MatchOptions().ratio_squared == 0.49

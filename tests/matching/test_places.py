@@ -8,7 +8,7 @@ from visloc.matching.places import (
     SCALE,
     competitors,
     group_by_cell,
-    matchable_sift,
+    matchable_rows,
     matchable_unit,
     nearest_in_images,
     nearest_in_images_by_cells,
@@ -221,7 +221,7 @@ def test_grouping_by_cell_keeps_the_feature_order_recoverable():
 
 def test_raw_sift_becomes_the_quantized_rootsift_in_one_pass():
     raw = np.random.default_rng(4).integers(0, 200, (40, 128)).astype(np.float32)
-    rows = matchable_sift(raw)
+    rows = matchable_rows(raw, rootsift)
     assert np.array_equal(rows, np.rint(rows))  # integers
     assert np.abs(rows - quantize(rootsift(raw))).max() <= 1.0  # the same up to rounding
     np.testing.assert_allclose(np.linalg.norm(rows, axis=1), SCALE, rtol=1e-3)
@@ -229,5 +229,5 @@ def test_raw_sift_becomes_the_quantized_rootsift_in_one_pass():
 
 def test_matchable_unit_rows_are_the_grouped_rows_given_back_in_feature_order():
     sift = np.random.default_rng(3).integers(0, 256, (50, 128)).astype(np.uint8)
-    grouped = group_by_cell(matchable_sift(sift), np.arange(50) % 7, 7)
-    np.testing.assert_array_equal(matchable_unit(sift), grouped.in_feature_order())
+    grouped = group_by_cell(matchable_rows(sift, rootsift), np.arange(50) % 7, 7)
+    np.testing.assert_array_equal(matchable_unit(sift, rootsift), grouped.in_feature_order())

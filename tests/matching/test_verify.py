@@ -2,8 +2,8 @@ import numpy as np
 
 from tests.synthetic import random_homography, textured_scene, warped_view
 from visloc.features import extract_features
-from visloc.features.options import SiftOptions
-from visloc.io.images import ImageOptions
+from visloc.features.options import FeatureSettings
+from visloc.features.sift import rootsift
 from visloc.matching.places import matchable_unit
 from visloc.matching.verify import geometric_inliers, verified_inliers
 
@@ -27,24 +27,27 @@ def test_matches_that_agree_with_a_homography_survive():
 def test_verified_inliers_count_mutual_matches_that_agree_with_one_model():
     scene = textured_scene(11)
     view = warped_view(scene, random_homography(3, scene.shape[:2]))
-    a, b = (extract_features(rgb, ImageOptions(), SiftOptions()) for rgb in (scene, view))
+    a, b = (extract_features(rgb, FeatureSettings()) for rgb in (scene, view))
     same = verified_inliers(
-        a.keypoints, matchable_unit(a.descriptors), b.keypoints, matchable_unit(b.descriptors)
+        a.keypoints,
+        matchable_unit(a.descriptors, rootsift),
+        b.keypoints,
+        matchable_unit(b.descriptors, rootsift),
     )
     assert same >= 50
     # Another scene: hardly a mutual match, and none that agree with one model.
-    other = extract_features(textured_scene(12), ImageOptions(), SiftOptions())
+    other = extract_features(textured_scene(12), FeatureSettings())
     scattered = verified_inliers(
         a.keypoints,
-        matchable_unit(a.descriptors),
+        matchable_unit(a.descriptors, rootsift),
         other.keypoints,
-        matchable_unit(other.descriptors),
+        matchable_unit(other.descriptors, rootsift),
     )
     assert scattered < 12
     one = verified_inliers(
         a.keypoints[:1],
-        matchable_unit(a.descriptors[:1]),
+        matchable_unit(a.descriptors[:1], rootsift),
         b.keypoints,
-        matchable_unit(b.descriptors),
+        matchable_unit(b.descriptors, rootsift),
     )
     assert one == 0

@@ -19,7 +19,7 @@ import pytest
 from tests.synthetic import write_places
 from visloc.engine import LocalExecutor
 from visloc.io.layouts import read_dataset
-from visloc.mapping.build import build_map
+from visloc.mapping.build import BuildOptions, ExtractorChoice, build_map
 from visloc.store import MapStore
 
 
@@ -85,11 +85,15 @@ def running_server(
             process.kill()
 
 
-def build_rooms(root: Path, name: str = "rooms", db: str | None = None) -> Path:
-    """Three generated places of three views each, as a map in a SQLite file (or in the
-    database ``db`` names)."""
+def build_rooms(
+    root: Path, name: str = "rooms", db: str | None = None, extractor: str = "sift"
+) -> Path:
+    """Three generated places of three views each, as a map of ``extractor`` features in a
+    SQLite file (or in the database ``db`` names)."""
     write_places(root / "data", n_places=3, views=3)
     target = root / "map.db" if db is None else db
+    options = BuildOptions(features=ExtractorChoice(extractor))
     with MapStore.open(str(target), create=True) as store, LocalExecutor() as executor:
-        build_map(read_dataset("folders", root / "data"), store, executor, name=name)
+        dataset = read_dataset("folders", root / "data")
+        build_map(dataset, store, executor, name=name, options=options)
     return target

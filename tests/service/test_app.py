@@ -81,6 +81,19 @@ def test_an_uploaded_view_is_located(server):
         assert max(Image.open(io.BytesIO(thumbnail.content)).size) <= 240
 
 
+def test_a_map_of_another_local_feature_is_served(tmp_path):
+    db = build_rooms(tmp_path, extractor="orb-teblid")
+    scene = textured_scene(102)
+    query = _jpeg(warped_view(scene, random_homography(5, scene.shape[:2])))
+    with running_server(db, "--workers", "1", log=tmp_path / "server.log") as orb:
+        answer = _post(orb.url, query)
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["status"] == "localized" and answer.json()["place"] == "room-2"
+        refused = _post(orb.url, query, method="thesis-sift")
+        assert refused.status_code == 409, refused.text
+        assert "works with 'sift' features only" in refused.json()["detail"]
+
+
 def test_the_map_top_view(server):
     top = httpx.get(f"{server.url}/map.json").json()
     assert top["name"] == "rooms" and top["metric"] is False  # folders: no poses

@@ -27,7 +27,7 @@ def status(
     address: AddressOption = "auto", map_name: MapOption = None, as_json: JsonOption = False
 ) -> None:
     """Every map shard on the cluster: images, memory, queries served, node."""
-    from visloc.methods.visloc.ray_shards import shard_status
+    from visloc.methods.placevote.ray_shards import shard_status
 
     shards = shard_status(address, map_name)
     if as_json:
@@ -58,7 +58,7 @@ def sync(
     """Shards follow their stored map after 'visloc map add' or 'map remove': only the shards
     owning new images read them."""
     from visloc.errors import OptionError
-    from visloc.methods.visloc.ray_shards import sync_shards
+    from visloc.methods.placevote.ray_shards import sync_shards
 
     if map_name is None:
         raise OptionError("--map names the map whose shards follow it")
@@ -78,7 +78,7 @@ def sync(
 @app.command("stop")
 def stop(address: AddressOption = "auto", map_name: MapOption = None) -> None:
     """Stop the shards (of one map, or every map) for good."""
-    from visloc.methods.visloc.ray_shards import stop_shards
+    from visloc.methods.placevote.ray_shards import stop_shards
 
     names = stop_shards(address, map_name)
     console.print(f"stopped {len(names)} shard(s)")

@@ -133,6 +133,7 @@ def build(
             "sift.n_features": n_features,
             "sift.contrast_threshold": contrast_threshold,
             "sift.min_features": min_features,
+            "orb.min_features": min_features,
             "image.max_side": max_side,
             "layout.image_topic": image_topic,
             "layout.depth_topic": depth_topic,

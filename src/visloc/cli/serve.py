@@ -160,7 +160,7 @@ def cluster_overrides(method: str, address: str | None, shards: int) -> list[str
     if method != "visloc":
         raise OptionError(f"--executor ray serves the visloc method, not {method}")
     if not address:
-        from visloc.methods.visloc.ray_shards import cluster_address, connect
+        from visloc.methods.placevote.ray_shards import cluster_address, connect
 
         connect("")
         address = cluster_address()

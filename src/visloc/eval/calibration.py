@@ -9,7 +9,7 @@ import numpy as np
 
 from visloc.errors import DatasetError
 from visloc.features import extract_features
-from visloc.features.options import SiftOptions
+from visloc.features.options import FeatureSettings, SiftOptions
 from visloc.features.sift import rootsift
 from visloc.geometry.calibration import (
     PairObservations,
@@ -17,7 +17,7 @@ from visloc.geometry.calibration import (
     intrinsics_with_focal,
     reprojection_errors,
 )
-from visloc.io.images import ImageOptions, load_depth, load_image
+from visloc.io.images import load_depth, load_image
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.io.layouts.sevenscenes import records as seven_scenes_records
 from visloc.matching.nn import mutual_matches
@@ -36,13 +36,13 @@ def frame_pairs(
     options = MatchOptions(ratio_squared=0.64)
     # Every feature at OpenCV's contrast threshold: the study's own extraction, which the
     # map's feature budget does not change.
-    sift = SiftOptions(n_features=0, target_features=0)
+    settings = FeatureSettings(sift=SiftOptions(n_features=0, target_features=0))
     pairs = []
     for a, b in zip(records[::stride], records[gap::stride], strict=False):
         if a.depth_path is None or a.pose is None or b.pose is None:
             continue
-        fa = extract_features(load_image(a.path), ImageOptions(), sift)
-        fb = extract_features(load_image(b.path), ImageOptions(), sift)
+        fa = extract_features(load_image(a.path), settings)
+        fb = extract_features(load_image(b.path), settings)
         qa, qb = mutual_matches(rootsift(fa.descriptors), rootsift(fb.descriptors), options)
         if len(qa) < MIN_PAIR_MATCHES:
             continue

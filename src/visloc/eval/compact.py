@@ -91,9 +91,7 @@ def compact_study(
     extraction_ms = []
     for query in queries:
         started = time.perf_counter()
-        query_features.append(
-            extract_features(load_image(query.path), settings.image, settings.sift)
-        )
+        query_features.append(extract_features(load_image(query.path), settings))
         extraction_ms.append((time.perf_counter() - started) * 1000.0)
     truth = [correct_images(q, map_data) for q in queries]
     images = map_data.images

@@ -3,7 +3,7 @@
 One run of a query set with the thresholds relaxed (``decision.min_inliers=0``,
 ``decision.min_votes=0``, ``decision.place_ratio=1``: every answer that reaches a decision is
 ``localized``) records each answer's evidence; :func:`sweep` then applies the localizer's own
-rule (:func:`visloc.methods.visloc.decision.decide`) at every pair of thresholds, without
+rule (:func:`visloc.methods.placevote.decision.decide`) at every pair of thresholds, without
 locating anything again. Queries of other buildings (``distractors``) give the share that would
 be answered confidently although the image is not of the map.
 """
@@ -15,8 +15,8 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from visloc.eval.queries import QueryOutcome
-from visloc.methods.visloc.decision import decide
-from visloc.methods.visloc.options import DecisionOptions
+from visloc.methods.placevote.decision import decide
+from visloc.methods.placevote.options import DecisionOptions
 
 #: The thresholds relaxed for the recording run (as ``--set`` overrides).
 RELAXED = ("decision.min_inliers=0", "decision.min_votes=0", "decision.place_ratio=1")

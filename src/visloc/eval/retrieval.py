@@ -8,7 +8,6 @@ from collections.abc import Callable
 import numpy as np
 
 from visloc.eval.queries import is_correct
-from visloc.features.sift import rootsift
 from visloc.io.images import load_image
 from visloc.io.layouts import Query
 from visloc.methods import configure
@@ -43,7 +42,9 @@ def retrieval_recall(
             rgb = load_image(query.path)
             features, _ = index.extract(rgb)
             features = features.subset(index.options.query.max_features)
-            ids, similarity, _ = index.retrieve(rootsift(features.descriptors), depth)
+            ids, similarity, _ = index.retrieve(
+                index.feature.unit_rows(features.descriptors, 1.0), depth
+            )
             ranked = [
                 Candidate(int(i), names[int(i)], place_of[int(i)], float(s))
                 for i, s in zip(ids.tolist(), similarity.tolist(), strict=True)

@@ -54,7 +54,7 @@ def detect_views(
     ``max_tilt = 0``, which is plain SIFT, the baseline ASIFT is compared with. At most
     ``per_view`` features per view, strongest first (0: all).
     """
-    detector = cv2.AffineFeature_create(sift_detector(sift, per_view))
+    detector = cv2.AffineFeature_create(sift_detector(sift, per_view))  # type: ignore[attr-defined]
     detector.setViewParams([t for t, _ in views], [r for _, r in views])
     return keypoints_to_arrays(*detector.detectAndCompute(gray, None))
 
@@ -70,7 +70,9 @@ def _detect_group(
 MIN_VIEW_SIDE = 16
 
 
-def views_for_size(views: list[tuple[float, float]], shape: tuple[int, ...]) -> list:
+def views_for_size(
+    views: list[tuple[float, float]], shape: tuple[int, ...]
+) -> list[tuple[float, float]]:
     """The views whose tilt leaves at least :data:`MIN_VIEW_SIDE` pixels of the image's
     shorter side (all of them on any ordinary photo; none on a 1-pixel-wide strip)."""
     short = min(shape[:2])

@@ -132,7 +132,8 @@ def segment_signature(rgb: np.ndarray, options: SegmentOptions) -> SegmentSignat
 def dissimilarities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """dissimilarity(A, B) = sqrt(sum_i (a_x^i - b_x^i)^2 + (a_y^i - b_y^i)^2), all pairs."""
     diff = a[:, None, :].astype(np.float64) - b[None, :, :].astype(np.float64)
-    return np.sqrt((diff**2).sum(axis=2))
+    distances: np.ndarray = np.sqrt((diff**2).sum(axis=2))
+    return distances
 
 
 def matching_segments(

@@ -8,10 +8,11 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from visloc.config import bounded
-from visloc.errors import IncompatibleMapError
+from visloc.errors import IncompatibleMapError, OptionError
+from visloc.features.registry import local_feature
 from visloc.io.images import ImageOptions
 
-#: The local feature extractor every stored map holds.
+#: The local feature a map holds unless its build chose another (``features.extractor``).
 EXTRACTOR = "sift"
 
 
@@ -32,6 +33,27 @@ class SiftOptions:
     edge_threshold: float = bounded(10.0, 0.0, 1000.0)
     sigma: float = bounded(1.6, 0.1, 10.0)
     #: Images with fewer features are uninformative: skipped at build time, refused at query time.
+    min_features: int = bounded(25, 0, 100_000)
+
+
+@dataclass(frozen=True)
+class OrbOptions:
+    """OpenCV's ORB keypoints (``cv2.ORB_create``) described by TEBLID
+    (``cv2.xfeatures2d.TEBLID``, 256 bits), with the same budget rule as SIFT's."""
+
+    #: Keep at most this many keypoints (ORB's own cap, by Harris score).
+    n_features: int = bounded(2000, 1, 1_000_000)
+    scale_factor: float = bounded(1.2, 1.01, 4.0)
+    n_levels: int = bounded(8, 1, 32)
+    fast_threshold: int = bounded(20, 1, 255)
+    #: An image with fewer keypoints is detected again at half the FAST threshold, down to
+    #: ``min_fast_threshold`` (0: one pass), as SIFT lowers its contrast threshold.
+    target_features: int = bounded(800, 0, 1_000_000)
+    min_fast_threshold: int = bounded(5, 1, 255)
+    #: Border without keypoints, in pixels of each pyramid level. Half ORB's 31-pixel patch
+    #: keeps the orientation patch inside the image; OpenCV's default (31) leaves only a
+    #: third of a 160x120 frame.
+    edge_threshold: int = bounded(16, 0, 255)
     min_features: int = bounded(25, 0, 100_000)
 
 
@@ -67,6 +89,13 @@ class FeatureSettings:
     image: ImageOptions = field(default_factory=ImageOptions)
     sift: SiftOptions = field(default_factory=SiftOptions)
     extractor: str = EXTRACTOR
+    orb: OrbOptions = field(default_factory=OrbOptions)
+
+    @property
+    def min_features(self) -> int:
+        """Images with fewer features are skipped at build time and refused at query time
+        (the chosen extractor's own ``min_features``)."""
+        return int(getattr(self, local_feature(self.extractor).section).min_features)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -78,12 +107,15 @@ class FeatureSettings:
         try:
             # Maps from before the feature budget: one pass, every feature.
             sift = {"target_features": 0, "n_features": 0} | dict(data["sift"])
-            return cls(
+            settings = cls(
                 image=ImageOptions(**data["image"]),
                 sift=SiftOptions(**sift),
                 extractor=data.get("extractor", EXTRACTOR),
+                orb=OrbOptions(**data.get("orb", {})),
             )
-        except (KeyError, TypeError) as exc:
+            local_feature(settings.extractor)
+            return settings
+        except (KeyError, TypeError, OptionError) as exc:
             raise IncompatibleMapError(
                 f"the map's feature settings are not ones this visloc knows ({exc}): "
                 "rebuild the map with this version"

@@ -1,21 +1,26 @@
-"""SIFT features from OpenCV, stored as uint8, and the RootSIFT transform."""
+"""SIFT features from OpenCV, stored as uint8, and the RootSIFT transform (their unit rows)."""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
+from typing import Any
 
 import cv2
 import numpy as np
 
 from visloc.features.options import SiftOptions
+from visloc.features.registry import LocalFeature
 from visloc.types import Features
 
+DESCRIPTOR_BYTES = 128
 
-def sift_detector(options: SiftOptions, n_features: int = 0) -> cv2.SIFT:
+
+def sift_detector(options: SiftOptions, n_features: int = 0) -> Any:
     """OpenCV's SIFT with the given parameters; ``n_features`` > 0 keeps that many of the
     strongest responses (ties at the cut included) before describing them (ASIFT's backend
     caps each simulated view this way)."""
-    return cv2.SIFT_create(
+    return cv2.SIFT_create(  # type: ignore[attr-defined]  # missing from OpenCV's stubs
         nfeatures=n_features,
         nOctaveLayers=options.n_octave_layers,
         contrastThreshold=options.contrast_threshold,
@@ -63,7 +68,7 @@ def extract_sift(gray: np.ndarray, options: SiftOptions) -> Features:
     return features_from_table(table, descriptors).subset(options.n_features or None)
 
 
-def keypoint_table(keypoints) -> np.ndarray:
+def keypoint_table(keypoints: Sequence[Any]) -> np.ndarray:
     """OpenCV keypoints as a (N, 5) float32 table: x, y, size, angle, response."""
     # OpenCV hands keypoints back as Python objects; this one pass turns them into arrays.
     return np.array(
@@ -71,28 +76,32 @@ def keypoint_table(keypoints) -> np.ndarray:
     ).reshape(-1, 5)
 
 
-def keypoints_to_arrays(keypoints, descriptors) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's keypoints and descriptors as a keypoint table and a (N, 128) array (empty
+def keypoints_to_arrays(
+    keypoints: Sequence[Any], descriptors: np.ndarray | None, width: int = DESCRIPTOR_BYTES
+) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's keypoints and descriptors as a keypoint table and a (N, width) array (empty
     ones when nothing was found)."""
     if descriptors is None:
-        return np.zeros((0, 5), np.float32), np.zeros((0, 128), np.float32)
+        return np.zeros((0, 5), np.float32), np.zeros((0, width), np.float32)
     return keypoint_table(keypoints), descriptors
 
 
-def keypoints_to_features(keypoints, descriptors) -> Features:
+def keypoints_to_features(keypoints: Sequence[Any], descriptors: np.ndarray | None) -> Features:
     """OpenCV keypoints and descriptors as Features, sorted by decreasing response."""
     return features_from_table(*keypoints_to_arrays(keypoints, descriptors))
 
 
-def features_from_table(table: np.ndarray, descriptors: np.ndarray | None) -> Features:
-    """A keypoint table (x, y, size, angle, response) and its descriptors as Features,
-    strongest response first.
+def features_from_table(
+    table: np.ndarray, descriptors: np.ndarray | None, width: int = DESCRIPTOR_BYTES
+) -> Features:
+    """A keypoint table (x, y, size, angle, response) and its descriptors (``width`` columns)
+    as uint8 Features, strongest response first.
 
     Ties are ordered by position, size and angle: one extremum gives a keypoint per dominant
     orientation, all with its response, and OpenCV's budget reorders them.
     """
     if len(table) == 0 or descriptors is None:
-        return Features(np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8))
+        return Features(np.zeros((0, 4), np.float32), np.zeros((0, width), np.uint8))
     order = np.lexsort((table[:, 3], table[:, 2], table[:, 1], table[:, 0], -table[:, 4]))
     return Features(
         keypoints=np.ascontiguousarray(table[order, :4]),
@@ -120,3 +129,13 @@ def descriptors_for_matching(descriptors: np.ndarray, use_rootsift: bool) -> np.
     if use_rootsift:
         return rootsift(descriptors)
     return descriptors.astype(np.float32)
+
+
+FEATURE = LocalFeature(
+    name="sift",
+    description="OpenCV SIFT, compared as RootSIFT (Hellinger distance)",
+    section="sift",
+    describe=extract_sift,
+    unit_rows=rootsift,
+    descriptor_bytes=DESCRIPTOR_BYTES,
+)

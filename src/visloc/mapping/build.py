@@ -14,16 +14,20 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from visloc.engine import Executor
 from visloc.errors import DatasetError
-from visloc.features.options import FeatureSettings, SiftOptions
+from visloc.features.options import EXTRACTOR, FeatureSettings, OrbOptions, SiftOptions
+from visloc.features.registry import local_feature
 from visloc.io.images import ImageOptions
 from visloc.io.layouts import Dataset
 from visloc.mapping.extract import ExtractedImage, extract_image, in_world
 from visloc.mapping.places import PlaceOptions, assign_places
 from visloc.mapping.register import RegistrationOptions, register_images
 from visloc.mapping.sfm import SfmOptions, reconstruct
-from visloc.methods.base import ARTEFACT_NAME, Indexer, IndexImage, IndexInput
+from visloc.methods.base import ARTEFACT_NAME, Indexer, IndexImage, IndexInput, check_extractor
+from visloc.methods.registry import get_method
 from visloc.store import MapStore
 from visloc.store.writer import MapWriter
 from visloc.types import Features
@@ -32,19 +36,31 @@ ProgressCallback = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)
+class ExtractorChoice:
+    """Which local feature the map holds (a name of :mod:`visloc.features.registry`)."""
+
+    extractor: str = EXTRACTOR
+
+
+@dataclass(frozen=True)
 class BuildOptions:
     """Everything a build decides: features, places, registration (``--set section.field``)."""
 
+    features: ExtractorChoice = field(default_factory=ExtractorChoice)
     image: ImageOptions = field(default_factory=ImageOptions)
     sift: SiftOptions = field(default_factory=SiftOptions)
+    orb: OrbOptions = field(default_factory=OrbOptions)
     places: PlaceOptions = field(default_factory=PlaceOptions)
     registration: RegistrationOptions = field(default_factory=RegistrationOptions)
     sfm: SfmOptions = field(default_factory=SfmOptions)
 
     @property
-    def features(self) -> FeatureSettings:
-        """The feature settings stored on the map."""
-        return FeatureSettings(image=self.image, sift=self.sift)
+    def feature_settings(self) -> FeatureSettings:
+        """The feature settings stored on the map (the extractor checked: OptionError)."""
+        local_feature(self.features.extractor)
+        return FeatureSettings(
+            image=self.image, sift=self.sift, extractor=self.features.extractor, orb=self.orb
+        )
 
 
 @dataclass(frozen=True)
@@ -104,7 +120,7 @@ def extract_dataset(
     ]
     if not kept:
         raise DatasetError(
-            f"no image of {dataset.root} has {settings.sift.min_features} or more features; "
+            f"no image of {dataset.root} has {settings.min_features} or more features; "
             "nothing to build"
         )
     return kept, skipped
@@ -178,13 +194,19 @@ def build_map(
 ) -> BuildSummary:
     """Extract features of every image on the executor, then write the map in one transaction.
 
-    Nothing is written unless the whole build succeeds. Images with fewer than
-    ``options.sift.min_features`` features are skipped and listed; unreadable images stop the
+    Nothing is written unless the whole build succeeds. Images with fewer than the chosen
+    extractor's ``min_features`` features are skipped and listed; unreadable images stop the
     build unless ``skip_bad_images``. ``indexes`` None builds the default method's index;
     ``[]`` builds none.
     """
     options = options or BuildOptions()
-    settings = options.features
+    settings = options.feature_settings
+    indexes = default_indexes() if indexes is None else indexes
+    for request in indexes:
+        if request.method:
+            check_extractor(
+                request.method, get_method(request.method).extractors, settings.extractor
+            )
     indexes = default_indexes() if indexes is None else indexes
     if not dataset.images:
         raise DatasetError(f"{dataset.root} has no images to build a map from")
@@ -205,13 +227,15 @@ def build_map(
         dataset, settings, executor, skip_bad_images, per_image, progress
     )
     registration: dict[str, Any] | None = None
+    poses: list[np.ndarray | None]
     if dataset.needs_registration:
         steps.append("register")
-        poses, registration = register_images(
+        registered, registration = register_images(
             [e.features for e in kept],  # type: ignore[misc]
             [e.record.truth_pose for e in kept],
             options.registration,
         )
+        poses = list(registered)
     else:
         poses = [e.record.pose for e in kept]
     kept = [in_world(e, pose) for e, pose in zip(kept, poses, strict=True)]
@@ -232,8 +256,8 @@ def build_map(
         place_ids = {
             p.name: writer.add_place(p.name, p.description, p.attributes) for p in dataset.places
         }
-        for source, target, weight in dataset.edges:
-            writer.add_edge(place_ids[source], place_ids[target], weight)
+        for start, end, weight in dataset.edges:
+            writer.add_edge(place_ids[start], place_ids[end], weight)
         image_ids = write_images(writer, kept, place_ids, settings)
         source = index_input_of(name, image_ids, kept, settings)
         features = {i.id: source.features(i.id) for i in source.images}

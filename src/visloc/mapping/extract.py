@@ -55,11 +55,11 @@ def extract_image(
         if not skip_bad_images:
             raise
         return ExtractedImage(record, None, skipped=str(exc))
-    features = extract_features(rgb, settings.image, settings.sift)
+    features = extract_features(rgb, settings)
     digest = hashlib.sha256(data).hexdigest()
     height, width = rgb.shape[:2]
-    if len(features) < settings.sift.min_features:
-        reason = f"{len(features)} features < {settings.sift.min_features}"
+    if len(features) < settings.min_features:
+        reason = f"{len(features)} features < {settings.min_features}"
         return ExtractedImage(record, None, width, height, digest, skipped=reason)
     if record.depth_path is not None and record.intrinsics is not None:
         features = with_camera_points(

@@ -21,16 +21,18 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from visloc.features.sift import rootsift
+from visloc.features.registry import UnitRows
 
 if TYPE_CHECKING:
     from scipy import sparse
 
-#: The largest squared distance between two RootSIFT descriptors (unit, non-negative).
+#: The squared distance of two orthogonal unit rows: the largest between two RootSIFT
+#: descriptors (non-negative), and a binary descriptor's chance level (half its bits differ).
+#: Also what an image with nothing to compare gives.
 MAX_SQDIST = 2.0
 
-#: Unit, non-negative descriptors are matched as integers: ``rint(SCALE x d)``. A dot product
-#: of two such rows is at most about SCALE² < 2²⁴ and every partial sum is an integer no
+#: Unit descriptors are matched as integers: ``rint(SCALE x d)``. A dot product of two such
+#: rows is at most about SCALE² < 2²⁴ in magnitude and every partial sum is an integer no
 #: larger, so float32 matrix products are exact whatever the summation order BLAS picks for a
 #: shape: the same image gives bit-identical distances in any block, any shard. The rounding
 #: moves a squared distance by less than 2e-3 (tests/matching/test_places.py).
@@ -39,23 +41,23 @@ _SIMILARITY_PER_UNIT = np.float32(1.0 / SCALE**2)
 
 
 def quantize(unit: np.ndarray) -> np.ndarray:
-    """Unit, non-negative descriptors (RootSIFT) as the integer-valued float32 rows matched
-    here."""
+    """Unit descriptor rows (RootSIFT's, or a binary descriptor's ±1/√bits) as the
+    integer-valued float32 rows matched here."""
     scaled = np.multiply(unit, np.float32(SCALE), dtype=np.float32)
     return np.rint(scaled, out=scaled)
 
 
-def matchable_sift(sift: np.ndarray) -> np.ndarray:
-    """Raw SIFT descriptors as the rows matched here: :func:`quantize` of their RootSIFT, with
-    the scale folded into RootSIFT's normalisation (a map image's rows on a cache miss)."""
-    scaled = rootsift(sift, scale=SCALE)
+def matchable_rows(descriptors: np.ndarray, unit_rows: UnitRows) -> np.ndarray:
+    """Stored descriptors as the rows matched here: :func:`quantize` of their unit rows, with
+    the scale folded into the normalisation (a map image's rows on a cache miss)."""
+    scaled = unit_rows(descriptors, SCALE)
     return np.rint(scaled, out=scaled)
 
 
-def matchable_unit(sift: np.ndarray) -> np.ndarray:
-    """Raw SIFT descriptors as unit rows rounded exactly as :func:`matchable_sift` rounds
-    them (the values :meth:`CellRows.in_feature_order` gives back), in feature order."""
-    rows = matchable_sift(sift)
+def matchable_unit(descriptors: np.ndarray, unit_rows: UnitRows) -> np.ndarray:
+    """Stored descriptors as unit rows rounded exactly as :func:`matchable_rows` rounds them
+    (the values :meth:`CellRows.in_feature_order` gives back), in feature order."""
+    rows = matchable_rows(descriptors, unit_rows)
     return np.divide(rows, np.float32(SCALE), out=rows)
 
 
@@ -103,7 +105,7 @@ class CellRows:
     Grouped once when an image enters a cache, so that a query gathers a cell's rows from
     every shortlisted image by slicing instead of sorting the shortlist's rows again."""
 
-    #: The integer rows of :func:`quantize` / :func:`matchable_sift` as int16 (every value is
+    #: The integer rows of :func:`quantize` / :func:`matchable_rows` as int16 (every value is
     #: at most SCALE): half the memory of float32, turned back into float32 cell by cell.
     rows: np.ndarray
     bounds: np.ndarray

@@ -141,7 +141,7 @@ class Asift3dLocalizer(FeatureLocalizer):
         self._index = None
         if self.options.retrieval.shortlist > 0:
             from visloc.methods.base import stored_artefact
-            from visloc.methods.visloc.index import KEY, RetrievalIndex
+            from visloc.methods.placevote.index import KEY, RetrievalIndex
 
             self._index = stored_artefact(map_data, KEY, RetrievalIndex, "visloc")
         self._scan_position = {scan.id: k for k, scan in enumerate(self._scans)}
@@ -161,9 +161,7 @@ class Asift3dLocalizer(FeatureLocalizer):
         options, matching = self.options.asift, self.options.matching
         started = time.perf_counter()
         # Computed once and shared by every scan's matching task (the paper's cache file).
-        features = extract_features(
-            rgb, self.settings.image, self.settings.sift, options, self._executor
-        )
+        features = extract_features(rgb, self.settings, options, self._executor)
         timings = {"asift_ms": elapsed_ms(started)}
         too_few = self.too_few_features(features, timings)
         if too_few is not None:

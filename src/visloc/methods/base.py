@@ -16,7 +16,8 @@ from visloc.engine.heap import retain_freed_memory
 from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
-from visloc.features.options import FeatureSettings
+from visloc.features.options import EXTRACTOR, FeatureSettings
+from visloc.features.registry import LocalFeature, local_feature
 from visloc.io.layouts import Dataset
 from visloc.matching.places import matchable_unit
 from visloc.matching.verify import verified_inliers
@@ -147,7 +148,7 @@ def stored_artefact(map_data: MapData, key: str, kind: type[A], method: str) -> 
         )
     options, arrays = found
     try:
-        return kind.from_arrays(options, arrays)  # type: ignore[attr-defined]
+        return kind.from_arrays(options, arrays)  # type: ignore[attr-defined,no-any-return]
     except (KeyError, TypeError, ValueError) as exc:
         raise IncompatibleMapError(
             f"map {map_data.info.name!r} holds a {key} index this visloc cannot read ({exc}): "
@@ -189,6 +190,19 @@ class StructureGuardOptions:
     query_features: int = bounded(4000, 2, 100_000)
 
 
+def check_extractor(
+    method: str, extractors: tuple[str, ...], extractor: str, map_name: str | None = None
+) -> None:
+    """Refuse (IncompatibleMapError) a method on features it does not work with."""
+    if extractor in extractors:
+        return
+    holds = f"map {map_name!r} holds" if map_name else "the build extracts"
+    raise IncompatibleMapError(
+        f"{holds} {extractor!r} features; method {method!r} works with "
+        f"{' or '.join(repr(e) for e in extractors)} features only"
+    )
+
+
 class FeatureLocalizer:
     """Shared steps of the localizers: query features with the map's settings, the
     too-few-features answer, and the answer from ranked candidates (behind the structure
@@ -196,6 +210,9 @@ class FeatureLocalizer:
 
     ``options`` must have a ``decision`` section with ``uncertain_below`` and ``top_k``.
     """
+
+    #: The local features (names of :mod:`visloc.features.registry`) the method works with.
+    extractors: ClassVar[tuple[str, ...]] = (EXTRACTOR,)
 
     def __init__(self, name: str, options: Any) -> None:
         self.name = name
@@ -210,10 +227,24 @@ class FeatureLocalizer:
             raise RuntimeError("prepare() the localizer with a map first")
         return self._settings
 
+    @property
+    def map_data(self) -> MapData:
+        """The map the localizer was prepared with."""
+        if self._map is None:
+            raise RuntimeError("prepare() the localizer with a map first")
+        return self._map
+
+    @property
+    def feature(self) -> LocalFeature:
+        """The map's local feature (its extraction and its unit rows)."""
+        return local_feature(self.settings.extractor)
+
     def use_map_settings(self, map_data: MapData) -> None:
         """Adopt the feature settings the map was built with (and the map, whose views the
         structure guard checks answers against)."""
-        self._settings = FeatureSettings.from_dict(map_data.info.feature_options)
+        settings = FeatureSettings.from_dict(map_data.info.feature_options)
+        check_extractor(self.name, self.extractors, settings.extractor, map_data.info.name)
+        self._settings = settings
         self._map = map_data
 
     def close(self) -> None:
@@ -226,14 +257,14 @@ class FeatureLocalizer:
         single_thread_blas()
         retain_freed_memory()
         started = time.perf_counter()
-        features = extract_features(rgb, self.settings.image, self.settings.sift)
+        features = extract_features(rgb, self.settings)
         return features, {"features_ms": elapsed_ms(started)}
 
     def too_few_features(
         self, features: Features, timings: dict[str, float]
     ) -> Localization | None:
         """The ``insufficient_features`` answer, or None when there are enough features."""
-        minimum = self.settings.sift.min_features
+        minimum = self.settings.min_features
         if len(features) >= minimum:
             return None
         return Localization(
@@ -304,9 +335,9 @@ class FeatureLocalizer:
         query = features.subset(guard.query_features)
         inliers = verified_inliers(
             query.keypoints,
-            matchable_unit(query.descriptors),
+            matchable_unit(query.descriptors, self.feature.unit_rows),
             stored.keypoints,
-            matchable_unit(stored.descriptors),
+            matchable_unit(stored.descriptors, self.feature.unit_rows),
             ratio_squared=guard.ratio_squared,
             threshold_px=guard.threshold_px,
         )

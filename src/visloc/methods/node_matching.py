@@ -17,8 +17,6 @@ import numpy as np
 from visloc.config import bounded
 from visloc.engine import default_workers
 from visloc.engine.executor import single_threaded_libraries
-from visloc.errors import IncompatibleMapError
-from visloc.features.options import EXTRACTOR
 from visloc.features.sift import descriptors_for_matching
 from visloc.matching.nn import (
     KdTreeIndex,
@@ -88,11 +86,6 @@ class NodeMatchingLocalizer(FeatureLocalizer):
     def prepare(self, map_data: MapData) -> None:
         """Hold every image's matching descriptors in memory, grouped by place."""
         self.use_map_settings(map_data)
-        if self.settings.extractor != EXTRACTOR:
-            raise IncompatibleMapError(
-                f"map {map_data.info.name!r} holds {self.settings.extractor!r} features; "
-                f"method {self.name!r} matches {EXTRACTOR!r} features"
-            )
         use_root = self.options.matching.rootsift
         self._places = {p.name: [] for p in map_data.places}
         self._images = {}

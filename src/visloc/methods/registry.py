@@ -20,6 +20,7 @@ from typing import Any
 
 from visloc.config import apply_overrides, config_assignments, option_names
 from visloc.errors import OptionError
+from visloc.features.options import EXTRACTOR
 from visloc.methods.base import Indexer, Localizer
 
 #: The method a user gets without choosing one.
@@ -42,6 +43,11 @@ class MethodSpec:
     uses: tuple[str, ...] = ("keypoints", "descriptors")
     #: The seed method this one reproduces, or "" for visloc's own.
     reproduces: str = ""
+
+    @property
+    def extractors(self) -> tuple[str, ...]:
+        """The local features the method works with (its localizer's ``extractors``)."""
+        return tuple(getattr(self.localizer, "extractors", (EXTRACTOR,)))
 
     def configure(self, assignments: list[str] | None = None) -> Any:
         """The method's options with ``section.field=value`` overrides applied and checked."""
@@ -74,7 +80,7 @@ class MethodSpec:
 def _builtin_modules() -> list[str]:
     # One line per method module.
     return [
-        "visloc.methods.visloc",
+        "visloc.methods.placevote",
         "visloc.methods.node_matching",
         "visloc.methods.hierarchical",
         "visloc.methods.compact",

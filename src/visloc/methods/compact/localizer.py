@@ -65,11 +65,11 @@ class CompactLocalizer(FeatureLocalizer):
 
     def prepare(self, map_data: MapData) -> None:
         """Index the chosen map features (plain, outlier-free, selected) or the codewords."""
+        self.use_map_settings(map_data)  # first: a map of other features is refused as such
         options = self.options.compact
         artefact = None
         if options.stage != "plain" or options.codebook:
             artefact = stored_artefact(map_data, KEY, CompactIndex, self.name)
-        self.use_map_settings(map_data)
         self.place_names = [p.name for p in map_data.places]
         place_index = {p.id: k for k, p in enumerate(map_data.places)}
         self.images = map_data.images

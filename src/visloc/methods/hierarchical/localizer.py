@@ -74,8 +74,8 @@ class HierarchicalLocalizer(FeatureLocalizer):
 
     def prepare(self, map_data: MapData) -> None:
         """Load signatures and vocabularies from the map's hierarchical index."""
+        self.use_map_settings(map_data)  # first: a map of other features is refused as such
         artefact = stored_artefact(map_data, KEY, HierarchicalIndex, self.name)
-        self.use_map_settings(map_data)
         self.segment_options = artefact.segment_options
         self._rootsift = bool(artefact.options.get("rootsift", False))
         self._images = {i.id: i for i in map_data.images}

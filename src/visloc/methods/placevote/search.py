@@ -5,8 +5,8 @@ inverted file, their features' words. The localizer asks: which images does the 
 score highest (``top``), how near is each query feature to each shortlisted image
 (``nearest``), and which matches of a few images agree geometrically (``verify``). Over the
 whole map that is one shard in this process; on a cluster it is several shards, each in its
-own actor (:mod:`visloc.methods.visloc.ray_shards`), and
-:class:`~visloc.methods.visloc.sharding.ShardSet` fans the questions out and merges the
+own actor (:mod:`visloc.methods.placevote.ray_shards`), and
+:class:`~visloc.methods.placevote.sharding.ShardSet` fans the questions out and merges the
 answers.
 
 The merged answers are bit-identical to one shard's: a shard scores with the whole map's idf
@@ -29,17 +29,18 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.errors import IncompatibleMapError
+from visloc.features.registry import UnitRows
 from visloc.index.inverted_file import InvertedFile
 from visloc.matching.places import (
     CellRows,
     group_by_cell,
-    matchable_sift,
+    matchable_rows,
     matchable_unit,
     nearest_in_images,
     nearest_in_images_by_cells,
 )
 from visloc.matching.verify import Model, verified_matches
-from visloc.methods.visloc.index import RetrievalIndex
+from visloc.methods.placevote.index import RetrievalIndex
 from visloc.types import Features
 
 FeatureReader = Callable[[list[int]], dict[int, Features]]
@@ -80,8 +81,9 @@ class VerificationOptions:
 class ImageSearch(Protocol):
     """The questions the localizer asks of the map's images (one shard or many)."""
 
-    #: Images searched, as of the last ``top`` (a cluster's shards follow the stored map).
-    indexed: int
+    @property
+    def indexed(self) -> int:
+        """Images searched, as of the last ``top`` (a cluster's shards follow the stored map)."""
 
     def top(self, words: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` images the inverted file scores highest: ids and scores, best first."""
@@ -138,9 +140,11 @@ class Shard:
         cells: np.ndarray,
         cache_mb: int,
         *,
+        unit_rows: UnitRows,
         label: str = "shard 1/1",
     ) -> None:
         self._read = read
+        self._unit_rows = unit_rows
         self.inverted = inverted
         self._feature_words = feature_words
         self._word_cell = cells
@@ -205,7 +209,7 @@ class Shard:
                 keypoints,
                 query[:strongest],
                 features.keypoints,
-                matchable_unit(features.descriptors[:strongest]),
+                matchable_unit(features.descriptors[:strongest], self._unit_rows),
                 ratio_squared=options.ratio_squared,
                 model=options.model,
                 threshold_px=options.threshold_px,
@@ -237,8 +241,8 @@ class Shard:
         """Nothing to release: the features go with the shard."""
 
     def _matchable(self, image_ids: list[int], map_features: int = 0) -> list[CellRows]:
-        """Map images' RootSIFT descriptors (their ``map_features`` strongest; 0: all) grouped
-        by cell, from the LRU cache or computed now: only the images it misses are read."""
+        """Map images' matchable rows (their ``map_features`` strongest; 0: all) grouped by
+        cell, from the LRU cache or computed now: only the images it misses are read."""
         cache = self._matchable_rows
         keys = [(i, map_features) for i in image_ids]
         with self._lock:
@@ -252,7 +256,7 @@ class Shard:
             for key in missing:
                 image_id = key[0]
                 cells = self._word_cell[self._feature_words[image_id]][:strongest]
-                rows = matchable_sift(features[image_id].descriptors[:strongest])
+                rows = matchable_rows(features[image_id].descriptors[:strongest], self._unit_rows)
                 found[key] = self._remember(key, group_by_cell(rows, cells, self._n_cells))
         return [found[key] for key in keys]
 

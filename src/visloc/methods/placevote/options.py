@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from visloc.config import bounded
-from visloc.methods.visloc.search import VerificationOptions
+from visloc.methods.placevote.search import VerificationOptions
 
 __all__ = [
     "DecisionOptions",

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from visloc.geometry.pose import estimate_pose_colmap
-from visloc.methods.visloc.options import PoseOptions
-from visloc.methods.visloc.search import ImageMatches
+from visloc.methods.placevote.options import PoseOptions
+from visloc.methods.placevote.search import ImageMatches
 from visloc.types import Camera, CameraPose, CameraSource, Features
 
 

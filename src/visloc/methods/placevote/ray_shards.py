@@ -1,6 +1,6 @@
 """Map shards in Ray actors: the map held once on a cluster, shared by every caller.
 
-Shard k of n of a map is a detached, named actor (:class:`visloc.methods.visloc.sharding.
+Shard k of n of a map is a detached, named actor (:class:`visloc.methods.placevote.sharding.
 StoredShard` made remote): it reads its share of the images (balanced by feature count) and
 its rows of the image index from the database once and stays up. Any process connected to
 the cluster — several ``visloc serve`` front ends, their workers, a script — attaches to the
@@ -26,8 +26,8 @@ from visloc.config import DB_ENVIRONMENT
 from visloc.engine.ray_executor import NAMESPACE, connect, ray_module
 from visloc.errors import IncompatibleMapError, OptionError, ServiceError, VislocError
 from visloc.index.vocabulary_tree import VocabularyTree
-from visloc.methods.visloc.index import KEY
-from visloc.methods.visloc.sharding import ShardSet, StoredShard
+from visloc.methods.placevote.index import KEY
+from visloc.methods.placevote.sharding import ShardSet, StoredShard
 from visloc.store import MapData, MapStore
 
 #: A shard is restarted at most this often, and a call retried this often, before a query

@@ -1,4 +1,6 @@
-"""visloc's own default: retrieval, place-level matching, verification, metric pose.
+"""visloc's own default (registered as ``visloc``): retrieval, then *place votes* — each query
+feature votes for the place whose match is clearly closer than in any other — verification,
+metric pose. The package is named for that step.
 
 Its stages are modules: ``options`` (every section), ``search`` (the query protocol and the
 in-process shard), ``sharding`` (the map split into shards, asked as one), ``voting`` (the
@@ -8,16 +10,17 @@ verdict), ``pose`` (PnP from pooled matches) and ``localizer``, which composes t
 
 from __future__ import annotations
 
+from visloc.methods.placevote.index import RetrievalIndexer
+from visloc.methods.placevote.localizer import VislocLocalizer
+from visloc.methods.placevote.options import VislocOptions
 from visloc.methods.registry import MethodSpec
-from visloc.methods.visloc.index import RetrievalIndexer
-from visloc.methods.visloc.localizer import VislocLocalizer
-from visloc.methods.visloc.options import VislocOptions
 
 METHODS = [
     MethodSpec(
         name="visloc",
         description=(
-            "visloc's default: RootSIFT, a vocabulary-tree inverted file picks a shortlist, "
+            "visloc's default: on the map's local features (RootSIFT, or ORB+TEBLID), a "
+            "vocabulary-tree inverted file picks a shortlist, "
             "each query feature votes for the place whose match is clearly closer than in any "
             "other place, the best place's images are verified geometrically, and where the "
             "map has 3-D points the camera pose comes from their pooled 2D-3D matches. "

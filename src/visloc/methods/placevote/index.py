@@ -1,4 +1,5 @@
-"""The default method's image index: a vocabulary tree of the map's RootSIFT and an inverted
+"""The default method's image index: a vocabulary tree of the map's unit rows (RootSIFT, or a
+binary descriptor's ±1 bits) and an inverted
 file of every map image's words (tf-idf), with the word of every map feature kept so that
 images can be added and removed without retraining the vocabulary."""
 
@@ -13,7 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from visloc.config import bounded
-from visloc.features.sift import rootsift
+from visloc.features.registry import UnitRows, local_feature
 from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary import training_rows
 from visloc.index.vocabulary_tree import VocabularyTree, train_tree, tree_branching
@@ -68,11 +69,12 @@ class RetrievalIndex:
             {int(i): w for i, w in zip(inverted.image_ids, parts, strict=True)},
         )
 
-    def add_images(self, image_ids: list[int], descriptors: list[np.ndarray]) -> None:
+    def add_images(
+        self, image_ids: list[int], descriptors: list[np.ndarray], unit_rows: UnitRows
+    ) -> None:
         """Index more images with the trained vocabulary (no retraining)."""
-        words = [
-            w.astype(np.int32) for w in self.tree.assign_each(rootsift(d) for d in descriptors)
-        ]
+        each = (unit_rows(d, 1.0) for d in descriptors)
+        words = [w.astype(np.int32) for w in self.tree.assign_each(each)]
         self.inverted.add(words, np.asarray(image_ids, np.int64))
         self.feature_words.update(dict(zip(image_ids, words, strict=True)))
 
@@ -108,7 +110,8 @@ class RetrievalIndexer:
             artefact.remove_images(removed)
         if added is not None and added.images:
             ids = [i.id for i in added.images]
-            artefact.add_images(ids, [added.features(i).descriptors for i in ids])
+            unit_rows = local_feature(added.settings.extractor).unit_rows
+            artefact.add_images(ids, [added.features(i).descriptors for i in ids], unit_rows)
         return artefact
 
     def build(
@@ -119,13 +122,16 @@ class RetrievalIndexer:
     ) -> RetrievalIndex:
         """Sample, train, then assign every image's features (two passes over the images)."""
         ids = [i.id for i in source.images]
+        unit_rows = local_feature(source.settings.extractor).unit_rows
         rng = np.random.default_rng(options.seed)
         per_image = max(1, math.ceil(options.training_sample / max(len(ids), 1)))
         sample, total = [], 0
         for image_id in ids:
             descriptors = source.features(image_id).descriptors
             total += len(descriptors)
-            sample.append(rootsift(descriptors[training_rows(len(descriptors), per_image, rng)]))
+            sample.append(
+                unit_rows(descriptors[training_rows(len(descriptors), per_image, rng)], 1.0)
+            )
         branching = tree_branching(total, options.features_per_word, options.max_branching)
         tree = train_tree(
             np.concatenate(sample), branching, sample=options.training_sample, seed=options.seed
@@ -137,7 +143,7 @@ class RetrievalIndexer:
             {},
         )
         words = []
-        each = (rootsift(source.features(image_id).descriptors) for image_id in ids)
+        each = (unit_rows(source.features(image_id).descriptors, 1.0) for image_id in ids)
         for done, image_words in enumerate(tree.assign_each(each), start=1):
             words.append(image_words.astype(np.int32))
             if progress is not None:

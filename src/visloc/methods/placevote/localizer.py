@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from visloc.errors import IncompatibleMapError
-from visloc.features.sift import rootsift
+from visloc.features.registry import feature_names
 from visloc.geometry.places import assign_to_places
 from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary_tree import VocabularyTree
@@ -40,13 +41,13 @@ from visloc.methods.base import (
     stored_artefact,
     view_of,
 )
-from visloc.methods.visloc.decision import Evidence, Verdict, judge
-from visloc.methods.visloc.index import KEY, RetrievalIndex
-from visloc.methods.visloc.neighbourhood import Likeness, auto_hops, neighbour_likeness
-from visloc.methods.visloc.options import VislocOptions
-from visloc.methods.visloc.pose import pose_from_matches
-from visloc.methods.visloc.search import ImageMatches, ImageSearch, Shard, word_cells
-from visloc.methods.visloc.voting import Voted, image_share_of_votes, vote, votes_per_image
+from visloc.methods.placevote.decision import Evidence, Verdict, judge
+from visloc.methods.placevote.index import KEY, RetrievalIndex
+from visloc.methods.placevote.neighbourhood import Likeness, auto_hops, neighbour_likeness
+from visloc.methods.placevote.options import VislocOptions
+from visloc.methods.placevote.pose import pose_from_matches
+from visloc.methods.placevote.search import ImageMatches, ImageSearch, Shard, word_cells
+from visloc.methods.placevote.voting import Voted, image_share_of_votes, vote, votes_per_image
 from visloc.store import MapData
 from visloc.types import (
     Camera,
@@ -90,16 +91,20 @@ class VislocLocalizer(FeatureLocalizer):
     """Retrieval-first localization with place-level matching (see the module docstring)."""
 
     options: VislocOptions
+    extractors = tuple(feature_names())
 
     def prepare(self, map_data: MapData) -> None:
         """Load the index, or attach to the map's shards on a cluster; features are read on
         demand (``map_data.features`` may be a bounded cache over the store)."""
         self.use_map_settings(map_data)  # also keeps the map (self._map)
+        verification = self.options.verification
+        ratio = self.feature.row_ratio(verification.ratio_squared)
+        self._verification = dataclasses.replace(verification, ratio_squared=ratio)
         self._images = {i.id: i for i in map_data.images}
         self.search: ImageSearch
         inverted: InvertedFile | None = None
         if self.options.shards.executor == "ray":
-            from visloc.methods.visloc.ray_shards import attach_shards
+            from visloc.methods.placevote.ray_shards import attach_shards
 
             self.tree, self.search = attach_shards(map_data, self.options.shards, self.options)
             indexed = set(self.search.owner)
@@ -113,6 +118,7 @@ class VislocLocalizer(FeatureLocalizer):
                 index.feature_words,
                 word_cells(index),
                 self.options.memory.matchable_cache_mb,
+                unit_rows=self.feature.unit_rows,
             )
             indexed = set(index.inverted.image_ids.tolist())
         if indexed - set(self._images):
@@ -189,7 +195,7 @@ class VislocLocalizer(FeatureLocalizer):
         if too_few is not None:
             return too_few, None
         started = time.perf_counter()
-        query = rootsift(features.descriptors)
+        query = self.feature.unit_rows(features.descriptors, 1.0)
         found = self._shortlist(query) if within is None else self._given(query, within)
         ids, similarity, query_cells = found
         timings["retrieval_ms"] = elapsed_ms(started)
@@ -200,7 +206,8 @@ class VislocLocalizer(FeatureLocalizer):
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
-        voted = vote(ids, best, map_places, self._reach, options.voting.ratio_squared)
+        ratio = self.feature.row_ratio(options.voting.ratio_squared)
+        voted = vote(ids, best, map_places, self._reach, ratio)
         timings["voting_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         by_votes, image_votes, verified = self._verify_region(query, features, voted)
@@ -268,7 +275,7 @@ class VislocLocalizer(FeatureLocalizer):
             self._follow_map()
             ids, similarity, query_cells = self.retrieve(query, self._shortlist_size())
             if not {int(i) for i in ids} <= self._images.keys():
-                name = self._map.info.name
+                name = self.map_data.info.name
                 raise IncompatibleMapError(
                     f"map {name!r}: its shards hold images the map does not: run "
                     f"'visloc cluster sync --map {name}'"
@@ -421,9 +428,9 @@ class VislocLocalizer(FeatureLocalizer):
         hold exactly the map's images (added or removed since)."""
         from visloc.store import MapStore
 
-        with MapStore.open(self._map.source) as store:
-            fresh = store.load_map(self._map.info.name, features="none", artefacts=False)
-        fresh.features = self._map.features
+        with MapStore.open(self.map_data.source) as store:
+            fresh = store.load_map(self.map_data.info.name, features="none", artefacts=False)
+        fresh.features = self.map_data.features
         self.prepare(fresh)
 
     def _shortlist_size(self) -> int:
@@ -447,7 +454,7 @@ class VislocLocalizer(FeatureLocalizer):
             query,
             features.keypoints,
             [int(ids[position]) for position in order],
-            self.options.verification,
+            self._verification,
         )
         return [_Verified(int(p), m) for p, m in zip(order, found, strict=True)]
 

@@ -30,7 +30,7 @@ from visloc.store import MapStore
 ray = pytest.importorskip("ray", reason="the ray package is not installed")
 from ray.cluster_utils import Cluster  # noqa: E402
 
-from visloc.methods.visloc.ray_shards import shard_status, stop_shards, sync_shards  # noqa: E402
+from visloc.methods.placevote.ray_shards import shard_status, stop_shards, sync_shards  # noqa: E402
 
 INDEX = [IndexRequest(get_method("visloc").indexer, get_method("visloc").indexer.options)]
 
@@ -273,7 +273,7 @@ def test_a_build_on_the_cluster_serves_like_a_local_build(tmp_path, cluster):
 def test_a_shard_reads_its_database_from_its_environment(tmp_path, monkeypatch):
     """The URL (and any password in it) reaches a shard through its runtime environment, not
     its arguments, which Ray shows in its dashboard and state API."""
-    from visloc.methods.visloc.ray_shards import RayShard
+    from visloc.methods.placevote.ray_shards import RayShard
 
     write_places(tmp_path / "data", n_places=2, views=2)
     db = _build(tmp_path, tmp_path / "data", "rooms")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-import visloc.methods.visloc.localizer as localizer_module
+import visloc.methods.placevote.localizer as localizer_module
 from tests.synthetic import (
     RGBD_K,
     look_pose,
@@ -23,9 +23,9 @@ from visloc.io.images import centred_camera
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
 from visloc.methods import configure, get_method
-from visloc.methods.visloc.decision import decide
-from visloc.methods.visloc.neighbourhood import auto_hops, neighbour_likeness
-from visloc.methods.visloc.options import DecisionOptions
+from visloc.methods.placevote.decision import decide
+from visloc.methods.placevote.neighbourhood import auto_hops, neighbour_likeness
+from visloc.methods.placevote.options import DecisionOptions
 from visloc.store import MapStore
 
 INDEX = [IndexRequest(get_method("visloc").indexer, get_method("visloc").indexer.options)]
@@ -229,3 +229,67 @@ def test_places_without_edges_do_not_hide_a_linked_part_of_the_map():
 
     likeness = neighbour_likeness(row_place, edges, 2040, similarity)
     assert likeness is not None and auto_hops(row_place, edges, 2040, likeness) == 3
+
+
+@pytest.fixture(scope="module")
+def orb_rooms(tmp_path_factory):
+    from visloc.mapping.build import BuildOptions, ExtractorChoice
+
+    root = tmp_path_factory.mktemp("orb-rooms")
+    write_places(root / "data", n_places=4, views=3)
+    options = BuildOptions(features=ExtractorChoice("orb-teblid"))
+    with MapStore.open(str(root / "m.db"), create=True) as store, LocalExecutor(2) as ex:
+        build_map(
+            read_dataset("folders", root / "data"),
+            store,
+            ex,
+            name="rooms",
+            options=options,
+            indexes=INDEX,
+        )
+        return store.load_map(features="lazy")
+
+
+def test_a_map_of_binary_features_places_and_refuses_like_one_of_sift(orb_rooms):
+    map_data = orb_rooms
+    assert map_data.info.feature_options["extractor"] == "orb-teblid"
+    stored = map_data.features_of([map_data.images[0].id])[map_data.images[0].id]
+    assert stored.descriptors.shape[1] == 32 and stored.descriptors.dtype == np.uint8
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    for room in range(4):
+        result = localizer.locate(_query(room))
+        assert result.status == "localized", result.reason
+        assert result.place == f"room-{room}" == result.view.place
+        assert result.candidates[0].inliers >= 30
+    unrelated = localizer.locate(textured_scene(999))
+    assert unrelated.status == "not_found", unrelated.details
+
+
+@pytest.mark.parametrize("method", ["thesis-sift", "hierarchical", "compact-topological"])
+def test_methods_of_sift_alone_refuse_a_map_of_other_features(orb_rooms, method):
+    localizer = configure(method).create()
+    with pytest.raises(
+        IncompatibleMapError, match=f"holds 'orb-teblid' features; method '{method}'"
+    ):
+        localizer.prepare(orb_rooms)
+
+
+def test_a_build_of_other_features_for_a_sift_method_is_refused_before_extracting(tmp_path):
+    from visloc.mapping.build import BuildOptions, ExtractorChoice
+
+    write_places(tmp_path / "data", n_places=2, views=2)
+    spec = get_method("hierarchical")
+    request = IndexRequest(spec.indexer, spec.indexer.options, "hierarchical")
+    options = BuildOptions(features=ExtractorChoice("orb-teblid"))
+    with MapStore.open(str(tmp_path / "m.db"), create=True) as store, LocalExecutor(1) as ex:
+        with pytest.raises(IncompatibleMapError, match="works with 'sift' features only"):
+            build_map(
+                read_dataset("folders", tmp_path / "data"),
+                store,
+                ex,
+                name="m",
+                options=options,
+                indexes=[request],
+            )
+        assert store.list_maps() == []

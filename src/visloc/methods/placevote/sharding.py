@@ -1,8 +1,9 @@
 """The default's map split into shards and asked as one: which shard holds which image
 (:func:`partition`), a shard that loads its share from the database by itself
-(:class:`StoredShard`, the state of a cluster actor in :mod:`visloc.methods.visloc.ray_shards`), and
-:class:`ShardSet`, which fans the localizer's questions (:class:`~visloc.methods.visloc.search.
-ImageSearch`) out to several shards and merges their answers bit-identically to one shard's.
+(:class:`StoredShard`, the state of a cluster actor in
+:mod:`visloc.methods.placevote.ray_shards`), and :class:`ShardSet`, which fans the localizer's
+questions (:class:`~visloc.methods.placevote.search.ImageSearch`) out to several shards and
+merges their answers bit-identically to one shard's.
 """
 
 from __future__ import annotations
@@ -14,9 +15,11 @@ from typing import Any
 import numpy as np
 
 from visloc.errors import IncompatibleMapError
+from visloc.features.options import FeatureSettings
+from visloc.features.registry import local_feature
 from visloc.index.inverted_file import InvertedFile, top_k
-from visloc.methods.visloc.index import KEY, RetrievalIndex
-from visloc.methods.visloc.search import (
+from visloc.methods.placevote.index import KEY, RetrievalIndex
+from visloc.methods.placevote.search import (
     ImageMatches,
     NotHeldError,
     Shard,
@@ -52,12 +55,17 @@ class StoredShard(Shard):
         self._url, self._map_name = url, map_name
         self._number, self._count = number, count
         self._features: dict[int, Features] = {}
+        from visloc.store import MapStore
+
+        with MapStore.open(url) as store:
+            stored = FeatureSettings.from_dict(store.map_info(map_name).feature_options)
         super().__init__(
             self._read_own,
             InvertedFile.build([], np.zeros(0, np.int64), 1),
             {},
             np.zeros(0, np.int64),
             cache_mb,
+            unit_rows=local_feature(stored.extractor).unit_rows,
             label=f"{number + 1}/{count}",
         )
         self.sync()

@@ -11,11 +11,11 @@ from visloc.features.options import FeatureSettings
 from visloc.features.sift import rootsift
 from visloc.io.layouts import read_dataset
 from visloc.mapping.build import IndexRequest, build_map
-from visloc.matching.places import matchable_sift, nearest_in_images
+from visloc.matching.places import matchable_rows, nearest_in_images
 from visloc.methods import get_method
-from visloc.methods.visloc.index import KEY, RetrievalIndex
-from visloc.methods.visloc.search import Shard, VerificationOptions, word_cells
-from visloc.methods.visloc.sharding import ShardSet, StoredShard, call_directly, partition
+from visloc.methods.placevote.index import KEY, RetrievalIndex
+from visloc.methods.placevote.search import Shard, VerificationOptions, word_cells
+from visloc.methods.placevote.sharding import ShardSet, StoredShard, call_directly, partition
 from visloc.store import MapStore
 
 
@@ -49,7 +49,14 @@ def _whole_map_shard(store):
     """One shard over the whole stored map, its index and the map."""
     map_data = store.load_map(features="lazy")
     index = RetrievalIndex.from_arrays(*map_data.artefacts[(KEY, "index")])
-    whole = Shard(map_data.features_of, index.inverted, index.feature_words, word_cells(index), 64)
+    whole = Shard(
+        map_data.features_of,
+        index.inverted,
+        index.feature_words,
+        word_cells(index),
+        64,
+        unit_rows=rootsift,
+    )
     return whole, index, map_data
 
 
@@ -58,8 +65,7 @@ def _query_of_room(map_data, room: int):
     settings = FeatureSettings.from_dict(map_data.info.feature_options)
     features = extract_features(
         warped_view(scene, random_homography(5, scene.shape[:2], 1.5)),
-        settings.image,
-        settings.sift,
+        settings,
     )
     return features, rootsift(features.descriptors)
 
@@ -157,7 +163,7 @@ def test_place_matching_and_verification_keep_only_the_strongest_features_asked(
     assert min(len(f.descriptors) for f in stored.values()) > strongest
     # Every row, no cells: exactly the search over each image's first (strongest) rows.
     expected = nearest_in_images(
-        query, [matchable_sift(stored[int(i)].descriptors[:strongest]) for i in ids]
+        query, [matchable_rows(stored[int(i)].descriptors[:strongest], rootsift) for i in ids]
     )
     np.testing.assert_array_equal(whole.nearest(query, ids, None, strongest), expected)
     everything = whole.nearest(query, ids, None)

@@ -8,7 +8,7 @@ from typing import Literal
 
 import numpy as np
 
-from visloc.methods.visloc.options import DecisionOptions
+from visloc.methods.placevote.options import DecisionOptions
 from visloc.types import PlaceScore
 
 Decision = Literal["localized", "ambiguous", "not_found"]

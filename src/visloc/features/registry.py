@@ -1,0 +1,74 @@
+"""The feature seam: every local feature a map can hold, by the name its build stored
+(``FeatureSettings.extractor``).
+
+A local feature is one module that defines ``FEATURE`` (a :class:`LocalFeature`) and one line
+in :data:`_MODULES`. What the stages after extraction see of it is its *unit rows*: float32
+rows of norm one whose squared Euclidean distance orders pairs as the descriptor's own distance
+does (RootSIFT's Hellinger distance; a binary descriptor's Hamming distance). The vocabulary
+tree, place-level matching, verification and PnP work on those rows unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import import_module
+from typing import Any
+
+import numpy as np
+
+from visloc.errors import OptionError
+from visloc.types import Features
+
+#: Stored descriptors (uint8) -> float32 unit rows times ``scale``.
+UnitRows = Callable[[np.ndarray, float], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LocalFeature:
+    """One local feature: how it is detected and described, and how its descriptors are
+    compared."""
+
+    name: str
+    description: str
+    #: The :class:`~visloc.features.options.FeatureSettings` section of its parameters
+    #: (which also holds its ``min_features``).
+    section: str
+    #: A uint8 grey image and that section -> Features (strongest first, in its pixels).
+    describe: Callable[[np.ndarray, Any], Features]
+    unit_rows: UnitRows
+    #: Bytes of one stored descriptor.
+    descriptor_bytes: int
+    #: The unit rows' squared distance is the descriptor's own distance to this power
+    #: (RootSIFT: 2, a Euclidean distance; binary: 1, the Hamming distance).
+    distance_power: float = 2.0
+
+    def row_ratio(self, ratio_squared: float) -> float:
+        """A ratio test's threshold on the unit rows' squared distances, for a squared ratio
+        ``ratio_squared`` of the descriptor's own distances (options say the latter, so that
+        one setting means the same test for every local feature)."""
+        return float(ratio_squared ** (self.distance_power / 2.0))
+
+
+# One line per local feature module.
+_MODULES = {
+    "sift": "visloc.features.sift",
+    "orb-teblid": "visloc.features.orb",
+}
+
+
+def feature_names() -> list[str]:
+    """Every local feature a map may hold."""
+    return list(_MODULES)
+
+
+def local_feature(name: str) -> LocalFeature:
+    """The named local feature, or an OptionError listing the known ones."""
+    module = _MODULES.get(name)
+    if module is None:
+        shown = name if len(name) <= 40 else name[:40] + "..."
+        raise OptionError(
+            f"unknown local feature {shown!r}; choose one of {', '.join(feature_names())}"
+        )
+    feature: LocalFeature = import_module(module).FEATURE
+    return feature
