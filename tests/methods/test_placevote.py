@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-import visloc.methods.placevote.localizer as localizer_module
+import visloc.methods.placevote.prepared as prepared_module
 from tests.synthetic import (
     RGBD_K,
     look_pose,
@@ -165,7 +165,7 @@ def test_a_neighbourhood_beyond_the_reach_cap_is_cut_to_it(tmp_path, monkeypatch
     localizer.prepare(map_data)
     assert localizer.hops == 20  # a small graph: all of it within reach
     # A cap that holds each place with itself only: no neighbours, and the log says so.
-    monkeypatch.setattr(localizer_module, "MAX_REACH_PAIRS", len(map_data.places))
+    monkeypatch.setattr(prepared_module, "MAX_REACH_PAIRS", len(map_data.places))
     localizer = configure("visloc", ["voting.hops=20"]).create()
     localizer.prepare(map_data)
     assert localizer.hops == 0

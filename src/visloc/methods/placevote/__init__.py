@@ -5,7 +5,8 @@ metric pose. The package is named for that step.
 Its stages are modules: ``options`` (every section), ``search`` (the query protocol and the
 in-process shard), ``sharding`` (the map split into shards, asked as one), ``voting`` (the
 place-level vote), ``neighbourhood`` (how far places' neighbourhoods reach), ``decision`` (the
-verdict), ``pose`` (PnP from pooled matches) and ``localizer``, which composes them.
+verdict), ``pose`` (PnP from pooled matches), ``prepared`` (what a prepared map holds) and
+``localizer``, which composes them.
 """
 
 from __future__ import annotations

@@ -18,7 +18,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -28,25 +27,18 @@ import numpy as np
 from visloc.errors import IncompatibleMapError
 from visloc.features.registry import feature_names
 from visloc.geometry.places import assign_to_places
-from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary_tree import VocabularyTree
-from visloc.matching.places import (
-    MAX_REACH_PAIRS,
-    place_reach,
-)
 from visloc.methods.base import (
-    ARTEFACT_NAME,
     FeatureLocalizer,
     elapsed_ms,
-    stored_artefact,
     view_of,
 )
 from visloc.methods.placevote.decision import Evidence, Verdict, judge
-from visloc.methods.placevote.index import KEY, RetrievalIndex
-from visloc.methods.placevote.neighbourhood import Likeness, auto_hops, neighbour_likeness
+from visloc.methods.placevote.neighbourhood import Likeness
 from visloc.methods.placevote.options import VislocOptions
 from visloc.methods.placevote.pose import pose_from_matches
-from visloc.methods.placevote.search import ImageMatches, ImageSearch, Shard, word_cells
+from visloc.methods.placevote.prepared import PreparedMap, prepare_map
+from visloc.methods.placevote.search import ImageMatches
 from visloc.methods.placevote.voting import Voted, image_share_of_votes, vote, votes_per_image
 from visloc.store import MapData
 from visloc.types import (
@@ -60,20 +52,6 @@ from visloc.types import (
 )
 
 _log = logging.getLogger(__name__)
-
-
-def stored_inverted_file(map_data: MapData) -> InvertedFile:
-    """The index's inverted file read on its own from the map's store (a front end of shards
-    on a cluster holds only the tree)."""
-    from visloc.store import MapStore
-
-    with MapStore.open(map_data.source) as store:
-        found = store.load_artefact(map_data.info.name, KEY, ARTEFACT_NAME, prefix="inverted.")
-    if found is None:
-        raise IncompatibleMapError(
-            f"map {map_data.info.name!r} has no visloc index: run 'visloc map index'"
-        )
-    return InvertedFile.from_arrays(found[1], "inverted.")
 
 
 @dataclass
@@ -92,90 +70,29 @@ class VislocLocalizer(FeatureLocalizer):
 
     options: VislocOptions
     extractors = tuple(feature_names())
+    prepared: PreparedMap
 
     def prepare(self, map_data: MapData) -> None:
         """Load the index, or attach to the map's shards on a cluster; features are read on
         demand (``map_data.features`` may be a bounded cache over the store)."""
         self.use_map_settings(map_data)  # also keeps the map (self._map)
-        verification = self.options.verification
-        ratio = self.feature.row_ratio(verification.ratio_squared)
-        self._verification = dataclasses.replace(verification, ratio_squared=ratio)
-        self._images = {i.id: i for i in map_data.images}
-        self.search: ImageSearch
-        inverted: InvertedFile | None = None
-        if self.options.shards.executor == "ray":
-            from visloc.methods.placevote.ray_shards import attach_shards
+        self.prepared = prepare_map(map_data, self.options, self.feature, self.name)
 
-            self.tree, self.search = attach_shards(map_data, self.options.shards, self.options)
-            indexed = set(self.search.owner)
-        else:
-            index = stored_artefact(map_data, KEY, RetrievalIndex, self.name)
-            inverted = index.inverted
-            self.tree = index.tree
-            self.search = Shard(
-                map_data.features_of,
-                index.inverted,
-                index.feature_words,
-                word_cells(index),
-                self.options.memory.matchable_cache_mb,
-                unit_rows=self.feature.unit_rows,
-            )
-            indexed = set(index.inverted.image_ids.tolist())
-        if indexed - set(self._images):
-            raise IncompatibleMapError(
-                f"map {map_data.info.name!r}: its visloc index names images the map no longer "
-                "has: run 'visloc map index --replace'"
-            )
-        self._n_indexed = len(indexed)
-        number = {p.id: k for k, p in enumerate(map_data.places)}
-        self._place_names = [p.name for p in map_data.places]
-        self._place_of = {i.id: number[i.place_id] for i in map_data.images}
-        edges = [(number[a], number[b]) for a, b, _ in map_data.edges]
-        self.hops, self.likeness = self._choose_hops(map_data, edges, len(number), inverted)
-        self._reach, covered = place_reach(len(number), edges, self.hops, max_pairs=MAX_REACH_PAIRS)
-        if covered < self.hops:
-            _log.warning(
-                "map %r: voting.hops=%d reaches more than %d place pairs; using %d hops",
-                map_data.info.name,
-                self.hops,
-                MAX_REACH_PAIRS,
-                covered,
-            )
-            self.hops = covered
-        centres = [p.attributes.get("centre") for p in map_data.places]
-        # Places clustered from poses: a metric answer names the place by the same rule.
-        self._centres = np.array(centres, np.float64) if centres and None not in centres else None
-        self._heading_weight = (
-            float(map_data.places[0].attributes.get("heading_weight", 1.0)) if centres else 1.0
-        )
-        self._has_points = self.search.has_points()
+    @property
+    def hops(self) -> int:
+        """How many edges of the place graph a place's neighbourhood reaches."""
+        return self.prepared.hops
+
+    @property
+    def likeness(self) -> Likeness | None:
+        """How alike the map's images look by graph distance (None: not measured)."""
+        return self.prepared.likeness
 
     def close(self) -> None:
         """Let go of the image search (shards on a cluster stay up for other callers)."""
-        search = getattr(self, "search", None)
-        if search is not None:
-            search.close()
-
-    def _choose_hops(
-        self,
-        map_data: MapData,
-        edges: list[tuple[int, int]],
-        n_places: int,
-        inverted: InvertedFile | None,
-    ) -> tuple[int, Likeness | None]:
-        """``voting.hops``, or for -1 the radius chosen from the map, with how alike its images
-        look by graph distance (None where it was not measured)."""
-        hops = self.options.voting.hops
-        if hops >= 0:
-            return hops, None
-        if not edges:
-            return 0, None
-        if inverted is None:
-            inverted = stored_inverted_file(map_data)
-        row_place = np.array([self._place_of[int(i)] for i in inverted.image_ids], np.int64)
-        likeness = neighbour_likeness(row_place, edges, n_places, inverted.pair_similarity)
-        factor = self.options.voting.neighbour_similarity
-        return auto_hops(row_place, edges, n_places, likeness, factor=factor), likeness
+        prepared = getattr(self, "prepared", None)
+        if prepared is not None:
+            prepared.search.close()
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """Where was this image taken? Retrieve, vote, verify, pose, decide (the module
@@ -202,12 +119,12 @@ class VislocLocalizer(FeatureLocalizer):
         started = time.perf_counter()
         voters = self._voters(query)
         cells = query_cells[: len(voters)] if options.voting.cells > 0 else None
-        best = self.search.nearest(voters, ids, cells, options.voting.map_features)
+        best = self.prepared.search.nearest(voters, ids, cells, options.voting.map_features)
         timings["matching_ms"] = elapsed_ms(started)
         started = time.perf_counter()
-        map_places = np.array([self._place_of[int(i)] for i in ids], np.int64)
+        map_places = np.array([self.prepared.place_of[int(i)] for i in ids], np.int64)
         ratio = self.feature.row_ratio(options.voting.ratio_squared)
-        voted = vote(ids, best, map_places, self._reach, ratio)
+        voted = vote(ids, best, map_places, self.prepared.reach, ratio)
         timings["voting_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         by_votes, image_votes, verified = self._verify_region(query, features, voted)
@@ -217,7 +134,11 @@ class VislocLocalizer(FeatureLocalizer):
         # Evidence that the scene is in the map at all: the best verified image anywhere.
         evidence = max(inliers.values())
         camera_pose = None
-        if options.pose.enabled and self._has_points and evidence >= options.decision.min_inliers:
+        if (
+            options.pose.enabled
+            and self.prepared.has_points
+            and evidence >= options.decision.min_inliers
+        ):
             started = time.perf_counter()
             camera_pose = self._pose(
                 query, features, rgb.shape, camera, voted, by_votes, verified, view
@@ -225,7 +146,7 @@ class VislocLocalizer(FeatureLocalizer):
             timings["pose_ms"] = elapsed_ms(started)
         verdict = judge(
             Evidence(
-                names=[self._place_names[int(p)] for p in voted.places],
+                names=[self.prepared.place_names[int(p)] for p in voted.places],
                 scores=voted.scores,
                 rival_scores=voted.rival_scores,
                 rival=voted.rival,
@@ -267,14 +188,14 @@ class VislocLocalizer(FeatureLocalizer):
         following the map first when it changed since this process prepared."""
         ids, similarity, query_cells = self.retrieve(query, self._shortlist_size())
         if (
-            self.search.indexed != self._n_indexed
-            or not {int(i) for i in ids} <= self._images.keys()
+            self.prepared.search.indexed != self.prepared.n_indexed
+            or not {int(i) for i in ids} <= self.prepared.images.keys()
         ):
             # The map changed since this process prepared (its shards were synced, or they
             # return images it has not seen): follow it, and ask again.
             self._follow_map()
             ids, similarity, query_cells = self.retrieve(query, self._shortlist_size())
-            if not {int(i) for i in ids} <= self._images.keys():
+            if not {int(i) for i in ids} <= self.prepared.images.keys():
                 name = self.map_data.info.name
                 raise IncompatibleMapError(
                     f"map {name!r}: its shards hold images the map does not: run "
@@ -287,11 +208,13 @@ class VislocLocalizer(FeatureLocalizer):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A shortlist the caller chose (the map's images among ``within``, in its order, at
         most ``retrieval.shortlist``), with no retrieval scores, and the query's cells."""
-        chosen = [int(i) for i in dict.fromkeys(np.asarray(within).tolist()) if i in self._images]
+        chosen = [
+            int(i) for i in dict.fromkeys(np.asarray(within).tolist()) if i in self.prepared.images
+        ]
         if not chosen:
             raise IncompatibleMapError("none of the images to search are in this map")
         ids = np.array(chosen[: self.options.retrieval.shortlist], np.int64)
-        cells = self.tree.top_cells(query, max(1, self.options.voting.cells))
+        cells = self.prepared.tree.top_cells(query, max(1, self.options.voting.cells))
         return ids, np.zeros(len(ids)), cells
 
     def _voters(self, query: np.ndarray) -> np.ndarray:
@@ -332,7 +255,7 @@ class VislocLocalizer(FeatureLocalizer):
         checked = {v.position for v in verified}
         more = [k for k in by_votes[: self.options.pose.images].tolist() if k not in checked]
         pooled = verified + self._verify(query, features, voted.ids, more) if more else verified
-        view_intrinsics = self._images[int(voted.ids[view.position])].intrinsics
+        view_intrinsics = self.prepared.images[int(voted.ids[view.position])].intrinsics
         return pose_from_matches(
             features,
             shape,
@@ -376,7 +299,7 @@ class VislocLocalizer(FeatureLocalizer):
         ids, winner, scores = voted.ids, voted.winner, voted.scores
         candidates = self._candidates(ids, image_votes, verified, view.position)
         place_scores = [
-            PlaceScore(self._place_names[int(voted.places[k])], float(scores[k]))
+            PlaceScore(self.prepared.place_names[int(voted.places[k])], float(scores[k]))
             for k in voted.ranked[:5]
         ]
         view_id = int(ids[view.position])
@@ -386,9 +309,11 @@ class VislocLocalizer(FeatureLocalizer):
             status=verdict.status,
             method=self.name,
             n_features=len(features),
-            place=self._place_names[self._answer_place(view_id, camera_pose)] if found else None,
+            place=self.prepared.place_names[self._answer_place(view_id, camera_pose)]
+            if found
+            else None,
             score=float(scores[winner]),
-            view=view_of(view_candidate, self._images[view_id].pose) if found else None,
+            view=view_of(view_candidate, self.prepared.images[view_id].pose) if found else None,
             camera_pose=camera_pose if found else None,
             candidates=candidates[: self.options.decision.top_k],
             places=verdict.contenders if verdict.contenders is not None else place_scores,
@@ -402,8 +327,10 @@ class VislocLocalizer(FeatureLocalizer):
                 "evidence_inliers": max(inliers.values()),
                 "verified": [
                     {
-                        "image": self._images[int(ids[v.position])].name,
-                        "place": self._place_names[self._place_of[int(ids[v.position])]],
+                        "image": self.prepared.images[int(ids[v.position])].name,
+                        "place": self.prepared.place_names[
+                            self.prepared.place_of[int(ids[v.position])]
+                        ],
                         "inliers": inliers[v.position],
                         "place_score": float(scores[voted.image_place[v.position]]),
                     }
@@ -415,12 +342,12 @@ class VislocLocalizer(FeatureLocalizer):
         )
 
     def retrieve(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The ``k`` map images the inverted file scores highest for RootSIFT descriptors
+        """The ``k`` map images the inverted file scores highest for the unit rows
         ``query``: their ids, tf-idf similarities, and each feature's vocabulary cells."""
-        tree: VocabularyTree = self.tree
+        tree: VocabularyTree = self.prepared.tree
         query_cells = tree.top_cells(query, max(1, self.options.voting.cells))
         words = tree.assign(query, query_cells[:, 0])
-        ids, similarity = self.search.top(words, k)
+        ids, similarity = self.prepared.search.top(words, k)
         return ids, similarity, query_cells
 
     def _follow_map(self) -> None:
@@ -436,25 +363,25 @@ class VislocLocalizer(FeatureLocalizer):
     def _shortlist_size(self) -> int:
         """The shortlist: ``retrieval.shortlist`` images, at most ``max_share`` of the map."""
         retrieval = self.options.retrieval
-        return min(retrieval.shortlist, max(1, int(retrieval.max_share * self._n_indexed)))
+        return min(retrieval.shortlist, max(1, int(retrieval.max_share * self.prepared.n_indexed)))
 
     def _answer_place(self, view_id: int, camera_pose: CameraPose | None) -> int:
         """The view's place; for places made from poses, the place whose centre is nearest
         the estimated camera pose (the view can sit just across a place boundary)."""
-        if camera_pose is None or self._centres is None:
-            return self._place_of[view_id]
+        if camera_pose is None or self.prepared.centres is None:
+            return self.prepared.place_of[view_id]
         pose = np.asarray(camera_pose.camera_to_world, np.float64)[None]
-        return int(assign_to_places(pose, self._centres, self._heading_weight)[0])
+        return int(assign_to_places(pose, self.prepared.centres, self.prepared.heading_weight)[0])
 
     def _verify(
         self, query: np.ndarray, features: Features, ids: np.ndarray, order: list[int]
     ) -> list[_Verified]:
         """Mutual matches and a two-view model for some shortlisted images (positions)."""
-        found = self.search.verify(
+        found = self.prepared.search.verify(
             query,
             features.keypoints,
             [int(ids[position]) for position in order],
-            self._verification,
+            self.prepared.verification,
         )
         return [_Verified(int(p), m) for p, m in zip(order, found, strict=True)]
 
@@ -475,8 +402,8 @@ class VislocLocalizer(FeatureLocalizer):
             out.append(
                 Candidate(
                     image_id=image_id,
-                    image=self._images[image_id].name,
-                    place=self._place_names[self._place_of[image_id]],
+                    image=self.prepared.images[image_id].name,
+                    place=self.prepared.place_names[self.prepared.place_of[image_id]],
                     score=float(image_votes[k]),
                     mutual=None if entry is None else len(entry.matches.query_rows),
                     inliers=None if entry is None else int(entry.inliers.sum()),
