@@ -48,7 +48,7 @@ def main() -> None:
     local = configure("visloc").create()
     local.prepare(whole)
     sharded = configure(
-        "visloc", ["shards.executor=ray", "shards.count=1", "shards.timeout_s=900"]
+        "visloc", ["executor.kind=ray", "shards.count=1", "shards.timeout_s=900"]
     ).create()
     sharded.prepare(front)
     runs = {

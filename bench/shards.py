@@ -100,7 +100,7 @@ def main() -> None:
         for count in shard_counts:
             started = time.perf_counter()
             sharded = configure(
-                "visloc", ["shards.executor=ray", f"shards.count={count}", "shards.timeout_s=900"]
+                "visloc", ["executor.kind=ray", f"shards.count={count}", "shards.timeout_s=900"]
             ).create()
             sharded.prepare(front)
             attach_s = time.perf_counter() - started

@@ -513,6 +513,19 @@ def test_serve_refuses_upload_limits_out_of_range(built):
         assert_clean_failure(run, 2, "--max-upload-mb must be 0.01-1024")
 
 
+def test_serve_on_a_cluster_needs_a_method_with_an_executor(built):
+    _, db = built
+    serve = ["serve", "--db", str(db), "--executor", "ray"]
+    assert_clean_failure(
+        visloc(*serve, "--method", "hierarchical"), 2, "method 'hierarchical' has no executor"
+    )
+    assert_clean_failure(
+        visloc(*serve, "--method", "asift-3d", "--shards", "2"),
+        2,
+        "method 'asift-3d' does not search a map in shards",
+    )
+
+
 def test_a_huge_file_is_refused_before_it_is_read(built, tmp_path):
     _, db = built
     sparse = tmp_path / "huge.jpg"

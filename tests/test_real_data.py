@@ -340,7 +340,7 @@ def test_asift_3d_tasks_on_ray_give_the_local_answer(shared_data, tmp_path):
     poses = {}
     for executor in ("local", "ray"):
         localizer = configure(
-            "asift-3d", ["asift.max_tilt=1", f"decision.executor={executor}", "decision.workers=2"]
+            "asift-3d", ["asift.max_tilt=1", f"executor.kind={executor}", "executor.workers=2"]
         ).create()
         try:
             localizer.prepare(map_data)

@@ -25,13 +25,12 @@ from contextlib import closing
 from pathlib import Path
 from typing import Any
 
-from visloc.actions.maps import plan_build
+from visloc.actions.maps import build_summary, plan_build
 from visloc.engine import create_executor
 from visloc.errors import OptionError
 from visloc.io.layouts import get_reader
-from visloc.mapping.build import BuildSummary, build_map
+from visloc.mapping.build import BuildSummary
 from visloc.session import MapSession
-from visloc.store import MapStore
 from visloc.store.records import StoredImage, StoredPlace
 
 __all__ = ["Map", "build"]
@@ -53,20 +52,9 @@ def build(
     """Build a map from a dataset folder into ``db`` (a SQLite path or SQLAlchemy URL) in one
     transaction, with the default method's index and ``method``'s when given."""
     plan = plan_build(layout, method=method, overrides=settings, config=config)
-    dataset = get_reader(plan.layout).read(Path(data), plan.layout_options)
-    with (
-        closing(create_executor(executor, workers)) as pool,
-        MapStore.open(db, create=True) as store,
-    ):
-        return build_map(
-            dataset,
-            store,
-            pool,
-            name=name or Path(data).resolve().name,
-            options=plan.options,
-            replace=replace,
-            indexes=plan.indexes,
-        )
+    return build_summary(
+        Path(data), db, plan, name=name, replace=replace, executor=executor, workers=workers
+    )
 
 
 class Map(MapSession):

@@ -31,6 +31,7 @@ from visloc.io.layouts.csv_index import CsvOptions
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import BuildSummary, build_map
 from visloc.methods import DEFAULT_METHOD, configure
+from visloc.session import MapSession
 from visloc.store import MapData, MapStore
 
 SCENE = "7scenes-redkitchen"
@@ -70,7 +71,8 @@ def run_demo(
     bars = lambda label: progress_bar(label, True)  # noqa: E731
     with MapStore.open(db, create=True) as store:
         tower_map, tower_build, tower_queries = _tower(tower, store, console, progress_bar)
-        tower_report = run_methods(tower_map, tower_queries, [configure(DEFAULT_METHOD)], bars)
+        with MapSession.over(tower_map) as session:
+            tower_report = run_methods(session, tower_queries, [configure(DEFAULT_METHOD)], bars)
         _summary(console, f"{TOWER}: {len(tower_queries)} published queries", tower_report)
         # The map's own frames only: no query frame calibrates the camera it is scored with.
         calibration = focal_study(scene, stride=CALIBRATION_STRIDE, until=HALF_UNTIL)
@@ -80,9 +82,9 @@ def run_demo(
             f"{focal} px (the shipped K says {calibration['shipped_focal']:g})"
         )
         room_map, room_build, room_queries = _room(scene, focal, store, console, progress_bar)
-        room_reports = run_methods(
-            room_map, room_queries, [configure(DEFAULT_METHOD), configure("thesis-sift")], bars
-        )
+        with MapSession.over(room_map) as session:
+            methods = [configure(DEFAULT_METHOD), configure("thesis-sift")]
+            room_reports = run_methods(session, room_queries, methods, bars)
         _summary(console, f"{SCENE}: second-pass frames", room_reports)
         _poses(console, room_reports[0])
         corridor_map, _ = _build(
@@ -299,7 +301,6 @@ def _stream(
         stream_reports,
         trail_figure,
     )
-    from visloc.session import MapSession
 
     with MapSession(db, name) as session:
         tracker = session.tracker()

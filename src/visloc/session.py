@@ -3,14 +3,14 @@
 Open a store, load a map (its features read on demand through a bounded cache), configure and
 prepare a method's localizer once per (method, settings), decode an upload within that
 method's image caps, locate, close. The Python API (:class:`visloc.api.Map`), ``visloc
-locate`` (:mod:`visloc.actions.locate`) and the service's workers
-(:mod:`visloc.service.worker`) all go through it, so a query is decoded, capped and answered
+locate`` (:mod:`visloc.actions.locate`), the service's workers
+(:mod:`visloc.service.worker`), ``visloc track`` and the evaluations (``eval queries``,
+``eval track``) all go through it, so a query is decoded, capped and answered
 the same way wherever it comes from.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Self
 
@@ -19,6 +19,7 @@ import numpy as np
 from visloc.errors import ImageError, OptionError
 from visloc.io.images import ImageOptions, decode_query, read_image_bytes
 from visloc.methods import DEFAULT_METHOD, Localizer, configure
+from visloc.methods.registry import ConfiguredMethod
 from visloc.store import MapData, MapStore
 from visloc.types import Camera, Localization
 
@@ -41,6 +42,7 @@ class MapSession:
         features: Literal["all", "lazy", "none"] = "lazy",
         indexes: bool = True,
         settings: list[str] | None = None,
+        data: MapData | None = None,
     ) -> None:
         self.db = db
         self._cache_bytes = cache_mb * 2**20
@@ -49,10 +51,11 @@ class MapSession:
         #: Settings every localizer of this session gets (a service's --set), before a
         #: query's own.
         self.settings = list(settings or [])
-        self._localizers: dict[tuple[str, tuple[str, ...], str], Localizer] = {}
+        #: By (method, its options' repr): the options are frozen dataclasses of values.
+        self._localizers: dict[tuple[str, str], Localizer[Any]] = {}
         self._store = MapStore.open(db)
         try:
-            self.data: MapData = self._load(name)
+            self.data: MapData = self._load(name) if data is None else data
         except BaseException:
             self._store.close()
             raise
@@ -61,6 +64,12 @@ class MapSession:
     def open(cls, db: str, name: str | None = None, **options: Any) -> Self:
         """Open a map (the only one in ``db`` when ``name`` is None)."""
         return cls(db, name, **options)
+
+    @classmethod
+    def over(cls, map_data: MapData) -> Self:
+        """A session over a map already loaded (or made in memory from one, as a study's
+        variant), in the store it came from."""
+        return cls(map_data.source, map_data.info.name, data=map_data)
 
     @property
     def store(self) -> MapStore:
@@ -87,12 +96,15 @@ class MapSession:
         method: str = DEFAULT_METHOD,
         settings: list[str] | None = None,
         config: dict[str, Any] | None = None,
-    ) -> Localizer:
+    ) -> Localizer[Any]:
         """The prepared localizer of a method with these settings (made once)."""
-        chosen = [*self.settings, *(settings or [])]
-        key = (method, tuple(chosen), json.dumps(config or {}, sort_keys=True))
+        return self.prepare(configure(method, [*self.settings, *(settings or [])], config))
+
+    def prepare(self, configured: ConfiguredMethod[Any]) -> Localizer[Any]:
+        """The localizer of a configured method, prepared on this map once (by its options)."""
+        key = (configured.name, repr(configured.options))
         if key not in self._localizers:
-            localizer = configure(method, chosen, config).create()
+            localizer = configured.create()
             try:
                 localizer.prepare(self.data)
             except BaseException:
@@ -101,8 +113,15 @@ class MapSession:
             self._localizers[key] = localizer
         return self._localizers[key]
 
+    def release(self, localizer: Localizer[Any]) -> None:
+        """Close one prepared localizer (made again on next use): what it holds is freed."""
+        for key, held in list(self._localizers.items()):
+            if held is localizer:
+                del self._localizers[key]
+                held.close()
+
     def decode(
-        self, data: bytes, localizer: Localizer, *, name: str, focal: float | None = None
+        self, data: bytes, localizer: Localizer[Any], *, name: str, focal: float | None = None
     ) -> tuple[np.ndarray, Camera | None]:
         """An encoded query as RGB and its camera, within the localizer's image caps."""
         options: ImageOptions = localizer.settings.image  # type: ignore[attr-defined]
@@ -129,7 +148,7 @@ class MapSession:
     def frame(
         self,
         image: Query,
-        localizer: Localizer,
+        localizer: Localizer[Any],
         *,
         focal: float | None = None,
         name: str | None = None,

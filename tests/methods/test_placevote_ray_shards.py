@@ -65,7 +65,7 @@ def _localizers(db, name, cluster, shards):
     local.prepare(local_map)
     sharded = configure(
         "visloc",
-        ["shards.executor=ray", f"shards.ray_address={cluster.address}", f"shards.count={shards}"],
+        ["executor.kind=ray", f"executor.ray_address={cluster.address}", f"shards.count={shards}"],
     ).create()
     sharded.prepare(front_end_map)
     return local, sharded

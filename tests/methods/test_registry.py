@@ -43,8 +43,8 @@ def test_overrides_are_typed_and_checked_against_the_method():
         "matching.rootsift=3",
         "decision.score",
         "decision.top_k=2.5",
-        "decision.workers=-5",
-        "decision.workers=100000",
+        "executor.workers=-5",
+        "executor.workers=100000",
         'decision.score="median"',
         "compact.codebook=true",
         "asift.max_tilt=9",
@@ -55,7 +55,7 @@ def test_overrides_are_typed_and_checked_against_the_method():
     with pytest.raises(OptionError, match="'map', 'estimate'"):
         configure("asift-3d", ["asift.unknown_camera=bogus"])
     with pytest.raises(OptionError, match=r"\[0, 256\]"):
-        configure("asift-3d", ["decision.workers=100000"])
+        configure("asift-3d", ["executor.workers=100000"])
     with pytest.raises(OptionError, match="unknown method"):
         get_method("nope")
 

@@ -141,13 +141,14 @@ def queries(
     """Locate a query set with ground truth: recall@k, precision/recall, latency, map bytes."""
     from visloc.eval.queries import load_queries
     from visloc.eval.studies import run_methods
+    from visloc.session import MapSession
 
     configured = [configure(name, overrides, config) for name in methods]
-    with MapStore.open(db) as store:
-        map_data = store.load_map(map_name)
-        stored = store.stored_bytes(map_data.info.name)
-    query_list = load_queries(layout, root, layout_options, truth, map_data)
-    reports = run_methods(map_data, query_list, configured, progress)
+    with MapSession(db, map_name) as session:
+        map_data = session.data
+        stored = session.store.stored_bytes(map_data.info.name)
+        query_list = load_queries(layout, root, layout_options, truth, map_data)
+        reports = run_methods(session, query_list, configured, progress)
     for run, method in zip(reports, configured, strict=True):
         run.metrics["map_bytes"] = method.spec.map_bytes(stored)
     return _query_reports(

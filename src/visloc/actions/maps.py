@@ -111,7 +111,7 @@ def plan_build(
     return BuildPlan(reader.name, layout_options, options, indexes)
 
 
-def build(
+def build_summary(
     data: Path,
     db: str,
     plan: BuildPlan,
@@ -124,15 +124,16 @@ def build(
     ray_address: str | None = None,
     progress: ProgressCallback | None = None,
     index_progress: ProgressCallback | None = None,
-) -> Outcome:
-    """Read the dataset, build the map into the database, and say what was built."""
+) -> BuildSummary:
+    """Read the dataset and build the map into the database (the CLI's and the Python API's
+    build)."""
     dataset = get_reader(plan.layout).read(data, plan.layout_options)
     map_name = name or Path(data).resolve().name
     with (
         closing(create_executor(executor, workers, ray_address)) as pool,
         MapStore.open(db, create=True) as store,
     ):
-        summary = build_map(
+        return build_map(
             dataset,
             store,
             pool,
@@ -144,6 +145,11 @@ def build(
             indexes=plan.indexes,
             index_progress=index_progress,
         )
+
+
+def build(data: Path, db: str, plan: BuildPlan, **how: Any) -> Outcome:
+    """:func:`build_summary`, and what was built in words (``how``: its keywords)."""
+    summary = build_summary(data, db, plan, **how)
     return Outcome(summary.to_dict(), lines=summary_lines(summary))
 
 

@@ -11,6 +11,7 @@ from visloc.cli.common import DbOption, MapOption, SetOption, err_console, warn_
 from visloc.engine.executor import check_executor
 from visloc.errors import OptionError
 from visloc.methods import DEFAULT_METHOD
+from visloc.methods.registry import settable
 
 
 def serve(
@@ -110,7 +111,8 @@ def serve(
     # In the user's unit, before it becomes bytes (int() of NaN would be a traceback).
     if not 0.01 <= max_upload_mb <= 1024:
         raise OptionError(f"--max-upload-mb must be 0.01-1024, got {max_upload_mb}")
-    check_executor(executor)
+    if check_executor(executor) == "ray":
+        check_cluster_method(method, shards)
     options = ServiceOptions(
         workers=workers,
         max_waiting=queue,
@@ -133,7 +135,7 @@ def serve(
         allowed_hosts=tuple(allowed_hosts.split(",")) if allowed_hosts is not None else None,
         docs=docs,
         api_keys=ApiKeys.from_file(api_keys) if api_keys is not None else None,
-        shards_on_cluster=executor == "ray",
+        shards_on_cluster=executor == "ray" and "shards.count" in settable(method),
         max_sessions=max_sessions,
         sessions_per_key=sessions_per_key,
         session_ttl_s=session_ttl,
@@ -154,15 +156,24 @@ def serve(
     run(service, sock)
 
 
+def check_cluster_method(method: str, shards: int) -> None:
+    """Refuse a method that cannot run on a cluster (or be sharded), before anything starts."""
+    names = settable(method)
+    if "executor.kind" not in names:
+        raise OptionError(f"--executor ray: method {method!r} has no executor section")
+    if shards and "shards.count" not in names:
+        raise OptionError(f"--shards: method {method!r} does not search a map in shards")
+
+
 def cluster_overrides(method: str, address: str | None, shards: int) -> list[str]:
-    """The default method's options that search the map in shards on a Ray cluster; with no
-    address a cluster is started in this process (it ends with it), and the workers join it."""
-    if method != "visloc":
-        raise OptionError(f"--executor ray serves the visloc method, not {method}")
+    """The method's ``executor`` section set to a Ray cluster (and the default's ``shards``);
+    with no address a cluster is started in this process (it ends with it), and the workers
+    join it."""
+    check_cluster_method(method, shards)
     if not address:
         from visloc.methods.placevote.ray_shards import cluster_address, connect
 
         connect("")
         address = cluster_address()
-    assignments = ["shards.executor=ray", f"shards.ray_address={address}"]
+    assignments = ["executor.kind=ray", f"executor.ray_address={address}"]
     return assignments + ([f"shards.count={shards}"] if shards else [])

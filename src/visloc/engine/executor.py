@@ -11,10 +11,13 @@ import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from typing import Any, Protocol, TypeVar
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol, TypeVar
 
 import cv2
 from threadpoolctl import threadpool_limits
+
+from visloc.config import bounded
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -111,6 +114,27 @@ class LocalExecutor:
 
 #: The executors a user can name (``--executor``).
 EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class ExecutorOptions:
+    """Where a method's heavy per-query work runs (every method's ``executor`` section, which
+    ``visloc serve --executor`` sets too)."""
+
+    #: "local": this process's threads; "ray": a Ray cluster (the default method searches its
+    #: map in shards there, asift-3d runs its views, scan matching and PnP as tasks).
+    kind: Literal["local", "ray"] = "local"
+    #: Local threads (0: one per CPU).
+    workers: int = bounded(0, 0, 256)
+    #: With ``kind = "ray"``: the cluster ("host:port" or "auto"; "": start one here).
+    ray_address: str = ""
+
+    def check_local(self, method: str) -> None:
+        """Refuse (OptionError) a cluster for a method that runs on local threads only."""
+        if self.kind != "local":
+            from visloc.errors import OptionError
+
+            raise OptionError(f"method {method!r} runs on local threads only (executor.kind)")
 
 
 def check_executor(kind: str) -> str:

@@ -40,6 +40,7 @@ from visloc.methods import ConfiguredMethod, configure, get_method
 from visloc.methods.base import ARTEFACT_NAME
 from visloc.methods.hierarchical.index import KEY as HIERARCHICAL
 from visloc.methods.hierarchical.index import HierarchicalIndexOptions
+from visloc.session import MapSession
 from visloc.store import MapData
 
 #: Share of the query's depth points the returned scan must see for a hit.
@@ -218,7 +219,8 @@ def map3d_study(
     if any(c.spec.indexer is not None and c.spec.indexer.key == HIERARCHICAL for c in configs):
         with progress("colour signatures for the vocabulary") as bar:
             map_data = with_global_vocabulary(map_data, bar)
-    reports = run_methods(map_data, picked, configs, progress)
+    with MapSession.over(map_data) as session:
+        reports = run_methods(session, picked, configs, progress)
 
     def overlap_of(k: int, image: str | None) -> float:
         return float(picked_overlaps[k][scan_index[image]]) if image in scan_index else 0.0

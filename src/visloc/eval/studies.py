@@ -18,6 +18,7 @@ from visloc.eval.report import Section
 from visloc.features.sift import descriptors_for_matching
 from visloc.methods import ConfiguredMethod
 from visloc.methods.node_matching import NodeMatchingOptions
+from visloc.session import MapSession
 from visloc.store import MapData
 
 Progress = Callable[[int, int], None]
@@ -182,22 +183,21 @@ def mapsize_study(
 
 
 def run_methods(
-    map_data: MapData,
+    session: MapSession,
     queries: list[Query],
     configs: list[ConfiguredMethod],
     progress: Callable[[str], AbstractContextManager[Progress]],
 ) -> list[QueryReport]:
-    """Each method prepared on the map and run on every query; ``progress(label)`` gives a
-    (done, total) callback for each run."""
+    """Each method prepared on the session's map and run on every query, then released;
+    ``progress(label)`` gives a (done, total) callback for each run."""
     reports = []
     for config in configs:
-        localizer = config.create()
+        localizer = session.prepare(config)
         try:
-            localizer.prepare(map_data)
             with progress(f"{config.name}: {len(queries)} queries") as bar:
-                reports.append(run_queries(localizer, map_data, queries, bar))
+                reports.append(run_queries(localizer, session.data, queries, bar))
         finally:
-            localizer.close()
+            session.release(localizer)
     return reports
 
 

@@ -67,7 +67,7 @@ class BuildOptions:
 class IndexRequest:
     """A method index to build: the indexer and its options."""
 
-    indexer: Indexer
+    indexer: Indexer[Any]
     options: Any
     method: str = ""
 

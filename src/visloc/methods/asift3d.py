@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from visloc.config import bounded
-from visloc.engine.executor import create_executor
+from visloc.engine.executor import ExecutorOptions, create_executor
 from visloc.errors import IncompatibleMapError
 from visloc.features import extract_features
 from visloc.features.options import AsiftOptions
@@ -45,17 +44,11 @@ from visloc.types import Camera, CameraPose, CameraSource, Candidate, Localizati
 
 @dataclass(frozen=True)
 class Asift3dDecision:
-    """When a pose is reported, and where the per-query tasks run."""
+    """When a pose is reported."""
 
     #: Fewer PnP inliers than this: "pose unknown" (answered as uncertain).
     uncertain_below: float = bounded(60.0, 0.0, 1e9)
     top_k: int = bounded(5, 1, 1000)
-    #: Task pool size (0 = one per CPU).
-    workers: int = bounded(0, 0, 256)
-    #: Where the ASIFT views, per-scan matching and PnP run: "local" threads or "ray" tasks.
-    executor: Literal["local", "ray"] = "local"
-    #: The Ray cluster's address ("": start one on this machine).
-    ray_address: str = ""
 
 
 @dataclass(frozen=True)
@@ -82,6 +75,7 @@ class Asift3dOptions:
     # a kitchen map, images of other buildings 0-38 (ASIFT's ~15,000 features find a few
     # chance agreements).
     decision: Asift3dDecision = field(default_factory=Asift3dDecision)
+    executor: ExecutorOptions = field(default_factory=ExecutorOptions)
 
 
 @dataclass
@@ -145,10 +139,8 @@ class Asift3dLocalizer(FeatureLocalizer):
 
             self._index = stored_artefact(map_data, KEY, RetrievalIndex, "visloc")
         self._scan_position = {scan.id: k for k, scan in enumerate(self._scans)}
-        decision = self.options.decision
-        self._executor = create_executor(
-            decision.executor, decision.workers, decision.ray_address or None
-        )
+        where = self.options.executor
+        self._executor = create_executor(where.kind, where.workers, where.ray_address or None)
 
     def close(self) -> None:
         """Stop the task pool."""

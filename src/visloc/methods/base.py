@@ -27,11 +27,15 @@ from visloc.types import Camera, CameraPose, Candidate, Features, Localization, 
 ProgressCallback = Callable[[int, int], None]
 
 
-class Localizer(Protocol):
+#: A method's (or an index's) options: a frozen dataclass of sections.
+OptionsT = TypeVar("OptionsT")
+
+
+class Localizer(Protocol[OptionsT]):
     """Prepare once from a map, then answer queries."""
 
     name: str
-    options: Any
+    options: OptionsT
 
     def prepare(self, map_data: MapData) -> None:
         """Load what queries need from the map (indexes, descriptor arrays...)."""
@@ -102,30 +106,32 @@ class IndexInput:
         ]
 
 
-class Indexer(Protocol):
+class Indexer(Protocol[OptionsT]):
     """The build-time stage of a method: a stored map in, the method's artefact out."""
 
     #: The artefact's name space in the store (several methods may share one artefact).
     key: str
     #: The index options (a frozen dataclass instance with the defaults).
-    options: Any
+    options: OptionsT
     #: The artefact's type.
     artefact: ClassVar[type]
 
-    def per_image(self, options: Any) -> dict[str, Callable[[np.ndarray], Any]]:
+    def per_image(self, options: OptionsT) -> dict[str, Callable[[np.ndarray], Any]]:
         """Stages run on each image's pixels during a build (none: {})."""
 
     def places(
-        self, dataset: Dataset, extras: list[dict[str, Any]], options: Any
+        self, dataset: Dataset, extras: list[dict[str, Any]], options: OptionsT
     ) -> Dataset | None:
         """The method's own places for a new map (None: the build's place policy decides)."""
 
-    def build(self, source: IndexInput, options: Any, progress: ProgressCallback | None) -> Any:
+    def build(
+        self, source: IndexInput, options: OptionsT, progress: ProgressCallback | None
+    ) -> Any:
         """The artefact of a map."""
 
 
 @runtime_checkable
-class IncrementalIndexer(Indexer, Protocol):
+class IncrementalIndexer(Indexer[OptionsT], Protocol[OptionsT]):
     """An indexer whose artefact follows images being added and removed, untrained (what
     ``map add`` and ``map remove`` keep up to date; others' artefacts are dropped)."""
 

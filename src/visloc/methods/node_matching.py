@@ -16,7 +16,7 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.engine import default_workers
-from visloc.engine.executor import single_threaded_libraries
+from visloc.engine.executor import ExecutorOptions, single_threaded_libraries
 from visloc.features.sift import descriptors_for_matching
 from visloc.matching.nn import (
     KdTreeIndex,
@@ -42,8 +42,6 @@ class NodeDecisionOptions:
     #: Below this best score the answer is "uncertain".
     uncertain_below: float = bounded(20.0, 0.0, 1e9)
     top_k: int = bounded(5, 1, 1000)
-    #: Size of the worker pool that matches places in parallel (0 = one per CPU).
-    workers: int = bounded(0, 0, 256)
 
 
 @dataclass(frozen=True)
@@ -53,6 +51,8 @@ class NodeMatchingOptions:
     matching: MatchOptions = field(default_factory=MatchOptions)
     decision: NodeDecisionOptions = field(default_factory=NodeDecisionOptions)
     guard: StructureGuardOptions = field(default_factory=StructureGuardOptions)
+    #: Places are matched in parallel on ``executor.workers`` local threads (0 = one per CPU).
+    executor: ExecutorOptions = field(default_factory=ExecutorOptions)
 
 
 @dataclass
@@ -102,7 +102,8 @@ class NodeMatchingLocalizer(FeatureLocalizer):
             self._places[entry.place].append(entry)
             self._images[image.id] = entry
         self._places = {name: imgs for name, imgs in self._places.items() if imgs}
-        workers = self.options.decision.workers or default_workers()
+        self.options.executor.check_local(self.name)
+        workers = self.options.executor.workers or default_workers()
         self.close()
         self._workers = max(1, min(workers, len(self._places)))
         self._pool = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="place")

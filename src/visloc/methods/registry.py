@@ -16,29 +16,29 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import import_module
-from typing import Any
+from typing import Any, Generic
 
 from visloc.config import apply_overrides, config_assignments, option_names
 from visloc.errors import OptionError
 from visloc.features.options import EXTRACTOR
-from visloc.methods.base import Indexer, Localizer
+from visloc.methods.base import Indexer, Localizer, OptionsT
 
 #: The method a user gets without choosing one.
 DEFAULT_METHOD = "visloc"
 
 
 @dataclass(frozen=True)
-class MethodSpec:
-    """One localization method."""
+class MethodSpec(Generic[OptionsT]):
+    """One localization method, generic in its options' type."""
 
     name: str
     description: str
     #: The method's options with their defaults (a frozen dataclass of sections).
-    options: Any
+    options: OptionsT
     #: Builds the Localizer from the method's name and options.
-    localizer: Callable[[str, Any], Localizer]
-    #: The build-time stage, where the method needs an artefact on the map.
-    indexer: Indexer | None = None
+    localizer: Callable[[str, OptionsT], Localizer[OptionsT]]
+    #: The build-time stage, where the method needs an artefact on the map (its own options).
+    indexer: Indexer[Any] | None = None
     #: The stored arrays it localizes from (keys of ``MapStore.stored_bytes``).
     uses: tuple[str, ...] = ("keypoints", "descriptors")
     #: The seed method this one reproduces, or "" for visloc's own.
@@ -49,14 +49,14 @@ class MethodSpec:
         """The local features the method works with (its localizer's ``extractors``)."""
         return tuple(getattr(self.localizer, "extractors", (EXTRACTOR,)))
 
-    def configure(self, assignments: list[str] | None = None) -> Any:
+    def configure(self, assignments: list[str] | None = None) -> OptionsT:
         """The method's options with ``section.field=value`` overrides applied and checked."""
         try:
             return apply_overrides(self.options, assignments or [])
         except OptionError as exc:
             raise OptionError(f"method {self.name}: {exc}") from None
 
-    def create(self, options: Any | None = None) -> Localizer:
+    def create(self, options: OptionsT | None = None) -> Localizer[OptionsT]:
         """A Localizer for this method (default options when none are given)."""
         return self.localizer(self.name, self.options if options is None else options)
 
@@ -70,7 +70,7 @@ class MethodSpec:
             "name": self.name,
             "description": self.description,
             "reproduces": self.reproduces,
-            "options": dataclasses.asdict(self.options),
+            "options": dataclasses.asdict(self.options),  # type: ignore[call-overload]
             "index": None
             if self.indexer is None
             else {"key": self.indexer.key, "options": dataclasses.asdict(self.indexer.options)},
@@ -88,10 +88,10 @@ def _builtin_modules() -> list[str]:
     ]
 
 
-_REGISTRY: dict[str, MethodSpec] = {}
+_REGISTRY: dict[str, MethodSpec[Any]] = {}
 
 
-def methods() -> dict[str, MethodSpec]:
+def methods() -> dict[str, MethodSpec[Any]]:
     """Every registered method by name, the default first."""
     if not _REGISTRY:
         for module in _builtin_modules():
@@ -100,14 +100,14 @@ def methods() -> dict[str, MethodSpec]:
     return _REGISTRY
 
 
-def register(spec: MethodSpec) -> None:
+def register(spec: MethodSpec[Any]) -> None:
     """Add a method (a name may be registered once)."""
     if spec.name in _REGISTRY:
         raise ValueError(f"method {spec.name!r} is registered twice")
     _REGISTRY[spec.name] = spec
 
 
-def get_method(name: str) -> MethodSpec:
+def get_method(name: str) -> MethodSpec[Any]:
     """The named method, or an OptionError listing the valid names."""
     known = methods()
     if name not in known:
@@ -117,25 +117,25 @@ def get_method(name: str) -> MethodSpec:
 
 
 @dataclass(frozen=True)
-class ConfiguredMethod:
+class ConfiguredMethod(Generic[OptionsT]):
     """A method and the options a user chose for it."""
 
-    spec: MethodSpec
-    options: Any
+    spec: MethodSpec[OptionsT]
+    options: OptionsT
 
     @property
     def name(self) -> str:
         """The method's name."""
         return self.spec.name
 
-    def create(self) -> Localizer:
+    def create(self) -> Localizer[OptionsT]:
         """Its Localizer."""
         return self.spec.create(self.options)
 
 
 def configure(
     name: str, assignments: list[str] | None = None, config: dict[str, Any] | None = None
-) -> ConfiguredMethod:
+) -> ConfiguredMethod[Any]:
     """A method with options from a config mapping then ``--set`` assignments, checked.
 
     A config mapping may hold ``methods.<name>`` tables (one per method) or, for a single

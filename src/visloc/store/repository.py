@@ -6,18 +6,18 @@ import json
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from sqlalchemy import Connection, Engine, create_engine, event, func, insert, select
+from sqlalchemy import Connection, Engine, insert, select
 from sqlalchemy import exc as sa_exc
-from sqlalchemy.engine import make_url
 
 from visloc import __version__
 from visloc.errors import DatabaseError, IncompatibleMapError, NotFoundError
 from visloc.store import schema
 from visloc.store.arrays import decode_array
+from visloc.store.engine import connect, sqlite_bytes
+from visloc.store.queries import array_bytes, features_of, map_info_of
 from visloc.store.records import (
     FeatureCache,
     MapData,
@@ -26,7 +26,6 @@ from visloc.store.records import (
     pose_array,
 )
 from visloc.store.writer import (
-    FEATURE_BLOBS,
     FREED_SHARE,
     MapWriter,
     delete_artefacts,
@@ -44,55 +43,6 @@ DEFAULT_CACHE_BYTES = 256 * 1024 * 1024
 COMPACT_SHARE = 0.1
 
 _log = logging.getLogger(__name__)
-
-
-def database_url(target: str) -> str:
-    """A SQLAlchemy URL from a ``--db`` value: a URL as it is, anything else a SQLite path."""
-    if "://" in target:
-        return target
-    return f"sqlite:///{Path(target).expanduser().resolve()}"
-
-
-def masked_url(url: str) -> str:
-    """A database URL fit for an error or a log: its password, if any, as ``***`` — also in a
-    URL SQLAlchemy cannot parse (``user:pw@host:notaport``)."""
-    try:
-        return make_url(url).render_as_string(hide_password=True)
-    except (sa_exc.ArgumentError, ValueError):
-        pass
-    scheme, separator, rest = url.partition("://")
-    if not separator:
-        return url
-    authority_end = len(rest.split("?", 1)[0])
-    at = rest.rfind("@", 0, authority_end)
-    if at < 0 or ":" not in rest[:at]:
-        return url
-    user = rest[:at].split(":", 1)[0]
-    return f"{scheme}://{user}:***{rest[at:]}"
-
-
-def has_password(target: str) -> bool:
-    """Whether a ``--db`` value carries a password."""
-    if "://" not in target:
-        return False
-    try:
-        return make_url(target).password is not None
-    except (sa_exc.ArgumentError, ValueError):
-        return masked_url(target) != target
-
-
-def _sqlite_bytes(conn: Connection) -> int:
-    """The size of a SQLite database (its pages, the write-ahead log's included)."""
-    pages = conn.exec_driver_sql("PRAGMA page_count").scalar_one()
-    return int(pages) * int(conn.exec_driver_sql("PRAGMA page_size").scalar_one())
-
-
-def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
-    cursor = dbapi_connection.cursor()
-    cursor.execute("PRAGMA journal_mode=WAL")
-    cursor.execute("PRAGMA foreign_keys=ON")
-    cursor.execute("PRAGMA busy_timeout=30000")
-    cursor.close()
 
 
 class MapStore:
@@ -116,30 +66,7 @@ class MapStore:
         that do not answer are :class:`DatabaseError`; a database written by another schema
         version is :class:`IncompatibleMapError`.
         """
-        url = database_url(target)
-        shown = masked_url(url)
-        try:
-            parsed = make_url(url)
-        except (sa_exc.ArgumentError, ValueError) as exc:
-            raise DatabaseError(f"not a database URL: {shown}") from exc
-        # A SQLite URI ("file:...?mode=ro&uri=true") names its file in SQLite's own syntax.
-        if parsed.get_backend_name() == "sqlite" and not parsed.query.get("uri"):
-            path = Path(parsed.database or "")
-            if not create and not path.is_file():
-                raise NotFoundError(
-                    f"no map database at {path} (build one with 'visloc map build')"
-                )
-            if create:
-                path.parent.mkdir(parents=True, exist_ok=True)
-        connect_args: dict[str, Any] = {}
-        if parsed.get_backend_name() == "postgresql":
-            connect_args["connect_timeout"] = 5
-        try:
-            engine = create_engine(parsed, connect_args=connect_args, pool_pre_ping=True)
-        except (sa_exc.ArgumentError, sa_exc.NoSuchModuleError, ImportError) as exc:
-            raise DatabaseError(f"unsupported database URL {shown}: {exc}") from exc
-        if parsed.get_backend_name() == "sqlite":
-            event.listen(engine, "connect", _sqlite_pragmas)
+        engine, shown, url = connect(target, create=create)
         store = cls(engine, shown, url)
         try:
             store._initialise(create)
@@ -184,10 +111,10 @@ class MapStore:
             return None
         try:
             with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
-                before = _sqlite_bytes(conn)
+                before = sqlite_bytes(conn)
                 conn.exec_driver_sql("VACUUM")
                 conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
-                return before, _sqlite_bytes(conn)
+                return before, sqlite_bytes(conn)
         except sa_exc.DBAPIError as exc:
             reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
             raise DatabaseError(f"could not compact {self.description}: {reason}") from exc
@@ -309,14 +236,14 @@ class MapStore:
         """Every map in the database, oldest first."""
         with self.engine.connect() as conn:
             rows = conn.execute(select(schema.maps).order_by(schema.maps.c.id)).mappings().all()
-            return [self._info(conn, row) for row in rows]
+            return [map_info_of(conn, row) for row in rows]
 
     def map_info(self, name: str | None = None) -> MapInfo:
         """The named map, or the only map when no name is given."""
         with self.engine.connect() as conn:
             map_id = self._map_id(conn, name)
             row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id)).mappings()
-            return self._info(conn, row.one())
+            return map_info_of(conn, row.one())
 
     def load_map(
         self,
@@ -332,7 +259,7 @@ class MapStore:
         with self.engine.connect() as conn:
             map_id = self._map_id(conn, name)
             info_row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id))
-            info = self._info(conn, info_row.mappings().one())
+            info = map_info_of(conn, info_row.mappings().one())
             place_rows = conn.execute(
                 select(schema.places)
                 .where(schema.places.c.map_id == map_id)
@@ -407,7 +334,7 @@ class MapStore:
             .join(schema.images, schema.images.c.id == schema.features.c.image_id)
             .where(schema.images.c.map_id == map_id)
         ).mappings()
-        return {row["image_id"]: _features_of(row) for row in rows}
+        return {row["image_id"]: features_of(row) for row in rows}
 
     def read_features(self, image_ids: list[int]) -> dict[int, Features]:
         """The stored features of some images (of any map), by image id, in one query."""
@@ -418,7 +345,7 @@ class MapStore:
                 rows = conn.execute(
                     select(schema.features).where(schema.features.c.image_id.in_(chunk))
                 ).mappings()
-                loaded.update({row["image_id"]: _features_of(row) for row in rows})
+                loaded.update({row["image_id"]: features_of(row) for row in rows})
         missing = [i for i in image_ids if i not in loaded]
         if missing:
             raise NotFoundError(f"image {missing[0]} has no stored features (removed?)")
@@ -437,33 +364,7 @@ class MapStore:
         """Bytes of array data a map holds: its feature blobs, and each method's artefacts."""
         with self.engine.connect() as conn:
             map_id = self._map_id(conn, name)
-            f = schema.features.c
-            blob_sizes = [
-                func.coalesce(func.sum(func.length(column)), 0)
-                for column in (f.keypoints, f.descriptors, f.points3d, f.colours)
-            ]
-            keypoints, descriptors, points, colours = conn.execute(
-                select(*blob_sizes)
-                .select_from(schema.features.join(schema.images))
-                .where(schema.images.c.map_id == map_id)
-            ).one()
-            sizes = {
-                "keypoints": int(keypoints),
-                "descriptors": int(descriptors),
-                "points3d": int(points),
-                "colours": int(colours),
-            }
-            per_method = conn.execute(
-                select(
-                    schema.artefacts.c.method,
-                    func.coalesce(func.sum(func.length(schema.artefact_arrays.c.data)), 0),
-                )
-                .select_from(schema.artefacts.join(schema.artefact_arrays))
-                .where(schema.artefacts.c.map_id == map_id)
-                .group_by(schema.artefacts.c.method)
-            ).all()
-            sizes.update({f"artefacts:{method}": int(n) for method, n in per_method})
-            return sizes
+            return array_bytes(conn, map_id)
 
     def _map_id(self, conn: Connection, name: str | None) -> int:
         rows = conn.execute(select(schema.maps.c.id, schema.maps.c.name)).all()
@@ -481,41 +382,3 @@ class MapStore:
                 return int(map_id)
         names = ", ".join(r[1] for r in rows) or "none"
         raise NotFoundError(f"no map named {name!r} in {self.description} (maps: {names})")
-
-    def _info(self, conn: Connection, row: Any) -> MapInfo:
-        map_id = row["id"]
-
-        def count(table: Any) -> int:
-            return int(
-                conn.execute(
-                    select(func.count()).select_from(table).where(table.c.map_id == map_id)
-                ).scalar_one()
-            )
-
-        n_features = conn.execute(
-            select(func.coalesce(func.sum(schema.images.c.n_features), 0)).where(
-                schema.images.c.map_id == map_id
-            )
-        ).scalar_one()
-        return MapInfo(
-            id=map_id,
-            name=row["name"],
-            layout=row["layout"],
-            n_places=count(schema.places),
-            n_edges=count(schema.edges),
-            n_images=count(schema.images),
-            n_features=int(n_features),
-            feature_options=json.loads(row["feature_options"]),
-            created_at=row["created_at"],
-            summary=json.loads(row["summary"]),
-        )
-
-
-def _features_of(row: Any) -> Features:
-    layout = json.loads(row["layout"])
-    arrays = {
-        column: decode_array(row[column], layout[column])
-        for column in FEATURE_BLOBS
-        if row[column] is not None
-    }
-    return Features(**arrays)

@@ -144,22 +144,7 @@ class VislocLocalizer(FeatureLocalizer):
                 query, features, rgb.shape, camera, voted, by_votes, verified, view
             )
             timings["pose_ms"] = elapsed_ms(started)
-        verdict = judge(
-            Evidence(
-                names=[self.prepared.place_names[int(p)] for p in voted.places],
-                scores=voted.scores,
-                rival_scores=voted.rival_scores,
-                rival=voted.rival,
-                competes=voted.competes[voted.winner],
-                winner=voted.winner,
-                view_inliers=inliers[view.position],
-                evidence_inliers=evidence,
-                verified=[
-                    (int(voted.image_place[v.position]), inliers[v.position]) for v in verified
-                ],
-            ),
-            options.decision,
-        )
+        verdict = self._judge(voted, verified, inliers, view.position)
         return self._answer(
             verdict,
             features,
@@ -172,6 +157,23 @@ class VislocLocalizer(FeatureLocalizer):
             camera_pose,
             timings,
         ), self._frame_evidence(voted, inliers)
+
+    def _judge(
+        self, voted: Voted, verified: list[_Verified], inliers: dict[int, int], view: int
+    ) -> Verdict:
+        """The decision on the vote and the verified images (``view``: the view's position)."""
+        evidence = Evidence(
+            names=[self.prepared.place_names[int(p)] for p in voted.places],
+            scores=voted.scores,
+            rival_scores=voted.rival_scores,
+            rival=voted.rival,
+            competes=voted.competes[voted.winner],
+            winner=voted.winner,
+            view_inliers=inliers[view],
+            evidence_inliers=max(inliers.values()),
+            verified=[(int(voted.image_place[v.position]), inliers[v.position]) for v in verified],
+        )
+        return judge(evidence, self.options.decision)
 
     def _frame_evidence(self, voted: Voted, inliers: dict[int, int]) -> FrameEvidence:
         """What a tracker weighs of this search, per shortlisted image."""

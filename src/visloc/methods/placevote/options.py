@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from visloc.config import bounded
+from visloc.engine.executor import ExecutorOptions
 from visloc.methods.placevote.search import VerificationOptions
 
 __all__ = [
@@ -111,16 +112,13 @@ class MemoryOptions:
 
 @dataclass(frozen=True)
 class ShardOptions:
-    """Where the map's images are searched: here, or in shards on a Ray cluster."""
+    """The map's shards on a Ray cluster (with ``executor.kind = "ray"``: the map is split into
+    ``count`` shards, each a named actor that holds its images' features and its rows of the
+    index, shared by every caller; with "local" this process holds the index and reads
+    features through a bounded cache)."""
 
-    #: "local": this process holds the index and reads features through a bounded cache;
-    #: "ray": the map is split into ``count`` shards, each a named actor on a Ray cluster
-    #: that holds its images' features and its rows of the index (shared by every caller).
-    executor: Literal["local", "ray"] = "local"
     #: Shards of the map on the cluster (0: one per CPU of the cluster).
     count: int = bounded(0, 0, 1024)
-    #: The cluster ("host:port" or "auto"; "": start one on this machine).
-    ray_address: str = ""
     #: Seconds a call to the shards may take before the query fails (a shard being
     #: restarted after a crash reloads its images first).
     timeout_s: float = bounded(120.0, 1.0, 3600.0)
@@ -133,6 +131,7 @@ class VislocOptions:
     """Options of the default pipeline."""
 
     query: QueryOptions = field(default_factory=QueryOptions)
+    executor: ExecutorOptions = field(default_factory=ExecutorOptions)
     memory: MemoryOptions = field(default_factory=MemoryOptions)
     shards: ShardOptions = field(default_factory=ShardOptions)
     retrieval: RetrievalOptions = field(default_factory=RetrievalOptions)

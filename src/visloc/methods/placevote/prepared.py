@@ -59,10 +59,10 @@ def prepare_map(
     images = {i.id: i for i in map_data.images}
     inverted: InvertedFile | None = None
     search: ImageSearch
-    if options.shards.executor == "ray":
+    if options.executor.kind == "ray":
         from visloc.methods.placevote.ray_shards import attach_shards
 
-        tree, sharded = attach_shards(map_data, options.shards, options)
+        tree, sharded = attach_shards(map_data, options)
         search, indexed = sharded, set(sharded.owner)
     else:
         index = stored_artefact(map_data, KEY, RetrievalIndex, method)

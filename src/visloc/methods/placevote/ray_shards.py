@@ -78,14 +78,13 @@ def _errors_to_visloc(ray: Any, what: str, timeout: float) -> Iterator[None]:
         raise ServiceError(f"{what}: a shard is down: {' '.join(str(exc).split())[:300]}") from None
 
 
-def attach_shards(
-    map_data: MapData, options: Any, method_options: Any
-) -> tuple[VocabularyTree, ShardSet]:
-    """The map's vocabulary tree (read here) and its shards on the cluster, created where
-    they do not exist yet. ``options`` are the method's :class:`ShardOptions`."""
+def attach_shards(map_data: MapData, method_options: Any) -> tuple[VocabularyTree, ShardSet]:
+    """The map's vocabulary tree (read here) and its shards on the cluster of
+    ``executor.ray_address``, created where they do not exist yet (``shards.*``)."""
+    options = method_options.shards
     if not map_data.source:
         raise OptionError("shards on a cluster need a map stored in a database")
-    ray = connect(options.ray_address)
+    ray = connect(method_options.executor.ray_address)
     url, name = map_data.source, map_data.info.name
     with MapStore.open(url) as store:
         found = store.load_artefact(name, KEY, "index", prefix="tree.")
