@@ -1,11 +1,17 @@
 """ORB keypoints with TEBLID descriptors, and their unit rows (Hamming distance)."""
 
 import numpy as np
+import pytest
 
 from tests.synthetic import textured_scene
 from visloc.features import extract_features
 from visloc.features.options import FeatureSettings, OrbOptions
-from visloc.features.orb import binary_unit_rows, extract_orb_teblid, fast_thresholds
+from visloc.features.orb import (
+    binary_unit_rows,
+    extract_orb_teblid,
+    fast_thresholds,
+    pyramid_levels,
+)
 from visloc.io.images import ImageOptions, to_gray
 from visloc.matching.places import SCALE, matchable_rows
 
@@ -47,3 +53,11 @@ def test_a_small_image_is_detected_again_at_lower_fast_thresholds():
     once = extract_orb_teblid(small, OrbOptions(target_features=0))
     again = extract_orb_teblid(small, OrbOptions(target_features=10_000))
     assert len(again) > len(once) > 0
+
+
+@pytest.mark.parametrize("shape", [(1, 2048), (2048, 1), (2, 2), (33, 33), (34, 200)])
+def test_degenerate_images_give_few_or_no_features_not_an_opencv_error(shape):
+    noise = np.random.default_rng(0).integers(0, 255, shape, dtype=np.uint8)
+    features = extract_orb_teblid(noise, OrbOptions())
+    assert features.descriptors.shape[1] == 32
+    assert pyramid_levels(shape, OrbOptions()) == 0 or len(features) > 0

@@ -133,3 +133,20 @@ def test_odometry_moves_the_belief_on_a_posed_map_and_is_checked(
         assert tracker.state.to_json() == before
     with Map.open(corridor_db, "corridor") as m, pytest.raises(OptionError, match="poses"):
         m.tracker().update(query_frames(shared_data)[0], odometry=0.5)
+
+
+def test_a_frame_of_another_building_is_not_localized_on_the_belief_alone(corridor_db, shared_data):
+    # The corridor's frames 50-59, then another building's photo: the belief still stands
+    # behind the last corridor image (persistence), but the photo shows nothing of it.
+    frames = query_frames(shared_data)[50:60]
+    other = sorted((shared_data / "distractors").glob("*.jpg"))[0]
+    with Map.open(corridor_db, "corridor") as m:
+        for settings, expected in (([], "ambiguous"), (["tracking.support_frames=0"], None)):
+            tracker = m.tracker(settings)
+            answers = [tracker.update(p, timestamp=float(k)) for k, p in enumerate(frames)]
+            assert answers[-1].status == "localized"
+            photo = tracker.update(other, timestamp=20.0)
+            if expected is None:  # the belief's word alone: still localized
+                assert photo.status == "localized" and photo.mass >= 0.6
+            else:
+                assert photo.status == expected and photo.mass >= 0.6

@@ -1,5 +1,6 @@
 """ORB keypoints described by TEBLID, a learned binary descriptor (Suárez et al., 2021) that
-ships with opencv-contrib: about ten times cheaper than SIFT per image.
+ships with opencv-contrib: 5-8 times cheaper to extract than SIFT on ordinary images
+(docs/benchmarks.md).
 
 Descriptors are stored as OpenCV gives them (32 bytes, 256 bits) and compared by Hamming
 distance: as unit rows each bit becomes ±1/√256, so that the squared Euclidean distance of two
@@ -31,18 +32,30 @@ def fast_thresholds(options: OrbOptions) -> list[int]:
     return thresholds
 
 
+def pyramid_levels(shape: tuple[int, ...], options: OrbOptions) -> int:
+    """ORB's pyramid levels that keep more than the border on each side of the shorter side
+    (OpenCV fails on a level shrunk to nothing: a 1x2048 strip); 0 when not even the image
+    itself does."""
+    shorter = min(shape[:2])
+    sides = shorter / options.scale_factor ** np.arange(options.n_levels)
+    return int((np.round(sides) > 2 * options.edge_threshold + 1).sum())
+
+
 def extract_orb_teblid(gray: np.ndarray, options: OrbOptions) -> Features:
     """ORB keypoints (at most ``n_features``, lower FAST thresholds tried while too few are
     found) with TEBLID descriptors, strongest Harris response first."""
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"ORB needs a uint8 grey image, got {gray.dtype} {gray.shape}")
+    levels = pyramid_levels(gray.shape, options)
+    if levels == 0:
+        return features_from_table(np.zeros((0, 5), np.float32), None, DESCRIPTOR_BYTES)
     describer = cv2.xfeatures2d.TEBLID_create(TEBLID_SCALE)  # type: ignore[attr-defined]
     thresholds = fast_thresholds(options)
     for threshold in thresholds:
         detector = cv2.ORB_create(  # type: ignore[attr-defined]
             nfeatures=options.n_features,
             scaleFactor=options.scale_factor,
-            nlevels=options.n_levels,
+            nlevels=levels,
             edgeThreshold=options.edge_threshold,
             fastThreshold=threshold,
         )

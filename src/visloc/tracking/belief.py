@@ -75,9 +75,14 @@ class TrackingOptions:
     localized_mass: float = bounded(0.6, 0.0, 1.0)
     #: Frames below it in a row, after a fix, before the status is ``lost``.
     lost_after: int = bounded(3, 1, 10_000)
-    #: ``localized`` also needs a frame among the last this many whose own search verified
-    #: an image near the answer above the chance-level floor (0: the belief alone).
-    support_frames: int = bounded(0, 0, 10_000)
+    #: ``localized`` also needs a frame among the last this many whose own search supports
+    #: an image near the answer (0: the belief alone)...
+    support_frames: int = bounded(1, 0, 10_000)
+    #: ...by verifying it above the chance-level floor, or by scoring it more than this many
+    #: votes above the shortlist's background (0: the answer is in the frame's own top share,
+    #: ``1 - background_quantile``, of its shortlist). A frame that shows nothing of the place
+    #: the belief holds is not answered ``localized`` on the belief's word alone.
+    support_votes: float = bounded(0.0, 0.0, 1e6)
     #: How often a frame of another building verifies an image above the floor: none of 900
     #: did in the decision's calibration (docs/results.md §8), so 1 % bounds it from above.
     #: Against how often this stream's own frames do, a frame that verifies nothing is

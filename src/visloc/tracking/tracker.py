@@ -27,11 +27,13 @@ from visloc.tracking.belief import (
     SPEEDS,
     Estimate,
     TrackingOptions,
+    background,
     estimate,
     image_rows,
     log_likelihood,
     most_likely,
     predict,
+    scores,
     uniform_belief,
     update,
     verify_rate,
@@ -81,8 +83,7 @@ class TrackState:
     fixed: bool = False
     below: int = 0
     timestamp: float | None = None
-    #: Frames since one whose own search verified an image near the answer (above the
-    #: chance-level floor).
+    #: Frames since one whose own search supported the answer (``tracking.support_votes``).
     unsupported: int = 1_000_000
     #: Of the frames searched, how many verified an image above the floor (the stream's
     #: :func:`~visloc.tracking.belief.verify_rate`: a stream off the map lowers it, and then
@@ -331,10 +332,14 @@ class Tracker:
 
     def _supports(self, evidence: FrameEvidence, position: int) -> bool:
         """Whether the frame's own search verified an image within the answer's window with
-        at least the chance-level floor of inliers."""
+        at least the chance-level floor of inliers, or scored one more than ``support_votes``
+        above the shortlist's background."""
+        options = self.options
         rows = image_rows(evidence, self._position)
-        near = (rows >= 0) & (np.abs(rows - position) <= self.options.window)
-        return bool((near & evidence.verified).any())
+        near = (rows >= 0) & (np.abs(rows - position) <= options.window)
+        level = background(evidence, options) + options.support_votes
+        standing = scores(evidence, options) > level
+        return bool((near & (evidence.verified | standing)).any())
 
     def _behind(self, found: Estimate) -> bool:
         """Whether the belief stands behind one image (and not off the map)."""
