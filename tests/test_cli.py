@@ -517,7 +517,7 @@ def test_serve_on_a_cluster_needs_a_method_with_an_executor(built):
     _, db = built
     serve = ["serve", "--db", str(db), "--executor", "ray"]
     assert_clean_failure(
-        visloc(*serve, "--method", "hierarchical"), 2, "method 'hierarchical' has no executor"
+        visloc(*serve, "--method", "hierarchical"), 2, "method 'hierarchical' does not run on a"
     )
     assert_clean_failure(
         visloc(*serve, "--method", "asift-3d", "--shards", "2"),

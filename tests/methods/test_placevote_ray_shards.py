@@ -100,8 +100,8 @@ def test_sharded_answers_equal_the_local_ones(rooms):
     statuses.append(_same(local, sharded, textured_scene(999))["status"])
     assert statuses == ["localized"] * 4 + ["not_found"]
     # The front end holds no features: every image is owned by exactly one shard.
-    assert sorted(sharded.search.owner) == sorted(local._images)
-    assert len(set(sharded.search.owner.values())) == 3
+    assert sorted(sharded.prepared.search.owner) == sorted(local.prepared.images)
+    assert len(set(sharded.prepared.search.owner.values())) == 3
 
 
 def test_shards_spread_over_the_nodes_and_report_their_work(rooms, cluster):
@@ -170,10 +170,10 @@ def test_images_added_reach_only_the_shard_that_owns_them(tmp_path, cluster):
     for room in range(3):
         assert _same(local, sharded, _room_query(room))["place"] == f"room-{room}"
     # A front end attached before the add follows: it reads the map's metadata again.
-    assert len(running._images) == 6
+    assert len(running.prepared.images) == 6
     for room in range(3):
         _same(local, running, _room_query(room))
-    assert len(running._images) == 7
+    assert len(running.prepared.images) == 7
     stop_shards(cluster.address, "grown")
 
 

@@ -107,7 +107,9 @@ def test_cluster_options_are_checked(tmp_path):
     db = build_rooms(tmp_path)
     wrong = _cli("serve", "--db", str(db), "--executor", "ray", "--method", "thesis-sift")
     assert wrong.returncode == 2
-    assert wrong.stderr.strip() == "error: --executor ray serves the visloc method, not thesis-sift"
+    assert wrong.stderr.strip() == (
+        "error: --executor ray: method 'thesis-sift' does not run on a cluster"
+    )
     unknown = _cli("serve", "--db", str(db), "--executor", "spark")
     assert unknown.returncode == 2 and "--executor must be 'local' or 'ray'" in unknown.stderr
     nowhere = _cli("cluster", "status", "--ray-address", "127.0.0.1:1")

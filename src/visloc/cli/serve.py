@@ -11,7 +11,7 @@ from visloc.cli.common import DbOption, MapOption, SetOption, err_console, warn_
 from visloc.engine.executor import check_executor
 from visloc.errors import OptionError
 from visloc.methods import DEFAULT_METHOD
-from visloc.methods.registry import settable
+from visloc.methods.registry import get_method, settable
 
 
 def serve(
@@ -158,10 +158,9 @@ def serve(
 
 def check_cluster_method(method: str, shards: int) -> None:
     """Refuse a method that cannot run on a cluster (or be sharded), before anything starts."""
-    names = settable(method)
-    if "executor.kind" not in names:
-        raise OptionError(f"--executor ray: method {method!r} has no executor section")
-    if shards and "shards.count" not in names:
+    if not get_method(method).runs_on_cluster:
+        raise OptionError(f"--executor ray: method {method!r} does not run on a cluster")
+    if shards and "shards.count" not in settable(method):
         raise OptionError(f"--shards: method {method!r} does not search a map in shards")
 
 

@@ -134,7 +134,7 @@ class ExecutorOptions:
         if self.kind != "local":
             from visloc.errors import OptionError
 
-            raise OptionError(f"method {method!r} runs on local threads only (executor.kind)")
+            raise OptionError(f"method {method!r} runs on local threads only, not on a cluster")
 
 
 def check_executor(kind: str) -> str:

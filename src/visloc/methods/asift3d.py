@@ -103,6 +103,7 @@ class Asift3dLocalizer(FeatureLocalizer):
     """Metric localization against the scans of a 3D feature map."""
 
     options: Asift3dOptions
+    runs_on_cluster = True
 
     def prepare(self, map_data: MapData) -> None:
         """Keep each scan's descriptors that have world points; start the task pool that

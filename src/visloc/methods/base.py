@@ -219,6 +219,8 @@ class FeatureLocalizer:
 
     #: The local features (names of :mod:`visloc.features.registry`) the method works with.
     extractors: ClassVar[tuple[str, ...]] = (EXTRACTOR,)
+    #: Whether its ``executor`` section may name a Ray cluster (``executor.kind = "ray"``).
+    runs_on_cluster: ClassVar[bool] = False
 
     def __init__(self, name: str, options: Any) -> None:
         self.name = name

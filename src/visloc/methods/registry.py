@@ -49,6 +49,11 @@ class MethodSpec(Generic[OptionsT]):
         """The local features the method works with (its localizer's ``extractors``)."""
         return tuple(getattr(self.localizer, "extractors", (EXTRACTOR,)))
 
+    @property
+    def runs_on_cluster(self) -> bool:
+        """Whether the method's work can run on a Ray cluster (its localizer says)."""
+        return bool(getattr(self.localizer, "runs_on_cluster", False))
+
     def configure(self, assignments: list[str] | None = None) -> OptionsT:
         """The method's options with ``section.field=value`` overrides applied and checked."""
         try:

@@ -306,6 +306,11 @@ async function stopFollow() {
   clearInterval(current.timer);
   current.stream.getTracks().forEach(track => track.stop());
   setText("follow", "Follow me");
+  // A frame still on its way would find its session gone (a 404 the browser reports): the
+  // session is closed once it is answered (at most the service's deadline later).
+  for (let waited = 0; current.busy && waited < 30000; waited += 50) {
+    await new Promise(done => setTimeout(done, 50));
+  }
   window.visloc.state = "ready";
   await fetch("/sessions/" + current.session, {method: "DELETE", headers: headers()});
 }

@@ -70,6 +70,7 @@ class VislocLocalizer(FeatureLocalizer):
 
     options: VislocOptions
     extractors = tuple(feature_names())
+    runs_on_cluster = True
     prepared: PreparedMap
 
     def prepare(self, map_data: MapData) -> None:
