@@ -41,6 +41,7 @@ from visloc.methods.compact.index import (
     remove_outliers,
 )
 from visloc.methods.compact.localizer import CompactLocalizer
+from visloc.session import MapSession
 from visloc.store import MapData
 from visloc.types import Features
 
@@ -151,21 +152,21 @@ def compact_study(
             "compact-topological",
             [f'compact.stage="{stage}"', f"compact.codebook={str(codebook).lower()}"],
         )
-        localizer = method.create()
-        assert isinstance(localizer, CompactLocalizer)
-        localizer.prepare(variant_map)
-        precisions, place_hits, match_ms, pr = [], [], [], []
-        image_place = np.array(
-            [localizer.place_names.index(map_data.place_name(i.place_id)) for i in images]
-        )
-        for features, correct in zip(query_features, truth, strict=True):
-            votes = localizer.vote(features)
-            precisions.append(precision_at_recall(votes.images, correct, RECALL_LEVEL))
-            pr.append([precision_at_recall(votes.images, correct, r) for r in RECALL_GRID])
-            match_ms.append(votes.match_ms)
-            # The voted place is right when it holds a correct image.
-            place_hits.append(int(np.argmax(votes.places)) in set(image_place[correct]))
-        n = localizer.n_map_features
+        with MapSession.over(variant_map) as session:
+            localizer = session.prepare(method)
+            assert isinstance(localizer, CompactLocalizer)
+            precisions, place_hits, match_ms, pr = [], [], [], []
+            image_place = np.array(
+                [localizer.place_names.index(map_data.place_name(i.place_id)) for i in images]
+            )
+            for features, correct in zip(query_features, truth, strict=True):
+                votes = localizer.vote(features)
+                precisions.append(precision_at_recall(votes.images, correct, RECALL_LEVEL))
+                pr.append([precision_at_recall(votes.images, correct, r) for r in RECALL_GRID])
+                match_ms.append(votes.match_ms)
+                # The voted place is right when it holds a correct image.
+                place_hits.append(int(np.argmax(votes.places)) in set(image_place[correct]))
+            n = localizer.n_map_features
         row = {
             "variant": label,
             "psi": info["psi"],

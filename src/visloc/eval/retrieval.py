@@ -38,7 +38,7 @@ def retrieval_recall(
 
 def _recall(
     index: Any,
-    matcher: Localizer,
+    matcher: Localizer[Any],
     map_data: MapData,
     queries: list[Query],
     exhaustive: str,

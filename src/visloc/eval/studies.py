@@ -13,9 +13,10 @@ from visloc.engine import Executor
 from visloc.errors import OptionError
 from visloc.eval import plots
 from visloc.eval.loo import LOO_SCORES, evaluate_loo, pairwise_counts, per_place_table
-from visloc.eval.queries import Query, QueryReport, run_queries
+from visloc.eval.queries import QueryReport, run_queries
 from visloc.eval.report import Section
 from visloc.features.sift import descriptors_for_matching
+from visloc.io.layouts import Query
 from visloc.methods import ConfiguredMethod
 from visloc.methods.node_matching import NodeMatchingOptions
 from visloc.session import MapSession
@@ -32,7 +33,7 @@ def _sample(map_data: MapData, max_images: int | None) -> list[int]:
     return sorted({round(v) for v in np.linspace(0, n - 1, max_images)})
 
 
-def node_matching_method(method: ConfiguredMethod, study: str) -> NodeMatchingOptions:
+def node_matching_method(method: ConfiguredMethod[Any], study: str) -> NodeMatchingOptions:
     """The options of a node-matching method; other methods are refused by name."""
     if not isinstance(method.options, NodeMatchingOptions):
         raise OptionError(
@@ -45,7 +46,7 @@ def node_matching_method(method: ConfiguredMethod, study: str) -> NodeMatchingOp
 
 def _loo_inputs(
     map_data: MapData, options: NodeMatchingOptions, chosen: list[int], budget: int | None
-):
+) -> tuple[list[str], list[np.ndarray], np.ndarray]:
     names = [p.name for p in map_data.places]
     index_of = {p.id: k for k, p in enumerate(map_data.places)}
     images = [map_data.images[k] for k in chosen]
@@ -61,7 +62,7 @@ def _loo_inputs(
 
 def loo_study(
     map_data: MapData,
-    method: ConfiguredMethod,
+    method: ConfiguredMethod[Any],
     executor: Executor,
     out_dir: Path,
     *,
@@ -115,7 +116,7 @@ def loo_study(
 
 def mapsize_study(
     map_data: MapData,
-    method: ConfiguredMethod,
+    method: ConfiguredMethod[Any],
     executor: Executor,
     out_dir: Path,
     *,
@@ -185,7 +186,7 @@ def mapsize_study(
 def run_methods(
     session: MapSession,
     queries: list[Query],
-    configs: list[ConfiguredMethod],
+    configs: list[ConfiguredMethod[Any]],
     progress: Callable[[str], AbstractContextManager[Progress]],
 ) -> list[QueryReport]:
     """Each method prepared on the session's map and run on every query, then released;

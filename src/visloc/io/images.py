@@ -94,7 +94,7 @@ def decode_reduced(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            image = Image.open(io.BytesIO(data))
+            image: Image.Image = Image.open(io.BytesIO(data))
             width, height = image.size
             if width <= 0 or height <= 0:
                 raise ImageError(f"{name}: image has no pixels ({width}x{height})")

@@ -203,14 +203,14 @@ class Asift3dLocalizer(FeatureLocalizer):
                     return None
                 estimate, focal = solved
                 return estimate, centred_camera(focal, width, height).matrix(), "estimated"
-            estimate = estimate_pose_pnp(
+            found = estimate_pose_pnp(
                 scan.points[si],
                 pixels[qi],
                 K,
                 reprojection_px=options.reprojection_px,
                 min_inliers=options.min_inliers,
             )
-            return None if estimate is None else (estimate, K, source)
+            return None if found is None else (found, K, source)
 
         estimates = dict(
             zip(

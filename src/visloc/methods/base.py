@@ -154,7 +154,7 @@ def stored_artefact(map_data: MapData, key: str, kind: type[A], method: str) -> 
         )
     options, arrays = found
     try:
-        return kind.from_arrays(options, arrays)  # type: ignore[attr-defined,no-any-return]
+        return kind.from_arrays(options, arrays)  # type: ignore[attr-defined]
     except (KeyError, TypeError, ValueError) as exc:
         raise IncompatibleMapError(
             f"map {map_data.info.name!r} holds a {key} index this visloc cannot read ({exc}): "

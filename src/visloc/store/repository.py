@@ -181,7 +181,7 @@ class MapStore:
                     feature_options=json.dumps(feature_options, sort_keys=True),
                     summary="{}",
                 )
-            ).inserted_primary_key[0]
+            ).inserted_primary_key[0]  # type: ignore[index]  # one row inserted
             yield MapWriter(conn, map_id)
 
     @contextmanager
@@ -317,7 +317,7 @@ class MapStore:
         arrays: dict[int, dict[str, np.ndarray]] = {row["id"]: {} for row in rows}
         if rows:
             table = schema.artefact_arrays
-            wanted = table.c.artefact_id.in_(list(arrays))
+            wanted: Any = table.c.artefact_id.in_(list(arrays))
             if prefix:
                 wanted = wanted & table.c.name.startswith(prefix, autoescape=True)
             for a in conn.execute(select(table).where(wanted)).mappings():

@@ -30,7 +30,9 @@ class MapWriter:
         self.conn = conn
         self.map_id = map_id
 
-    def add_place(self, name: str, description: str = "", attributes: dict | None = None) -> int:
+    def add_place(
+        self, name: str, description: str = "", attributes: dict[str, Any] | None = None
+    ) -> int:
         """Insert a place; returns its id."""
         return int(
             self.conn.execute(
@@ -40,7 +42,7 @@ class MapWriter:
                     description=description,
                     attributes=json.dumps(attributes or {}, sort_keys=True),
                 )
-            ).inserted_primary_key[0]
+            ).inserted_primary_key[0]  # type: ignore[index]  # one row inserted
         )
 
     def add_edge(self, source_id: int, target_id: int, weight: float = 1.0) -> None:
@@ -83,7 +85,7 @@ class MapWriter:
                     pose=pose_bytes(pose, (4, 4)),
                     intrinsics=pose_bytes(intrinsics, (3, 3)),
                 )
-            ).inserted_primary_key[0]
+            ).inserted_primary_key[0]  # type: ignore[index]  # one row inserted
         )
         blobs: dict[str, bytes | None] = {}
         layout: dict[str, Any] = {}
@@ -118,7 +120,7 @@ class MapWriter:
                     options=json.dumps(options, sort_keys=True),
                     created_at=now(),
                 )
-            ).inserted_primary_key[0]
+            ).inserted_primary_key[0]  # type: ignore[index]  # one row inserted
         )
         for array_name, array in arrays.items():
             data, spec = encode_array(array)
