@@ -1,6 +1,7 @@
 """visloc's default pipeline: retrieval -> place-level matching -> verification -> pose.
 
-1. RootSIFT query features (at most ``query.max_features``, strongest first).
+1. Query features of the map's own local feature (at most ``query.max_features``, strongest
+   first), as unit rows (RootSIFT; ORB + TEBLID's bits as ±1/16: :mod:`visloc.features.registry`).
 2. Retrieval: the query's words in the vocabulary tree, tf-idf over the inverted file, the
    ``retrieval.shortlist`` best images (cost: the postings of the query's words, not the map).
 3. Place-level matching (``visloc.matching.places``): each query feature's nearest neighbour
@@ -18,7 +19,6 @@
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass
 
@@ -50,8 +50,6 @@ from visloc.types import (
     Localization,
     PlaceScore,
 )
-
-_log = logging.getLogger(__name__)
 
 
 @dataclass
