@@ -260,6 +260,12 @@ def test_a_map_of_another_local_feature_is_built_and_located(tmp_path):
     assert json.loads(located.stdout)["place"] == "room-1"
     info = visloc("map", "info", "--db", db, "--json")
     assert json.loads(info.stdout)[0]["feature_options"]["extractor"] == "orb-teblid"
+    evaluated = visloc(
+        "eval", "queries", "--db", db, "--queries", str(tmp_path / "data"), "--layout", "folders",
+        "--method", "visloc", "--report", str(tmp_path / "r"), "--json",
+    )  # fmt: skip
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert json.loads(evaluated.stdout)["methods"]["visloc"]["recall_at_1"] == 1.0
     assert_clean_failure(
         visloc("locate", str(query), "--db", db, "--method", "thesis-sift"),
         6,
