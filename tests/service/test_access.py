@@ -199,8 +199,13 @@ def test_requests_without_a_valid_key_are_rate_limited_per_address(keyed):
     bucket (0.5 a second, burst 8), not 401 for ever. (Last: it drains this address.)"""
     statuses = [httpx.get(f"{keyed.url}/map.json").status_code for _ in range(30)]
     assert set(statuses) <= {401, 429} and statuses.count(429) >= 20, statuses
-    limited = httpx.get(f"{keyed.url}/metrics", headers={"X-API-Key": "wrong-key-0123456789"})
-    assert limited.status_code == 429 and int(limited.headers["retry-after"]) >= 1
+    # A wrong key draws on the same bucket. The bucket refills a token every 2 s while the
+    # flood runs (30 requests take about that on a loaded machine): the first of two requests
+    # in a row may take it, the second cannot.
+    wrong = {"X-API-Key": "wrong-key-0123456789"}
+    limited = [httpx.get(f"{keyed.url}/metrics", headers=wrong) for _ in range(2)]
+    assert limited[-1].status_code == 429, [r.status_code for r in limited]
+    assert int(limited[-1].headers["retry-after"]) >= 1
     # A valid key has its own bucket: the flood did not lock it out.
     assert httpx.get(f"{keyed.url}/map.json", headers={"X-API-Key": KEY}).status_code == 200
     assert httpx.get(f"{keyed.url}/health").status_code == 200

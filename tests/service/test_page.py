@@ -224,3 +224,26 @@ def test_follow_me_draws_the_trail_of_a_camera_stream(kitchen_server, shared_dat
     assert errors == []
     metrics = httpx.get(f"{kitchen_server.url}/metrics").text
     assert "visloc_sessions 0.0" in metrics  # Stop closed the session
+
+
+def test_the_follow_me_period_comes_from_the_address_within_bounds(wall_server):
+    assert CHROMIUM, "chromium is not installed (make test installs it with apt-get)"
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        try:
+            page = browser.new_page()
+            periods = {}
+            for asked in ("", "?every=250", "?every=5", "?every=abc", "?every=99999"):
+                page.goto(wall_server.url + "/" + asked)
+                periods[asked] = page.evaluate("window.visloc.frameMs")
+        finally:
+            browser.close()
+    assert periods == {
+        "": 500,
+        "?every=250": 250,
+        "?every=5": 500,
+        "?every=abc": 500,
+        "?every=99999": 10000,
+    }

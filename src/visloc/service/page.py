@@ -213,8 +213,14 @@ function viewCaption(answer) {
 }
 
 // "Follow me": the camera's stream tracked through a session, a frame every FRAME_MS (one
-// at a time, so the frames keep their order), the trail drawn on the top view.
-const FRAME_MS = 500;
+// at a time, so the frames keep their order), the trail drawn on the top view. The page's
+// address may ask for another period: /?every=MS, 100-10000 ms (a slow phone, a quick walk).
+function framePeriod() {
+  const asked = Number(new URLSearchParams(window.location.search).get("every"));
+  return Number.isFinite(asked) && asked >= 100 ? Math.min(asked, 10000) : 500;
+}
+const FRAME_MS = framePeriod();
+window.visloc.frameMs = FRAME_MS;
 let follow = null;
 window.visloc.trail = [];
 
