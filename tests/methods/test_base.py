@@ -1,6 +1,8 @@
 import textwrap
 import threading
 
+import pytest
+
 from tests.subprocess_probe import fresh_python
 from visloc.features.options import FeatureSettings
 from visloc.methods.base import IndexImage, IndexInput
@@ -57,3 +59,18 @@ FIRST_QUERY = textwrap.dedent(
 
 def test_the_first_query_sets_the_process_wide_blas_and_allocator_limits_once():
     assert fresh_python(FIRST_QUERY) == "0 2"
+
+
+def test_a_cluster_is_refused_for_a_method_that_runs_on_local_threads_only():
+    import types
+
+    from visloc.errors import OptionError
+    from visloc.features.options import FeatureSettings
+    from visloc.methods import configure
+
+    info = types.SimpleNamespace(feature_options=FeatureSettings().to_dict(), name="m")
+    local_only = configure("thesis-sift", ["executor.kind=ray"]).create()
+    with pytest.raises(OptionError, match="'thesis-sift' runs on local threads only"):
+        local_only.use_map_settings(types.SimpleNamespace(info=info))
+    assert configure("thesis-sift").create().runs_on_cluster is False
+    assert configure("asift-3d", ["executor.kind=ray"]).create().runs_on_cluster is True

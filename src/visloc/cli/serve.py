@@ -165,10 +165,9 @@ def check_cluster_method(method: str, shards: int) -> None:
 
 
 def cluster_overrides(method: str, address: str | None, shards: int) -> list[str]:
-    """The method's ``executor`` section set to a Ray cluster (and the default's ``shards``);
-    with no address a cluster is started in this process (it ends with it), and the workers
-    join it."""
-    check_cluster_method(method, shards)
+    """The method's ``executor`` section set to a Ray cluster (and the default's ``shards``;
+    the method was checked by :func:`check_cluster_method`); with no address a cluster is
+    started in this process (it ends with it), and the workers join it."""
     if not address:
         from visloc.methods.placevote.ray_shards import cluster_address, connect
 

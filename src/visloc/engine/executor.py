@@ -129,13 +129,6 @@ class ExecutorOptions:
     #: With ``kind = "ray"``: the cluster ("host:port" or "auto"; "": start one here).
     ray_address: str = ""
 
-    def check_local(self, method: str) -> None:
-        """Refuse (OptionError) a cluster for a method that runs on local threads only."""
-        if self.kind != "local":
-            from visloc.errors import OptionError
-
-            raise OptionError(f"method {method!r} runs on local threads only, not on a cluster")
-
 
 def check_executor(kind: str) -> str:
     """``kind`` if it names an executor, else the error saying which do."""

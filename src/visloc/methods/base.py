@@ -14,7 +14,7 @@ from visloc.config import bounded
 from visloc.engine.executor import LocalExecutor
 from visloc.engine.heap import retain_freed_memory
 from visloc.engine.threads import single_thread_blas
-from visloc.errors import IncompatibleMapError
+from visloc.errors import IncompatibleMapError, OptionError
 from visloc.features import extract_features
 from visloc.features.options import EXTRACTOR, FeatureSettings
 from visloc.features.registry import LocalFeature, local_feature
@@ -226,6 +226,7 @@ class FeatureLocalizer:
         self.name = name
         self.options = options
         self._settings: FeatureSettings | None = None
+        self._feature: LocalFeature | None = None
         self._map: MapData | None = None
 
     @property
@@ -245,14 +246,21 @@ class FeatureLocalizer:
     @property
     def feature(self) -> LocalFeature:
         """The map's local feature (its extraction and its unit rows)."""
-        return local_feature(self.settings.extractor)
+        if self._feature is None:
+            raise RuntimeError("prepare() the localizer with a map first")
+        return self._feature
 
     def use_map_settings(self, map_data: MapData) -> None:
         """Adopt the feature settings the map was built with (and the map, whose views the
-        structure guard checks answers against)."""
+        structure guard checks answers against). Refuses a map of features the method does
+        not work with, and a cluster for a method that runs on local threads only."""
+        executor = getattr(self.options, "executor", None)
+        if executor is not None and executor.kind != "local" and not self.runs_on_cluster:
+            raise OptionError(f"method {self.name!r} runs on local threads only, not on a cluster")
         settings = FeatureSettings.from_dict(map_data.info.feature_options)
         check_extractor(self.name, self.extractors, settings.extractor, map_data.info.name)
         self._settings = settings
+        self._feature = local_feature(settings.extractor)
         self._map = map_data
 
     def close(self) -> None:

@@ -102,7 +102,6 @@ class NodeMatchingLocalizer(FeatureLocalizer):
             self._places[entry.place].append(entry)
             self._images[image.id] = entry
         self._places = {name: imgs for name, imgs in self._places.items() if imgs}
-        self.options.executor.check_local(self.name)
         workers = self.options.executor.workers or default_workers()
         self.close()
         self._workers = max(1, min(workers, len(self._places)))

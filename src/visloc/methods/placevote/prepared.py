@@ -48,7 +48,9 @@ class PreparedMap:
     centres: np.ndarray | None
     heading_weight: float
     has_points: bool
-    #: ``verification`` with its ratio on the unit rows of the map's feature.
+    #: ``voting.ratio_squared`` on the unit rows of the map's feature...
+    voting_ratio: float
+    #: ...and ``verification`` with its ratio on them.
     verification: VerificationOptions
 
 
@@ -112,6 +114,7 @@ def prepare_map(
             float(map_data.places[0].attributes.get("heading_weight", 1.0)) if centres else 1.0
         ),
         has_points=search.has_points(),
+        voting_ratio=feature.row_ratio(options.voting.ratio_squared),
         verification=dataclasses.replace(options.verification, ratio_squared=ratio),
     )
 
