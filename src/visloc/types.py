@@ -247,6 +247,9 @@ class FrameEvidence:
     inliers: np.ndarray
     #: The chance-level floor of verified inliers the decision was calibrated to.
     inlier_floor: int
+    #: Only the images a tracker expected were verified (no retrieval, no vote): the
+    #: shortlist holds no background.
+    followed: bool = False
 
     @property
     def verified(self) -> np.ndarray:

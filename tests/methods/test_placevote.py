@@ -97,6 +97,31 @@ def test_place_matching_on_the_strongest_features_still_places_every_room(rooms)
         }
 
 
+def test_a_followed_frame_verifies_only_the_images_expected(rooms):
+    _, map_data = rooms
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    by_place = {}
+    for image in sorted(map_data.images, key=lambda i: i.id):
+        by_place.setdefault(map_data.place_name(image.place_id), []).append(image.id)
+    expected = np.array(by_place["room-2"][::-1], np.int64)
+    answer, evidence = localizer.observe(_query(2), within=expected)
+    assert evidence.followed and evidence.image_ids.tolist() == expected.tolist()
+    assert answer.status == "localized" and answer.place == "room-2"
+    assert answer.view.image_id in expected.tolist() and answer.details["followed"] == 3
+    assert "follow_ms" in answer.timings and "matching_ms" not in answer.timings
+    assert (evidence.votes == 0).all() and evidence.verified.any()
+    assert (evidence.inliers >= 12).all()  # every expected image verified
+    # Expected elsewhere: nothing there verifies, so the frame is searched over the map.
+    elsewhere = np.array(by_place["room-0"], np.int64)
+    answer, evidence = localizer.observe(_query(2), within=elsewhere)
+    assert not evidence.followed and not set(evidence.image_ids) <= set(elsewhere.tolist())
+    assert answer.status == "localized" and answer.place == "room-2"
+    assert {"follow_ms", "matching_ms"} <= set(answer.timings)
+    unknown = localizer.observe(_query(2), within=np.array([10**9]))[1]
+    assert not unknown.followed
+
+
 def test_an_unrelated_image_is_not_found(rooms):
     _, map_data = rooms
     localizer = configure("visloc").create()
@@ -156,6 +181,12 @@ def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
         assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.02
         assert rotation_angle_deg(estimate, truth) < 0.5
         assert 0 < pose.confidence <= 1
+    # Followed (the wall's images verified, no retrieval): the pose from their matches.
+    images = np.array([i.id for i in map_data.images], np.int64)
+    answer, evidence = localizer.observe(rgb, None, within=images[:3])
+    assert evidence.followed and answer.camera_pose is not None
+    estimate = np.array(answer.camera_pose.camera_to_world)
+    assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.02
 
 
 def test_a_neighbourhood_beyond_the_reach_cap_is_cut_to_it(tmp_path, monkeypatch, caplog):

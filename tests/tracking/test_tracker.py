@@ -88,36 +88,56 @@ def test_a_state_taken_elsewhere_answers_the_next_frame_alike(corridor_db, share
         assert first.state.nbytes < 11 * len(m.images) * 4 + 1024
 
 
-def test_a_localized_stream_can_be_searched_where_its_belief_is(corridor_db, shared_data):
-    frames = query_frames(shared_data)[:30]
-    settings = ["tracking.local_images=8", "tracking.global_every=5"]
-    with Map.open(corridor_db, "corridor") as m:
+@pytest.fixture(scope="module")
+def kitchen(shared_data, tmp_path_factory) -> tuple[str, list[Path]]:
+    """The kitchen's first 400 frames every 40th as a map, frames 400-799 every 20th."""
+    scene = shared_data / "7scenes-redkitchen"
+    db = str(tmp_path_factory.mktemp("kitchen") / "kitchen.db")
+    options = SevenScenesOptions(stride=40, until=400)
+    with MapStore.open(db, create=True) as store, LocalExecutor(0) as executor:
+        build_map(read_dataset("7scenes", scene, options), store, executor, name="k")
+    return db, [scene / "frames" / f"frame-{k:06d}.color.jpg" for k in range(400, 800, 20)]
+
+
+def test_a_localized_stream_is_followed_where_its_belief_is(kitchen, corridor_db, shared_data):
+    db, frames = kitchen
+    settings = ["tracking.local_images=2", "tracking.global_every=5"]
+    with Map.open(db, "k") as m:
         tracker = m.tracker(settings)
         searched = []
         for k, path in enumerate(frames):
             within = tracker.plan()
             if within is not None:
                 # The images with most predicted belief, around where the camera was.
-                assert len(within) == 8 and len(set(within.tolist())) == 8
+                assert len(within) == 2 and len(set(within.tolist())) == 2
             seen = tracker.observe(path, within=within)
-            searched.append((within is not None, seen.answer.details["shortlist"]))
-            tracker.fold(seen, timestamp=float(k))
-        local = [n for is_local, n in searched if is_local]
-        assert local and all(n == 8 for n in local)
+            frame = tracker.fold(seen, timestamp=float(k))
+            assert (
+                frame.followed
+                == seen.local
+                == (seen.evidence is not None and seen.evidence.followed)
+            )
+            if seen.local:
+                # Verified where expected, at least the floor, and nothing else searched.
+                assert within is not None and seen.answer.view.image_id in within.tolist()
+                assert seen.answer.details["view_inliers"] >= 12
+                assert "matching_ms" not in seen.answer.timings
+            searched.append((within is not None, seen.local))
+        assert sum(followed for _, followed in searched) >= 5
         # Every 5th frame, and every frame while not localized, searches the whole map.
-        assert all(not is_local for k, (is_local, _) in enumerate(searched) if k % 5 == 0)
-        assert any(n > 8 for is_local, n in searched if not is_local)
+        assert all(not planned for k, (planned, _) in enumerate(searched) if k % 5 == 0)
+    # The corridor's small frames rarely verify the floor: expected or not, each is answered.
+    with Map.open(corridor_db, "corridor") as m:
+        tracker = m.tracker(settings)
+        answers = [
+            tracker.update(p, timestamp=float(k))
+            for k, p in enumerate(query_frames(shared_data)[:30])
+        ]
+        assert all(a.status != "error" for a in answers)
 
 
-def test_odometry_moves_the_belief_on_a_posed_map_and_is_checked(
-    corridor_db, shared_data, tmp_path
-):
-    scene = shared_data / "7scenes-redkitchen"
-    db = str(tmp_path / "kitchen.db")
-    options = SevenScenesOptions(stride=40, until=400)
-    with MapStore.open(db, create=True) as store, LocalExecutor(0) as executor:
-        build_map(read_dataset("7scenes", scene, options), store, executor, name="k")
-    frames = [scene / "frames" / f"frame-{k:06d}.color.jpg" for k in range(400, 800, 20)]
+def test_odometry_moves_the_belief_on_a_posed_map_and_is_checked(kitchen, corridor_db, shared_data):
+    db, frames = kitchen
     truth = [np.loadtxt(str(f).replace("color.jpg", "pose.txt"))[:3, 3] for f in frames]
     with Map.open(db, "k") as m:
         tracker = m.tracker()

@@ -12,12 +12,7 @@ from typing import Any
 import numpy as np
 
 from visloc.errors import DatasetError, VislocError
-from visloc.geometry.places import (
-    NEAR_DEGREES,
-    NEAR_METRES,
-    assign_to_places,
-    rotation_angle_deg,
-)
+from visloc.geometry.places import assign_to_places, rotation_angle_deg, view_is_near
 from visloc.io.images import load_image
 from visloc.io.layouts import Query, get_reader
 from visloc.methods import Localizer
@@ -72,15 +67,6 @@ def decision_evidence(result: Localization) -> dict[str, float]:
 def names_image(truth: frozenset[str], image: str) -> bool:
     """Whether a truth list names a map image: by its path in the map, or its file name."""
     return image in truth or Path(image).name in truth
-
-
-def view_is_near(query_pose: np.ndarray, view_pose: np.ndarray | None) -> bool:
-    """The one definition of a correct view for every method: within 0.5 m and 30 degrees."""
-    if view_pose is None:
-        return False
-    distance = float(np.linalg.norm(query_pose[:3, 3] - view_pose[:3, 3]))
-    angle = float(rotation_angle_deg(query_pose, view_pose))
-    return distance <= NEAR_METRES and angle <= NEAR_DEGREES
 
 
 def is_correct(query: Query, candidate: Candidate, poses: dict[str, np.ndarray | None]) -> bool:

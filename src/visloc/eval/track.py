@@ -2,7 +2,7 @@
 one by one, and the kidnapped-camera protocol.
 
 Every frame is observed once over the whole map (its single-frame answer and evidence do not
-depend on the belief; a frame the tracker searches only where its belief is, with
+depend on the belief; a frame the tracker follows where its belief is, with
 ``tracking.local_images``, is observed again that way); the streams are then folded from
 those observations:
 - ``stream``: the frames in order (or, ``--per-sequence``, each run of frames named alike
@@ -128,9 +128,9 @@ def stream_reports(
 def fold_stream(
     tracker: Tracker, stream: list[StreamFrame], poses: dict[str, np.ndarray | None]
 ) -> TrackRun:
-    """The frames folded into a fresh belief in order; a frame the tracker searches only
-    where its belief is (``tracking.local_images``) is observed afresh, the others reuse
-    their observation over the whole map."""
+    """The frames folded into a fresh belief in order; a frame the tracker follows where
+    its belief is (``tracking.local_images``) is observed afresh, the others reuse their
+    observation over the whole map."""
     tracker.reset()
     frames, outcomes = [], []
     for k, item in enumerate(stream):
@@ -211,6 +211,14 @@ def stream_metrics(run: TrackRun) -> dict[str, Any]:
         metrics["median_extraction_ms"] = float(np.median(extraction))
         metrics["tracked_latency_over_extraction"] = float(
             np.median(latency) / max(np.median(extraction), 1e-9)
+        )
+    followed = [f for f in run.frames if f.followed and "frame_ms" in f.timings]
+    metrics["followed_share"] = len(followed) / max(len(run.frames), 1)
+    if followed:
+        # The frames a tracker answered where the belief is: what following costs.
+        metrics["followed_latency_over_extraction"] = float(
+            np.median([f.timings["frame_ms"] for f in followed])
+            / max(np.median([f.timings["features_ms"] for f in followed]), 1e-9)
         )
     return metrics
 

@@ -127,3 +127,14 @@ def top_view_basis(
     if len(axes) < 2:
         return origin, np.eye(3)[[0, 2]]
     return origin, axes[:2]
+
+
+def view_is_near(camera_pose: np.ndarray, view_pose: np.ndarray | None) -> bool:
+    """The one definition of a view near a camera (4x4 camera-to-world poses), for every
+    method's correct view and a tracker's followed one: within :data:`NEAR_METRES` and
+    :data:`NEAR_DEGREES`."""
+    if view_pose is None:
+        return False
+    distance = float(np.linalg.norm(camera_pose[:3, 3] - view_pose[:3, 3]))
+    angle = float(rotation_angle_deg(camera_pose, view_pose))
+    return distance <= NEAR_METRES and angle <= NEAR_DEGREES

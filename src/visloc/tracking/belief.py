@@ -88,10 +88,11 @@ class TrackingOptions:
     #: Against how often this stream's own frames do, a frame that verifies nothing is
     #: evidence for "not in this map".
     chance_verify: float = bounded(0.01, 1e-6, 0.5)
-    #: While ``localized``, a frame is searched only in this many map images, those with most
-    #: belief (no retrieval: the cost of a tracked frame), and every ``global_every``-th frame
-    #: over the whole map (a kidnapped camera is noticed). 0: every frame globally.
-    local_images: int = bounded(0, 0, 1000)
+    #: While ``localized``, a frame is followed: this many map images, those with most
+    #: predicted belief, verified (no retrieval, no vote: the cost of a tracked frame); only
+    #: where none verifies the chance-level floor is it searched over the whole map. Every
+    #: ``global_every``-th frame is searched over the whole map anyway. 0: every frame is.
+    local_images: int = bounded(2, 0, 1000)
     global_every: int = bounded(5, 1, 10_000)
     #: The most map images a stream may be tracked over (the state's size is bounded by it).
     max_images: int = bounded(200_000, 1, 10_000_000)
@@ -178,23 +179,16 @@ def log_likelihood(
     n_images: int,
     options: TrackingOptions,
     on_map_verify: float = 0.5,
-    local: bool = False,
 ) -> tuple[np.ndarray, float]:
     """Per map image (capture order) and for "not in this map", the frame's log likelihood
     (the module docstring, step 2); ``on_map_verify`` is how often this stream's on-map
-    frames verify (:func:`verify_rate`). A ``local`` frame was searched only where the
-    belief is: its shortlist holds no background and few competing places, so its images
-    are scored against the shortlist's median and say nothing about "not in this map"
-    (only its verification does)."""
+    frames verify (:func:`verify_rate`). A followed frame (only the images the tracker
+    expected verified) has no votes: its inliers say where, its verification whether."""
     rows = image_rows(evidence, position)
     known = rows >= 0
     above = np.clip(np.asarray(evidence.inliers) - evidence.inlier_floor, 0, options.inlier_cap)
     votes = scores(evidence, options)
     level = background(evidence, options)
-    if local:
-        level = float(np.median(votes)) if len(votes) else 0.0
-        votes = np.maximum(votes - level, 0.0)
-        level = 0.0
     score = options.vote_weight * votes + options.inlier_weight * above
     per_image = np.zeros(n_images)
     np.maximum.at(per_image, rows[known], score[known])

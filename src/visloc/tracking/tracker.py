@@ -157,6 +157,8 @@ class TrackedFrame:
     frame_status: str | None = None
     frame_place: str | None = None
     frame_view: str | None = None
+    #: The frame was answered by verifying only where the belief is (no global search).
+    followed: bool = False
     error: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
     schema: str = TRACK_SCHEMA
@@ -193,8 +195,18 @@ class Observed:
     answer: Localization
     evidence: FrameEvidence | None
     elapsed_ms: float
-    #: Searched only where the belief is (not over the whole map).
+    #: Answered by verifying only where the belief is (not searched over the whole map).
     local: bool = False
+
+
+@dataclass(frozen=True)
+class _Planned:
+    """The prediction a plan made from one state."""
+
+    state: TrackState
+    belief: np.ndarray
+    off_map: float
+    elapsed_ms: float
 
 
 class Tracker:
@@ -222,6 +234,7 @@ class Tracker:
         self._position = {image.id: k for k, image in enumerate(images)}
         self._spacing = map_spacing(images)
         self.state = state or self._fresh()
+        self._planned: _Planned | None = None
 
     def reset(self) -> None:
         """Forget the stream: the next frame starts from no idea where."""
@@ -263,27 +276,41 @@ class Tracker:
         return float(odometry) / self._spacing
 
     def plan(self) -> np.ndarray | None:
-        """Where the next frame is searched: the ``tracking.local_images`` map images with most
-        predicted belief while the stream is localized, else (None) the whole map."""
+        """Where the next frame is expected: the ``tracking.local_images`` map images with
+        most predicted belief while the stream is localized, verified first; None: searched
+        over the whole map."""
         state, options = self.state, self.options
         localized = state.fixed and state.below == 0 and state.frames > 0
         if not options.local_images or not localized or state.frames % options.global_every == 0:
             return None
-        belief, _ = predict(state.belief, state.off_map, options)
+        started = time.perf_counter()
+        belief, off_map = predict(state.belief, state.off_map, options)
         rows = most_likely(belief, options.local_images)
+        # Kept for the fold of this frame (the same prediction, and its time counted there).
+        self._planned = _Planned(state, belief, off_map, (time.perf_counter() - started) * 1e3)
         return np.array([self._images[int(k)].id for k in rows], np.int64)
+
+    def _predicted(self, pace: float | None) -> tuple[np.ndarray, float, float]:
+        """The belief predicted for the next frame, its "not in this map" share and the ms
+        the plan spent on it (the plan's own where it predicted from this state)."""
+        planned, state = self._planned, self.state
+        if planned is not None and planned.state is state and pace is None:
+            return planned.belief, planned.off_map, planned.elapsed_ms
+        belief, off_map = predict(state.belief, state.off_map, self.options, pace)
+        return belief, off_map, 0.0
 
     def observe(
         self, image: Query, *, focal: float | None = None, within: np.ndarray | None = None
     ) -> Observed:
         """The frame's single-frame answer and evidence (the belief is not touched), searched
-        over the whole map or ``within`` these map images."""
+        over the whole map, or first verified ``within`` these map images (followed)."""
         localizer = self._session.localizer("visloc", self._settings)
         started = time.perf_counter()
         rgb, camera = self._session.frame(image, localizer, focal=focal)
         answer, evidence = localizer.observe(rgb, camera, within)  # type: ignore[attr-defined]
         elapsed = (time.perf_counter() - started) * 1000.0
-        return Observed(answer, evidence, elapsed, local=within is not None)
+        followed = evidence is not None and evidence.followed
+        return Observed(answer, evidence, elapsed, local=followed)
 
     def fold(
         self, seen: Observed, *, timestamp: float | None = None, odometry: float | None = None
@@ -293,11 +320,11 @@ class Tracker:
         pace = self._pace(odometry)
         started = time.perf_counter()
         state = self.state
-        belief, off_map = predict(state.belief, state.off_map, self.options, pace)
+        belief, off_map, planning_ms = self._predicted(pace)
         rate = verify_rate(state.verified_frames, state.observed_frames)
         if seen.evidence is not None:
             per_image, off_log = log_likelihood(
-                seen.evidence, self._position, len(self._images), self.options, rate, seen.local
+                seen.evidence, self._position, len(self._images), self.options, rate
             )
             belief, off_map = update(belief, off_map, per_image, off_log)
         found = estimate(belief, off_map, self.options)
@@ -318,9 +345,11 @@ class Tracker:
             observed_frames=state.observed_frames + int(seen.evidence is not None),
         )
         timings = dict(seen.answer.timings)
-        timings["filter_ms"] = (time.perf_counter() - started) * 1000.0
+        timings["filter_ms"] = (time.perf_counter() - started) * 1000.0 + planning_ms
         timings["frame_ms"] = seen.elapsed_ms + timings["filter_ms"]
-        return self._answer(found, status, seen.answer, timestamp, timings)
+        return replace(
+            self._answer(found, status, seen.answer, timestamp, timings), followed=seen.local
+        )
 
     def _check_time(self, timestamp: float | None) -> None:
         """Refuse a timestamp that is not a number or comes before the stream's last one."""

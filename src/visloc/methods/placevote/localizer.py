@@ -15,6 +15,10 @@
 6. Decision: ``not_found`` when the best place has fewer than ``decision.min_votes`` or its
    best view fewer than ``decision.min_inliers`` inliers; ``ambiguous`` when a competing place
    scores more than 1 / ``decision.place_ratio`` of the best; else ``localized``.
+
+A tracker that knows where the camera should be follows it instead (:meth:`follow`): only the
+images it expects are verified, and only where none verifies the floor is the frame searched
+as above.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 
 from visloc.errors import IncompatibleMapError
 from visloc.features.registry import feature_names
-from visloc.geometry.places import assign_to_places
+from visloc.geometry.places import assign_to_places, view_is_near
 from visloc.index.vocabulary_tree import VocabularyTree
 from visloc.methods.base import (
     FeatureLocalizer,
@@ -102,18 +106,34 @@ class VislocLocalizer(FeatureLocalizer):
         self, rgb: np.ndarray, camera: Camera | None = None, within: np.ndarray | None = None
     ) -> tuple[Localization, FrameEvidence | None]:
         """The answer of :meth:`locate` and the per-image evidence behind it (None when the
-        image has too few features to search). ``within``: search these map images (a
-        tracker's own shortlist, most likely first) instead of retrieving one."""
+        image has too few features to search). ``within``: a tracker's expectation, map
+        images most likely first: they are verified first (:meth:`follow`), and only where
+        none verifies above the floor is the whole map searched."""
         options = self.options
         features, timings = self.extract(rgb)
         features = features.subset(options.query.max_features)
         too_few = self.too_few_features(features, timings)
         if too_few is not None:
             return too_few, None
-        started = time.perf_counter()
         query = self.feature.unit_rows(features.descriptors, 1.0)
-        found = self._shortlist(query) if within is None else self._given(query, within)
-        ids, similarity, query_cells = found
+        if within is not None:
+            followed = self.follow(query, features, rgb.shape, camera, within, timings)
+            if followed is not None:
+                return followed
+        return self._search(query, features, rgb.shape, camera, timings)
+
+    def _search(
+        self,
+        query: np.ndarray,
+        features: Features,
+        shape: tuple[int, ...],
+        camera: Camera | None,
+        timings: dict[str, float],
+    ) -> tuple[Localization, FrameEvidence]:
+        """The search over the whole map (the module docstring, steps 2-6)."""
+        options = self.options
+        started = time.perf_counter()
+        ids, similarity, query_cells = self._shortlist(query)
         timings["retrieval_ms"] = elapsed_ms(started)
         started = time.perf_counter()
         voters = self._voters(query)
@@ -139,7 +159,7 @@ class VislocLocalizer(FeatureLocalizer):
         ):
             started = time.perf_counter()
             camera_pose = self._pose(
-                query, features, rgb.shape, camera, voted, by_votes, verified, view
+                query, features, shape, camera, voted, by_votes, verified, view
             )
             timings["pose_ms"] = elapsed_ms(started)
         verdict = self._judge(voted, verified, inliers, view.position)
@@ -155,6 +175,78 @@ class VislocLocalizer(FeatureLocalizer):
             camera_pose,
             timings,
         ), self._frame_evidence(voted, inliers)
+
+    def follow(
+        self,
+        query: np.ndarray,
+        features: Features,
+        shape: tuple[int, ...],
+        camera: Camera | None,
+        within: np.ndarray,
+        timings: dict[str, float],
+    ) -> tuple[Localization, FrameEvidence] | None:
+        """A tracked frame's search: the map images a tracker expects (``within``, most
+        likely first) verified — no retrieval, no vote — the view the one with most inliers,
+        and the pose from their pooled matches. None (the frame is then searched over the
+        whole map) when none verifies ``decision.min_inliers``, the chance-level floor, or,
+        where the map has 3-D, when they give no pose or one farther from the view than a
+        near view may be (the expected scene seen from elsewhere): a frame answered here has
+        shown the expected view itself, not on the tracker's word."""
+        started = time.perf_counter()
+        listed = dict.fromkeys(int(i) for i in np.asarray(within).tolist())
+        chosen = [i for i in listed if i in self.prepared.images]
+        ids = np.array(chosen[: self.options.retrieval.shortlist], np.int64)
+        floor = self.options.decision.min_inliers
+        # Every expected image, not the first that passes: stopping there answered look-alike
+        # stretches of the loop wrong (docs/results.md §12).
+        verified = self._verify(query, features, ids, list(range(len(ids)))) if len(ids) else []
+        timings["follow_ms"] = elapsed_ms(started)
+        inliers = {v.position: int(v.inliers.sum()) for v in verified}
+        if not verified or max(inliers.values()) < floor:
+            return None
+        view = max(verified, key=lambda v: inliers[v.position])  # ties: the most likely
+        view_id = int(ids[view.position])
+        camera_pose = None
+        if self.options.pose.enabled and self.prepared.has_points:
+            started = time.perf_counter()
+            camera_pose = pose_from_matches(
+                features,
+                shape,
+                camera,
+                [v.matches for v in verified],
+                self.prepared.images[view_id].intrinsics,
+                self.options.pose,
+            )
+            timings["pose_ms"] = elapsed_ms(started)
+            view_pose = self.prepared.images[view_id].pose
+            if camera_pose is None or not view_is_near(
+                np.asarray(camera_pose.camera_to_world), view_pose
+            ):
+                return None  # no pose, or the expected scene seen from elsewhere
+        counts = np.array([inliers[k] for k in range(len(ids))], np.int64)
+        candidates = self._candidates(ids, counts, verified, view.position)
+        place = self.prepared.place_names[self._answer_place(view_id, camera_pose)]
+        answer = Localization(
+            status="localized",
+            method=self.name,
+            n_features=len(features),
+            place=place,
+            score=float(inliers[view.position]),
+            view=view_of(candidates[0], self.prepared.images[view_id].pose),
+            camera_pose=camera_pose,
+            candidates=candidates[: self.options.decision.top_k],
+            places=[PlaceScore(place, float(inliers[view.position]))],
+            timings=timings,
+            details={
+                "followed": len(ids),
+                "shortlist": len(ids),
+                "view_inliers": inliers[view.position],
+                "evidence_inliers": inliers[view.position],
+            },
+        )
+        nothing = np.zeros(len(ids))
+        evidence = FrameEvidence(ids, nothing, nothing, counts, floor, True)
+        return answer, evidence
 
     def _judge(
         self, voted: Voted, verified: list[_Verified], inliers: dict[int, int], view: int
@@ -202,20 +294,6 @@ class VislocLocalizer(FeatureLocalizer):
                     f"'visloc cluster sync --map {name}'"
                 )
         return ids, similarity, query_cells
-
-    def _given(
-        self, query: np.ndarray, within: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A shortlist the caller chose (the map's images among ``within``, in its order, at
-        most ``retrieval.shortlist``), with no retrieval scores, and the query's cells."""
-        chosen = [
-            int(i) for i in dict.fromkeys(np.asarray(within).tolist()) if i in self.prepared.images
-        ]
-        if not chosen:
-            raise IncompatibleMapError("none of the images to search are in this map")
-        ids = np.array(chosen[: self.options.retrieval.shortlist], np.int64)
-        cells = self.prepared.tree.top_cells(query, max(1, self.options.voting.cells))
-        return ids, np.zeros(len(ids)), cells
 
     def _voters(self, query: np.ndarray) -> np.ndarray:
         """The query features that vote: its ``voting.query_features`` strongest (all: the

@@ -35,7 +35,6 @@ from visloc.matching.places import (
     CellRows,
     group_by_cell,
     matchable_rows,
-    matchable_unit,
     nearest_in_images,
     nearest_in_images_by_cells,
 )
@@ -202,14 +201,17 @@ class Shard:
         ids = [int(i) for i in image_ids]
         stored = self._read(ids)
         strongest = options.features or None
+        # The matching's cached rows, given back in feature order: the same values as
+        # matchable_unit of the stored descriptors, without converting them again.
+        grouped = self._matchable(ids, options.features)
         out = []
-        for image_id in ids:
+        for image_id, rows_of_image in zip(ids, grouped, strict=True):
             features = stored[image_id]
             rows, columns, inliers = verified_matches(
                 keypoints,
                 query[:strongest],
                 features.keypoints,
-                matchable_unit(features.descriptors[:strongest], self._unit_rows),
+                rows_of_image.in_feature_order(),
                 ratio_squared=options.ratio_squared,
                 model=options.model,
                 threshold_px=options.threshold_px,
