@@ -114,15 +114,15 @@ def test_a_localized_stream_is_followed_where_its_belief_is(kitchen, corridor_db
             frame = tracker.fold(seen, timestamp=float(k))
             assert (
                 frame.followed
-                == seen.local
+                == seen.followed
                 == (seen.evidence is not None and seen.evidence.followed)
             )
-            if seen.local:
+            if seen.followed:
                 # Verified where expected, at least the floor, and nothing else searched.
                 assert within is not None and seen.answer.view.image_id in within.tolist()
                 assert seen.answer.details["view_inliers"] >= 12
                 assert "matching_ms" not in seen.answer.timings
-            searched.append((within is not None, seen.local))
+            searched.append((within is not None, seen.followed))
         assert sum(followed for _, followed in searched) >= 5
         # Every 5th frame, and every frame while not localized, searches the whole map.
         assert all(not planned for k, (planned, _) in enumerate(searched) if k % 5 == 0)

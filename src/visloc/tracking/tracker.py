@@ -196,7 +196,7 @@ class Observed:
     evidence: FrameEvidence | None
     elapsed_ms: float
     #: Answered by verifying only where the belief is (not searched over the whole map).
-    local: bool = False
+    followed: bool = False
 
 
 @dataclass(frozen=True)
@@ -204,6 +204,7 @@ class _Planned:
     """The prediction a plan made from one state."""
 
     state: TrackState
+    pace: float | None
     belief: np.ndarray
     off_map: float
     elapsed_ms: float
@@ -257,8 +258,7 @@ class Tracker:
         answer for it. Frames must come in time order; a frame that cannot be read, or bad
         odometry, raises its error and leaves the state as it was."""
         self._check_time(timestamp)
-        self._pace(odometry)
-        seen = self.observe(image, focal=focal, within=self.plan())
+        seen = self.observe(image, focal=focal, within=self.plan(odometry))
         return self.fold(seen, timestamp=timestamp, odometry=odometry)
 
     def _pace(self, odometry: float | None) -> float | None:
@@ -275,26 +275,28 @@ class Tracker:
             raise OptionError("odometry needs a map with camera poses to scale it by")
         return float(odometry) / self._spacing
 
-    def plan(self) -> np.ndarray | None:
+    def plan(self, odometry: float | None = None) -> np.ndarray | None:
         """Where the next frame is expected: the ``tracking.local_images`` map images with
-        most predicted belief while the stream is localized, verified first; None: searched
-        over the whole map."""
+        most predicted belief (moved by ``odometry``, metres, where given) while the stream
+        is localized, verified first; None: searched over the whole map."""
+        pace = self._pace(odometry)
         state, options = self.state, self.options
         localized = state.fixed and state.below == 0 and state.frames > 0
         if not options.local_images or not localized or state.frames % options.global_every == 0:
             return None
         started = time.perf_counter()
-        belief, off_map = predict(state.belief, state.off_map, options)
+        belief, off_map = predict(state.belief, state.off_map, options, pace)
         rows = most_likely(belief, options.local_images)
         # Kept for the fold of this frame (the same prediction, and its time counted there).
-        self._planned = _Planned(state, belief, off_map, (time.perf_counter() - started) * 1e3)
+        elapsed = (time.perf_counter() - started) * 1e3
+        self._planned = _Planned(state, pace, belief, off_map, elapsed)
         return np.array([self._images[int(k)].id for k in rows], np.int64)
 
     def _predicted(self, pace: float | None) -> tuple[np.ndarray, float, float]:
         """The belief predicted for the next frame, its "not in this map" share and the ms
         the plan spent on it (the plan's own where it predicted from this state)."""
         planned, state = self._planned, self.state
-        if planned is not None and planned.state is state and pace is None:
+        if planned is not None and planned.state is state and planned.pace == pace:
             return planned.belief, planned.off_map, planned.elapsed_ms
         belief, off_map = predict(state.belief, state.off_map, self.options, pace)
         return belief, off_map, 0.0
@@ -310,7 +312,7 @@ class Tracker:
         answer, evidence = localizer.observe(rgb, camera, within)  # type: ignore[attr-defined]
         elapsed = (time.perf_counter() - started) * 1000.0
         followed = evidence is not None and evidence.followed
-        return Observed(answer, evidence, elapsed, local=followed)
+        return Observed(answer, evidence, elapsed, followed=followed)
 
     def fold(
         self, seen: Observed, *, timestamp: float | None = None, odometry: float | None = None
@@ -348,7 +350,7 @@ class Tracker:
         timings["filter_ms"] = (time.perf_counter() - started) * 1000.0 + planning_ms
         timings["frame_ms"] = seen.elapsed_ms + timings["filter_ms"]
         return replace(
-            self._answer(found, status, seen.answer, timestamp, timings), followed=seen.local
+            self._answer(found, status, seen.answer, timestamp, timings), followed=seen.followed
         )
 
     def _check_time(self, timestamp: float | None) -> None:
