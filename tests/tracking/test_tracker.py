@@ -126,14 +126,20 @@ def test_a_localized_stream_is_followed_where_its_belief_is(kitchen, corridor_db
         assert sum(followed for _, followed in searched) >= 5
         # Every 5th frame, and every frame while not localized, searches the whole map.
         assert all(not planned for k, (planned, _) in enumerate(searched) if k % 5 == 0)
-    # The corridor's small frames rarely verify the floor: expected or not, each is answered.
+    # The corridor's small frames rarely verify the floor where expected: those are searched
+    # over the whole map instead, and the stream stays right.
     with Map.open(corridor_db, "corridor") as m:
         tracker = m.tracker(settings)
-        answers = [
-            tracker.update(p, timestamp=float(k))
-            for k, p in enumerate(query_frames(shared_data)[:30])
-        ]
-        assert all(a.status != "error" for a in answers)
+        fell_back, right = 0, []
+        for k, path in enumerate(query_frames(shared_data)[:40]):
+            within = tracker.plan()
+            seen = tracker.observe(path, within=within)
+            frame = tracker.fold(seen, timestamp=float(k))
+            searched = "matching_ms" in seen.answer.timings
+            fell_back += within is not None and not seen.followed and searched
+            near = frame.view is not None and abs(int(Path(frame.view).stem) - int(path.stem)) <= 2
+            right.append(near)
+        assert fell_back >= 3 and np.mean(right) >= 0.7
 
 
 def test_odometry_moves_the_belief_on_a_posed_map_and_is_checked(kitchen, corridor_db, shared_data):
