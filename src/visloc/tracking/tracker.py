@@ -195,8 +195,11 @@ class Observed:
     answer: Localization
     evidence: FrameEvidence | None
     elapsed_ms: float
-    #: Answered by verifying only where the belief is (not searched over the whole map).
-    followed: bool = False
+
+    @property
+    def followed(self) -> bool:
+        """Answered by verifying only where the belief is (not searched over the whole map)."""
+        return self.evidence is not None and self.evidence.followed
 
 
 @dataclass(frozen=True)
@@ -311,8 +314,7 @@ class Tracker:
         rgb, camera = self._session.frame(image, localizer, focal=focal)
         answer, evidence = localizer.observe(rgb, camera, within)  # type: ignore[attr-defined]
         elapsed = (time.perf_counter() - started) * 1000.0
-        followed = evidence is not None and evidence.followed
-        return Observed(answer, evidence, elapsed, followed=followed)
+        return Observed(answer, evidence, elapsed)
 
     def fold(
         self, seen: Observed, *, timestamp: float | None = None, odometry: float | None = None
@@ -349,9 +351,7 @@ class Tracker:
         timings = dict(seen.answer.timings)
         timings["filter_ms"] = (time.perf_counter() - started) * 1000.0 + planning_ms
         timings["frame_ms"] = seen.elapsed_ms + timings["filter_ms"]
-        return replace(
-            self._answer(found, status, seen.answer, timestamp, timings), followed=seen.followed
-        )
+        return self._answer(found, status, seen, timestamp, timings)
 
     def _check_time(self, timestamp: float | None) -> None:
         """Refuse a timestamp that is not a number or comes before the stream's last one."""
@@ -393,12 +393,13 @@ class Tracker:
         self,
         found: Estimate,
         status: TrackStatus,
-        answer: Localization,
+        seen: Observed,
         timestamp: float | None,
         timings: dict[str, float],
     ) -> TrackedFrame:
         """The frame's answer: the tracked image and place, and the frame's own pose where
         its view agrees with the tracked image."""
+        answer = seen.answer
         image = self._images[found.image]
         answered = status != "lost"
         own_view = answer.view.image if answer.view is not None else None
@@ -425,13 +426,15 @@ class Tracker:
             frame_status=answer.status,
             frame_place=answer.place,
             frame_view=own_view,
+            followed=seen.followed,
             timings=timings,
         )
 
     @staticmethod
     def _near_view(answer: Localization, view_pose: np.ndarray | None) -> bool:
         """Whether the frame's own pose lies within :data:`NEAR_METRES` of the tracked view's
-        (the one definition of a view near a camera, for every method)."""
+        (the distance of :func:`~visloc.geometry.places.view_is_near` alone: a pose whose
+        heading differs from the view's still agrees with the tracked place)."""
         if answer.camera_pose is None or view_pose is None:
             return False
         where = np.asarray(answer.camera_pose.position, np.float64)
