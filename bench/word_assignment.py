@@ -17,7 +17,7 @@ import numpy as np
 
 from common import machine, resident_mib
 from visloc.features.sift import rootsift
-from visloc.methods.base import stored_artefact
+from visloc.methods.indexing import stored_artefact
 from visloc.methods.placevote.index import KEY, RetrievalIndex
 from visloc.store import MapStore
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from visloc.eval.map3d import SceneDepth
+from visloc.eval.scene_depth import SceneDepth
 from visloc.features.options import FeatureSettings
 from visloc.geometry.places import rotation_angle_deg
 from visloc.io.images import load_image

@@ -28,6 +28,7 @@ from visloc.eval.track import (
     stream_metrics,
 )
 from visloc.session import MapSession
+from visloc.tracking import open_tracker
 
 COLUMNS = (
     "recall_at_1",
@@ -49,7 +50,7 @@ def main() -> None:
     args = parser.parse_args()
     grid = json.loads(args.grid)
     with MapSession(args.db, args.map) as session:
-        tracker = session.tracker()
+        tracker = open_tracker(session)
         poses = {i.name: i.pose for i in session.data.images}
         stream, _ = observe_stream(tracker, study_queries(args, session.data), poses)
         paths = [] if args.distractors is None else other_building_frames(args.distractors)

@@ -32,6 +32,7 @@ from visloc.io.layouts import get_reader
 from visloc.mapping.build import BuildSummary
 from visloc.session import MapSession
 from visloc.store.records import StoredImage, StoredPlace
+from visloc.tracking import Tracker, open_tracker
 
 __all__ = ["Map", "build"]
 
@@ -71,6 +72,12 @@ class Map(MapSession):
     def images(self) -> list[StoredImage]:
         """Every map image (name, place id, pose where known, ...)."""
         return list(self.data.images)
+
+    def tracker(self, settings: list[str] | None = None) -> Tracker:
+        """A tracker for a stream of frames over this map (:mod:`visloc.tracking`); its
+        ``update(frame, timestamp=...)`` answers each frame from the belief so far. It tracks
+        the map as it is now: open another after :meth:`add` or :meth:`remove`."""
+        return open_tracker(self, settings)
 
     def images_of(self, place: str) -> list[StoredImage]:
         """The images of one place, by its name."""

@@ -33,6 +33,7 @@ from visloc.mapping.build import BuildSummary, build_map
 from visloc.methods import DEFAULT_METHOD, configure
 from visloc.session import MapSession
 from visloc.store import MapData, MapStore
+from visloc.tracking import open_tracker
 
 SCENE = "7scenes-redkitchen"
 TOWER = "ie-tower"
@@ -303,7 +304,7 @@ def _stream(
     )
 
     with MapSession(db, name) as session:
-        tracker = session.tracker()
+        tracker = open_tracker(session)
         poses = {i.name: i.pose for i in session.data.images}
         with bars(f"{name}: {len(queries)} frames as a stream") as bar:
             stream, single = observe_stream(tracker, queries, poses, bar)

@@ -4,15 +4,14 @@ Open a store, load a map (its features read on demand through a bounded cache), 
 prepare a method's localizer once per (method, settings), decode an upload within that
 method's image caps, locate, close. The Python API (:class:`visloc.api.Map`), ``visloc
 locate`` (:mod:`visloc.actions.locate`), the service's workers
-(:mod:`visloc.service.worker`), ``visloc track`` and the evaluations (``eval queries``,
-``eval track``) all go through it, so a query is decoded, capped and answered
-the same way wherever it comes from.
+(:mod:`visloc.service.worker`), ``visloc track`` (:func:`visloc.tracking.open_tracker` over
+a session) and the evaluations (``eval queries``, ``eval track``) all go through it, so a
+query is decoded, capped and answered the same way wherever it comes from.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 
@@ -21,13 +20,9 @@ from visloc.io.images import ImageOptions, decode_query, read_image_bytes
 from visloc.methods import DEFAULT_METHOD, Localizer, configure
 from visloc.methods.registry import ConfiguredMethod
 from visloc.store import MapData, MapStore
-from visloc.types import Camera, Localization
+from visloc.types import Camera, Localization, Query
 
-if TYPE_CHECKING:
-    from visloc.tracking.tracker import Tracker
-
-#: What a query can be: an RGB uint8 array, a file path, or an encoded image's bytes.
-Query = np.ndarray | str | Path | bytes
+__all__ = ["MapSession", "Query"]
 
 
 class MapSession:
@@ -124,6 +119,7 @@ class MapSession:
         self, data: bytes, localizer: Localizer[Any], *, name: str, focal: float | None = None
     ) -> tuple[np.ndarray, Camera | None]:
         """An encoded query as RGB and its camera, within the localizer's image caps."""
+        # Every localizer is a FeatureLocalizer, whose settings carry the image caps.
         options: ImageOptions = localizer.settings.image  # type: ignore[attr-defined]
         return decode_query(data, name=name, options=options, focal=focal)
 
@@ -166,13 +162,6 @@ class MapSession:
         data = image if isinstance(image, bytes) else read_image_bytes(image)
         label = name or ("image" if isinstance(image, bytes) else str(image))
         return self.decode(data, localizer, name=label, focal=focal)
-
-    def tracker(self, settings: list[str] | None = None) -> Tracker:
-        """A tracker for a stream of frames over this map (:mod:`visloc.tracking`); its
-        ``update(frame, timestamp=...)`` answers each frame from the belief so far."""
-        from visloc.tracking.tracker import Tracker
-
-        return Tracker(self, settings)
 
     def close_localizers(self) -> None:
         """Release the prepared localizers (they are made again on next use)."""

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+
+#: What a query can be: an RGB uint8 array, a file path, or an encoded image's bytes.
+Query = np.ndarray | str | Path | bytes
 
 #: Columns of :attr:`Features.keypoints`.
 KEYPOINT_COLUMNS = ("x", "y", "size", "angle")

@@ -11,10 +11,10 @@ from tests.methods.test_asift3d import MAP_POSES
 from tests.synthetic import write_places, write_rgbd_frames
 from visloc.engine import LocalExecutor
 from visloc.errors import DatasetError
-from visloc.io.colmap import export_model
 from visloc.io.layouts import read_dataset
 from visloc.io.layouts.colmap import ColmapOptions
 from visloc.mapping.build import build_map
+from visloc.mapping.export import export_model
 from visloc.store import MapStore
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from tests.subprocess_probe import fresh_python
 from visloc.features.options import FeatureSettings
-from visloc.methods.base import IndexImage, IndexInput
+from visloc.methods.indexing import IndexImage, IndexInput
 
 
 def test_extras_missing_from_the_build_are_computed_on_threads_in_map_order():

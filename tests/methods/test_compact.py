@@ -8,8 +8,8 @@ from visloc.eval.compact import compact_study, precision_at_recall
 from visloc.io.layouts import Query, read_dataset
 from visloc.mapping.build import IndexRequest, build_map
 from visloc.methods import configure
-from visloc.methods.base import ARTEFACT_NAME
 from visloc.methods.compact.index import CompactIndex, CompactIndexer, CompactIndexOptions
+from visloc.methods.indexing import ARTEFACT_NAME
 from visloc.store import MapStore
 
 OPTIONS = CompactIndexOptions(n_categories=60, features_per_codeword=4)

@@ -15,7 +15,7 @@ from visloc.io.layouts import read_dataset
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import build_map
 from visloc.store import MapStore
-from visloc.tracking.tracker import TrackState
+from visloc.tracking import TrackState
 
 pytestmark = pytest.mark.data
 
@@ -106,12 +106,13 @@ def test_a_localized_stream_is_followed_where_its_belief_is(kitchen, corridor_db
         tracker = m.tracker(settings)
         searched = []
         for k, path in enumerate(frames):
-            within = tracker.plan()
+            plan = tracker.plan(timestamp=float(k))
+            within = plan.within
             if within is not None:
                 # The images with most predicted belief, around where the camera was.
                 assert len(within) == 2 and len(set(within.tolist())) == 2
             seen = tracker.observe(path, within=within)
-            frame = tracker.fold(seen, timestamp=float(k))
+            frame = tracker.fold(seen, plan)
             assert (
                 frame.followed
                 == seen.followed
@@ -132,9 +133,10 @@ def test_a_localized_stream_is_followed_where_its_belief_is(kitchen, corridor_db
         tracker = m.tracker(settings)
         fell_back, right = 0, []
         for k, path in enumerate(query_frames(shared_data)[:40]):
-            within = tracker.plan()
+            plan = tracker.plan(timestamp=float(k))
+            within = plan.within
             seen = tracker.observe(path, within=within)
-            frame = tracker.fold(seen, timestamp=float(k))
+            frame = tracker.fold(seen, plan)
             searched = "matching_ms" in seen.answer.timings
             fell_back += within is not None and not seen.followed and searched
             near = frame.view is not None and abs(int(Path(frame.view).stem) - int(path.stem)) <= 2

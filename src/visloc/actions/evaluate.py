@@ -7,7 +7,7 @@ import json
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from visloc.config import apply_overrides, config_assignments
 from visloc.engine import LocalExecutor
@@ -17,6 +17,7 @@ from visloc.io.layouts import get_reader
 from visloc.methods import ConfiguredMethod, configure
 from visloc.results import Outcome, Table
 from visloc.store import MapData, MapStore
+from visloc.tracking import open_tracker
 
 Progress = Callable[[int, int], None]
 ProgressFactory = Callable[[str], AbstractContextManager[Progress]]
@@ -34,7 +35,10 @@ def _load(db: str, map_name: str | None) -> MapData:
         return store.load_map(map_name)
 
 
-def parse_numbers(text: str, kind: type, option: str) -> list:
+Number = TypeVar("Number", int, float)
+
+
+def parse_numbers(text: str, kind: type[Number], option: str) -> list[Number]:
     """A comma-separated list of numbers (ints or floats), or an OptionError naming it."""
     try:
         return [kind(v) for v in text.split(",") if v.strip()]
@@ -59,7 +63,7 @@ def query_options(layout: str, flags: dict[str, Any]) -> Any:
 def loo(
     db: str,
     map_name: str | None,
-    method: ConfiguredMethod,
+    method: ConfiguredMethod[Any],
     report: Path,
     *,
     max_images: int | None,
@@ -91,7 +95,7 @@ def loo(
 def mapsize(
     db: str,
     map_name: str | None,
-    method: ConfiguredMethod,
+    method: ConfiguredMethod[Any],
     report: Path,
     *,
     budgets: list[int],
@@ -354,7 +358,7 @@ def track(
     from visloc.session import MapSession
 
     with MapSession(db, map_name) as session:
-        tracker = session.tracker(overrides)
+        tracker = open_tracker(session, overrides)
         map_data = session.data
         query_list = load_queries(layout, root, layout_options, truth, map_data)
         poses = {i.name: i.pose for i in map_data.images}

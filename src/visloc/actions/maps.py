@@ -21,7 +21,7 @@ from visloc.io.layouts import get_reader
 from visloc.mapping.build import BuildOptions, BuildSummary, IndexRequest, build_map
 from visloc.mapping.index import index_map
 from visloc.methods import DEFAULT_METHOD, get_method
-from visloc.methods.base import ProgressCallback
+from visloc.methods.indexing import ProgressCallback
 from visloc.results import Outcome, Table
 from visloc.store import MapStore
 
@@ -308,7 +308,7 @@ def compact(db: str) -> Outcome:
 
 def export_colmap(db: str, map_name: str | None, folder: Path) -> Outcome:
     """Write a map's poses, cameras and 3-D points as a COLMAP text model."""
-    from visloc.io.colmap import export_model
+    from visloc.mapping.export import export_model
 
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name, features="lazy")

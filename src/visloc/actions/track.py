@@ -18,7 +18,7 @@ from visloc.io.layouts.base import image_files, require_folder
 from visloc.io.video import Video
 from visloc.results import Outcome, Table
 from visloc.session import MapSession
-from visloc.tracking.tracker import TrackedFrame
+from visloc.tracking import TrackedFrame, open_tracker
 
 Progress = Callable[[int, int], None]
 
@@ -70,7 +70,7 @@ def track(
     answers: list[dict[str, Any]] = []
     outcomes = []
     with MapSession(db, map_name) as session:
-        tracker = session.tracker(overrides)
+        tracker = open_tracker(session, overrides)
         frames, expected = stream_frames(source, layout, layout_options, fps)
         out.mkdir(parents=True, exist_ok=True)
         with progress(f"{expected or '?'} frames") as bar, (out / "frames.jsonl").open("w") as log:

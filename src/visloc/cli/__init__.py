@@ -77,6 +77,7 @@ def main() -> None:
         sys.exit(INTERRUPTED)
     except Exception as exc:
         if _is_usage_error(exc):
+            # A click usage error (_is_usage_error): click is imported only when one comes.
             exc.show()  # type: ignore[attr-defined]
             sys.exit(exc.exit_code)  # type: ignore[attr-defined]
         if os.environ.get("VISLOC_DEBUG"):

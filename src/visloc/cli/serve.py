@@ -169,7 +169,8 @@ def cluster_overrides(method: str, address: str | None, shards: int) -> list[str
     the method was checked by :func:`check_cluster_method`); with no address a cluster is
     started in this process (it ends with it), and the workers join it."""
     if not address:
-        from visloc.methods.placevote.ray_shards import cluster_address, connect
+        from visloc.engine.ray_executor import connect
+        from visloc.methods.placevote.ray_shards import cluster_address
 
         connect("")
         address = cluster_address()

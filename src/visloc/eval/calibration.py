@@ -57,7 +57,7 @@ def frame_pairs(
                 depth_intrinsics=a.depth_intrinsics,
             )
         )
-    return pairs, records[0].intrinsics
+    return pairs, np.asarray(records[0].intrinsics)  # every 7-Scenes record has K
 
 
 def focal_study(

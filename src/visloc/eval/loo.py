@@ -69,6 +69,7 @@ def place_scores(
     counts: PairwiseCounts, place_index: np.ndarray, n_places: int, score: str
 ) -> np.ndarray:
     """(n_images, n_places): each held-out image's best score over every other place image."""
+    # ``score`` is a ScoreName the caller checked (a Literal, typed here as a plain string).
     scores = image_scores(counts.forward, counts.forward.T, counts.mutual, score)  # type: ignore[arg-type]
     np.fill_diagonal(scores, -np.inf)
     result = np.full((len(scores), n_places), -np.inf)

@@ -11,9 +11,10 @@ from visloc.geometry.places import top_view_basis
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -142,13 +143,13 @@ def positions_plot(
     origin, axes = top_view_basis(map_positions)
     fig, ax = plt.subplots(figsize=(7, 6))
     scans = (map_positions - origin) @ axes.T
-    ax.scatter(*scans.T, marker="^", s=22, color="#bbbbbb", label="map scans")
+    ax.scatter(scans[:, 0], scans[:, 1], marker="^", s=22, color="#bbbbbb", label="map scans")
     true_xy = (truth - origin) @ axes.T
-    ax.scatter(*true_xy.T, s=14, color="black", label="true position", zorder=3)
+    ax.scatter(true_xy[:, 0], true_xy[:, 1], s=14, color="black", label="true position", zorder=3)
     for (name, estimate), marker in zip(estimates.items(), "x+1234", strict=False):
         xy = (estimate - origin) @ axes.T
         found = np.isfinite(xy).all(axis=1)
-        ax.scatter(*xy[found].T, marker=marker, s=30, label=name, zorder=4)
+        ax.scatter(xy[found, 0], xy[found, 1], marker=marker, s=30, label=name, zorder=4)
         for a, b in zip(true_xy[found], xy[found], strict=True):
             ax.plot([a[0], b[0]], [a[1], b[1]], color="grey", linewidth=0.6, zorder=2)
     ax.set(xlabel="m (main direction)", ylabel="m (second direction)", title=title)
@@ -175,7 +176,8 @@ def place_graph_plot(
         ax.plot(*centres[[a, b]].T, color="black", linewidth=1.0, alpha=0.6, zorder=2)
     ax.scatter(xy[:, 0], xy[:, 1], c=[cmap(p % 20) for p in place_index], s=14, zorder=3)
     ax.scatter(
-        *centres.T,
+        centres[:, 0],
+        centres[:, 1],
         c=[cmap(p % 20) for p in range(n_places)],
         s=90,
         marker="s",
@@ -197,7 +199,7 @@ def histogram_plot(
     finite = [v for series in values.values() for v in series if np.isfinite(v)]
     edges = np.linspace(0, max(finite) if finite else 1.0, bins + 1)
     for name, series in values.items():
-        ax.hist(series, bins=edges, alpha=0.55, label=name)
+        ax.hist(series, bins=edges.tolist(), alpha=0.55, label=name)
     ax.set(xlabel=xlabel, ylabel="queries", title=title)
     ax.legend()
     return _save(fig, path)
@@ -205,7 +207,7 @@ def histogram_plot(
 
 def trail_plot(
     truth: np.ndarray | None,
-    trails: dict[str, list[tuple[int, np.ndarray] | None]],
+    trails: dict[str, list[tuple[int, np.ndarray | int] | None]],
     path: Path,
     *,
     title: str,
@@ -214,9 +216,8 @@ def trail_plot(
     and each run's estimated positions, top view. Without: each run's answered map image
     (capture order) against the frame, ``truth`` holding each frame's true image (or NaN)."""
     fig, ax = plt.subplots(figsize=(6.5, 5))
-    metric = truth is not None and truth.ndim == 2 and truth.shape[1] == 3
     runs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    if metric:
+    if truth is not None and truth.ndim == 2 and truth.shape[1] == 3:
         origin, axes = top_view_basis(truth)
         flat = (truth - origin) @ axes.T
         ax.plot(flat[:, 0], flat[:, 1], color="#999", linewidth=2, label="recorded")
@@ -230,8 +231,11 @@ def trail_plot(
         if truth is not None:
             ax.plot(np.arange(len(truth)), truth, color="#999", linewidth=3, label="true image")
         for name, points in trails.items():
-            kept = [p for p in points if p is not None]
-            runs[name] = (np.array([p[0] for p in kept]), np.array([float(p[1]) for p in kept]))
+            answered = [p for p in points if p is not None]
+            runs[name] = (
+                np.array([p[0] for p in answered]),
+                np.array([float(p[1]) for p in answered]),
+            )
         ax.set(xlabel="frame", ylabel="map image (capture order)")
     # The first run is drawn last, as rings, so that runs which agree all show.
     styles = (("#d62728", "o", "none"), ("#1f77b4", ".", None), ("#2ca02c", ".", None))

@@ -38,7 +38,8 @@ def load_queries(
         if all(c is not None for c in centres):
             weight = float(map_data.places[0].attributes.get("heading_weight", 1.0))
             posed = [q for q in queries if q.pose is not None]
-            nearest = assign_to_places(np.stack([q.pose for q in posed]), np.array(centres), weight)
+            poses = np.stack([np.asarray(q.pose) for q in posed])
+            nearest = assign_to_places(poses, np.array(centres), weight)
             truth_place = {
                 q.name: map_data.places[k].name for q, k in zip(posed, nearest, strict=True)
             }
@@ -129,7 +130,7 @@ class QueryReport:
 
 
 def run_queries(
-    localizer: Localizer,
+    localizer: Localizer[Any],
     map_data: MapData,
     queries: list[Query],
     progress: Callable[[int, int], None] | None = None,
@@ -213,7 +214,11 @@ def pose_metrics(outcomes: list[QueryOutcome]) -> dict[str, Any]:
     """Metric pose errors over all queries (see :func:`pose_error_summary`)."""
     estimated = [o for o in outcomes if o.pose_position_error_m is not None]
     return pose_error_summary(
-        [(o.pose_position_error_m, o.pose_rotation_error_deg) for o in estimated], len(outcomes)
+        [
+            (float(o.pose_position_error_m or 0.0), float(o.pose_rotation_error_deg or 0.0))
+            for o in estimated
+        ],
+        len(outcomes),
     )
 
 

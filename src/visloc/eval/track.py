@@ -37,7 +37,7 @@ from visloc.eval.queries import (
 from visloc.io.layouts import Query
 from visloc.io.layouts.base import image_files, require_folder
 from visloc.store import MapData
-from visloc.tracking.tracker import Observed, TrackedFrame, Tracker
+from visloc.tracking import Observed, TrackedFrame, Tracker
 from visloc.types import Candidate
 
 #: Name of the tracked run beside the single-frame one (the method's own name).
@@ -136,16 +136,16 @@ def fold_stream(
     for k, item in enumerate(stream):
         name = item.query.name if item.query is not None else f"off-map-{k}"
         observed = item.seen
-        within = tracker.plan() if not isinstance(observed, str) else None
-        if within is not None:
+        plan = tracker.plan(timestamp=float(k))
+        if plan.within is not None and not isinstance(observed, str):
             try:
-                observed = tracker.observe(item.path, within=within)
+                observed = tracker.observe(item.path, within=plan.within)
             except VislocError as exc:
                 observed = str(exc)
         if isinstance(observed, str):
             frame = TrackedFrame(None, float(k), "error", error=observed)
         else:
-            frame = tracker.fold(observed, timestamp=float(k))
+            frame = tracker.fold(observed, plan)
         frames.append(frame)
         outcomes.append(tracked_outcome(name, frame, item.query, poses))
     return TrackRun(frames, outcomes)
@@ -320,7 +320,7 @@ def trail_figure(
 
     if queries and all(q.pose is not None for q in queries):
         truth = np.stack([np.asarray(q.pose)[:3, 3] for q in queries])
-        trails = {
+        trails: dict[str, list[tuple[int, np.ndarray | int] | None]] = {
             name: [None if o.pose is None else (k, o.pose[:3, 3]) for k, o in enumerate(run)]
             for name, run in runs.items()
         }

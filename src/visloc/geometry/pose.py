@@ -93,7 +93,7 @@ def estimate_pose_pnp(
         return None
     if not ok or inliers is None or len(inliers) < min_inliers:
         return None
-    chosen = inliers.ravel()
+    chosen = inliers.ravel().astype(np.intp)
     rvec, tvec = cv2.solvePnPRefineLM(objects[chosen], images[chosen], K, None, rvec, tvec)
     pose = _camera_to_world(rvec, tvec)
     if not np.isfinite(pose).all():  # a degenerate sample (e.g. all points on a line)

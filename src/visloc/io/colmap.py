@@ -1,24 +1,19 @@
-"""COLMAP sparse models in and out.
+"""COLMAP sparse models in, and COLMAP's conventions for the way out
+(:mod:`visloc.mapping.export` writes a map as a model).
 
-Out: a visloc map with poses as a text model (``cameras.txt``, ``images.txt``,
-``points3D.txt``): one PINHOLE camera per distinct K, each image's world-to-camera pose and its
-keypoints, and every keypoint's world point (where the map has 3-D) as a 3-D point observed by
-that keypoint. In: any COLMAP model pycolmap reads (text or binary), as posed images with
-their 2-D observations of triangulated points, for the ``colmap`` layout.
+In: any COLMAP model pycolmap reads (text or binary), as posed images with their 2-D
+observations of triangulated points, for the ``colmap`` layout.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
 from visloc.errors import DatasetError, NotFoundError
-
-if TYPE_CHECKING:
-    from visloc.store import MapData
 
 
 def colmap_pose(camera_to_world: np.ndarray) -> str:
@@ -28,79 +23,6 @@ def colmap_pose(camera_to_world: np.ndarray) -> str:
     world_to_camera = np.linalg.inv(np.asarray(camera_to_world, np.float64))
     x, y, z, w = Rotation.from_matrix(world_to_camera[:3, :3]).as_quat()
     return " ".join(f"{v:.12f}" for v in (w, x, y, z, *world_to_camera[:3, 3]))
-
-
-def export_model(map_data: MapData, folder: Path) -> dict[str, int]:
-    """Write the map as a COLMAP text model into ``folder``; what was written."""
-    images = [i for i in map_data.images if i.pose is not None]
-    if not images:
-        raise DatasetError(f"map {map_data.info.name!r} has no poses to export")
-    folder.mkdir(parents=True, exist_ok=True)
-    cameras: dict[tuple, int] = {}
-    camera_lines, image_lines, point_lines = [], [], []
-    next_point = 1
-    for number, image in enumerate(images, 1):
-        K = np.asarray(
-            image.intrinsics if image.intrinsics is not None else _default_intrinsics(image)
-        )
-        key = (image.width, image.height, *np.round(K[[0, 1, 0, 1], [0, 1, 2, 2]], 6).tolist())
-        if key not in cameras:
-            cameras[key] = len(cameras) + 1
-            fx, fy, cx, cy = key[2:]
-            cx, cy = cx + PIXEL_CENTRE, cy + PIXEL_CENTRE
-            camera_lines.append(
-                f"{cameras[key]} PINHOLE {image.width} {image.height} {fx} {fy} {cx} {cy}"
-            )
-        features = map_data.features_of([image.id])[image.id]
-        ids = np.full(len(features), -1, np.int64)
-        if features.points3d is not None:
-            valid = np.flatnonzero(np.isfinite(features.points3d).all(axis=1))
-            ids[valid] = np.arange(next_point, next_point + len(valid))
-            colours = (
-                features.colours[valid]
-                if features.colours is not None
-                else np.full((len(valid), 3), 128, np.uint8)
-            )
-            for k, point_id, xyz, rgb in zip(
-                valid.tolist(),
-                ids[valid].tolist(),
-                features.points3d[valid].tolist(),
-                colours.tolist(),
-                strict=True,
-            ):
-                x, y, z = xyz
-                red, green, blue = rgb
-                point_lines.append(
-                    f"{point_id} {x:.6f} {y:.6f} {z:.6f} {red} {green} {blue} 0 {number} {k}"
-                )
-            next_point += len(valid)
-        image_lines.append(f"{number} {colmap_pose(image.pose)} {cameras[key]} {image.name}")
-        xy = features.keypoints[:, :2].astype(np.float64) + PIXEL_CENTRE
-        image_lines.append(
-            " ".join(
-                f"{x:.3f} {y:.3f} {i}" for (x, y), i in zip(xy.tolist(), ids.tolist(), strict=True)
-            )
-        )
-    (folder / "cameras.txt").write_text(
-        "# CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]\n" + "\n".join(camera_lines) + "\n"
-    )
-    (folder / "images.txt").write_text(
-        "# IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME / POINTS2D[] as (X Y POINT3D_ID)\n"
-        + "\n".join(image_lines)
-        + "\n"
-    )
-    (folder / "points3D.txt").write_text(
-        "# POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID POINT2D_IDX)\n"
-        + "\n".join(point_lines)
-        + "\n"
-    )
-    return {"cameras": len(cameras), "images": len(images), "points3D": next_point - 1}
-
-
-def _default_intrinsics(image) -> np.ndarray:
-    # A map without intrinsics (folders of photos): a centred camera with a 60° field of view.
-    focal = 0.5 * max(image.width, image.height) / np.tan(np.radians(30))
-    return np.array([[focal, 0, image.width / 2], [0, focal, image.height / 2], [0, 0, 1]])
 
 
 #: Camera models without distortion, which a 3x3 K describes.
@@ -138,7 +60,7 @@ def read_model(path: Path) -> list[ModelImage]:
     return found
 
 
-def model_images(model) -> list[ModelImage]:
+def model_images(model: Any) -> list[ModelImage]:  # a pycolmap.Reconstruction (no stubs)
     """The registered images of a ``pycolmap.Reconstruction``, by name, in visloc's pixel
     convention."""
     found = []

@@ -208,7 +208,7 @@ def exif_camera(data: bytes, width: int, height: int) -> Camera | None:
 
 def _positive(value: object) -> float | None:
     try:
-        number = float(value)  # type: ignore[arg-type]
+        number = float(value)  # type: ignore[arg-type]  # any EXIF value: float() decides
     except (TypeError, ValueError, ZeroDivisionError):
         return None
     return number if np.isfinite(number) and number > 0 else None

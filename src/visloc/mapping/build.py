@@ -23,11 +23,12 @@ from visloc.features.registry import local_feature
 from visloc.io.images import ImageOptions
 from visloc.io.layouts import Dataset
 from visloc.mapping.extract import ExtractedImage, extract_image, in_world
-from visloc.mapping.places import PlaceOptions, assign_places
+from visloc.mapping.places import PlaceOptions, assign_places, labelled_places
 from visloc.mapping.register import RegistrationOptions, register_images
 from visloc.mapping.sfm import SfmOptions, reconstruct
-from visloc.methods.base import ARTEFACT_NAME, Indexer, IndexImage, IndexInput, check_extractor
-from visloc.methods.registry import get_method
+from visloc.methods.base import check_extractor
+from visloc.methods.indexing import ARTEFACT_NAME, Indexer, IndexImage, IndexInput
+from visloc.methods.registry import DEFAULT_METHOD, get_method
 from visloc.store import MapStore
 from visloc.store.writer import MapWriter
 from visloc.types import Features
@@ -144,7 +145,7 @@ def write_images(
             width=e.width,
             height=e.height,
             extractor=settings.extractor,
-            features=e.features,  # type: ignore[arg-type]
+            features=e.features,  # type: ignore[arg-type]  # kept images have features
             pose=e.record.pose,
             intrinsics=e.record.intrinsics,
         )
@@ -173,8 +174,6 @@ def index_input_of(
 
 def default_indexes() -> list[IndexRequest]:
     """The default method's index with its default options (every map has one)."""
-    from visloc.methods import DEFAULT_METHOD, get_method
-
     indexer = get_method(DEFAULT_METHOD).indexer
     return [] if indexer is None else [IndexRequest(indexer, indexer.options, DEFAULT_METHOD)]
 
@@ -207,7 +206,6 @@ def build_map(
             check_extractor(
                 request.method, get_method(request.method).extractors, settings.extractor
             )
-    indexes = default_indexes() if indexes is None else indexes
     if not dataset.images:
         raise DatasetError(f"{dataset.root} has no images to build a map from")
     store.check_new_map(name, replace=replace)
@@ -226,25 +224,13 @@ def build_map(
     kept, skipped = extract_dataset(
         dataset, settings, executor, skip_bad_images, per_image, progress
     )
-    registration: dict[str, Any] | None = None
-    poses: list[np.ndarray | None]
     if dataset.needs_registration:
         steps.append("register")
-        registered, registration = register_images(
-            [e.features for e in kept],  # type: ignore[misc]
-            [e.record.truth_pose for e in kept],
-            options.registration,
-        )
-        poses = list(registered)
-    else:
-        poses = [e.record.pose for e in kept]
-    kept = [in_world(e, pose) for e, pose in zip(kept, poses, strict=True)]
-    dataset = dataclasses.replace(dataset, images=[e.record for e in kept])
-    proposed = [r.indexer.places(dataset, [e.extras for e in kept], r.options) for r in indexes]
-    own = [d for d in proposed if d is not None]
+    kept, registration = _in_world(dataset, kept, options)
     steps.append("places")
-    dataset = own[0] if own else assign_places(dataset, options.places)
-    kept = [dataclasses.replace(e, record=r) for e, r in zip(kept, dataset.images, strict=True)]
+    dataset, kept = _placed(
+        dataclasses.replace(dataset, images=[e.record for e in kept]), kept, indexes, options
+    )
     with store.write_map(
         name,
         layout=dataset.layout,
@@ -253,26 +239,13 @@ def build_map(
         replace=replace,
     ) as writer:
         steps.append("write")
-        place_ids = {
-            p.name: writer.add_place(p.name, p.description, p.attributes) for p in dataset.places
-        }
-        for start, end, weight in dataset.edges:
-            writer.add_edge(place_ids[start], place_ids[end], weight)
-        image_ids = write_images(writer, kept, place_ids, settings)
-        source = index_input_of(name, image_ids, kept, settings)
-        features = {i.id: source.features(i.id) for i in source.images}
-        for request in indexes:
-            steps.append(f"index:{request.indexer.key}")
-            artefact = request.indexer.build(source, request.options, index_progress)
-            writer.add_artefact(
-                request.indexer.key, ARTEFACT_NAME, artefact.options, artefact.to_arrays()
-            )
+        n_features = _write(writer, name, dataset, kept, settings, indexes, steps, index_progress)
         used = {e.record.place for e in kept}
         summary = BuildSummary(
             map_name=name,
             places=len(dataset.places),
             images=len(kept),
-            features=sum(len(f) for f in features.values()),
+            features=n_features,
             edges=len(dataset.edges),
             skipped=skipped,
             empty_places=[p.name for p in dataset.places if p.name not in used],
@@ -285,3 +258,69 @@ def build_map(
         )
         writer.set_summary(summary.to_dict())
     return summary
+
+
+def _in_world(
+    dataset: Dataset, kept: list[ExtractedImage], options: BuildOptions
+) -> tuple[list[ExtractedImage], dict[str, Any] | None]:
+    """The kept images with their world poses (recorded, or registered where the dataset
+    has none) and their points moved into the world; the registration's report."""
+    registration: dict[str, Any] | None = None
+    poses: list[np.ndarray | None]
+    if dataset.needs_registration:
+        registered, registration = register_images(
+            [e.features for e in kept],  # type: ignore[misc]  # kept images have features
+            [e.record.truth_pose for e in kept],
+            options.registration,
+        )
+        poses = list(registered)
+    else:
+        poses = [e.record.pose for e in kept]
+    return [in_world(e, pose) for e, pose in zip(kept, poses, strict=True)], registration
+
+
+def _placed(
+    dataset: Dataset,
+    kept: list[ExtractedImage],
+    indexes: list[IndexRequest],
+    options: BuildOptions,
+) -> tuple[Dataset, list[ExtractedImage]]:
+    """The dataset and its images in places: a method's own (the first index that proposes
+    them), else the build's place policy."""
+    proposed = [r.indexer.places(dataset, [e.extras for e in kept], r.options) for r in indexes]
+    own = [d for d in proposed if d is not None]
+    if own:
+        dataset = labelled_places(dataset, own[0].labels, own[0].names, own[0].places)
+    else:
+        dataset = assign_places(dataset, options.places)
+    kept = [dataclasses.replace(e, record=r) for e, r in zip(kept, dataset.images, strict=True)]
+    return dataset, kept
+
+
+def _write(
+    writer: MapWriter,
+    name: str,
+    dataset: Dataset,
+    kept: list[ExtractedImage],
+    settings: FeatureSettings,
+    indexes: list[IndexRequest],
+    steps: list[str],
+    index_progress: ProgressCallback | None,
+) -> int:
+    """Places, edges, images and features, then each index's artefact, into the open
+    transaction; how many features were written."""
+    place_ids = {
+        p.name: writer.add_place(p.name, p.description, p.attributes) for p in dataset.places
+    }
+    for start, end, weight in dataset.edges:
+        writer.add_edge(place_ids[start], place_ids[end], weight)
+    image_ids = write_images(writer, kept, place_ids, settings)
+    source = index_input_of(name, image_ids, kept, settings)
+    features = {i.id: source.features(i.id) for i in source.images}
+    for request in indexes:
+        steps.append(f"index:{request.indexer.key}")
+        artefact = request.indexer.build(source, request.options, index_progress)
+        writer.add_artefact(
+            request.indexer.key, ARTEFACT_NAME, artefact.options, artefact.to_arrays()
+        )
+    return sum(len(f) for f in features.values())

@@ -7,7 +7,7 @@ from typing import Any
 
 from visloc.features.options import FeatureSettings
 from visloc.mapping.build import IndexRequest
-from visloc.methods.base import ARTEFACT_NAME, IndexImage, IndexInput, ProgressCallback
+from visloc.methods.indexing import ARTEFACT_NAME, IndexImage, IndexInput, ProgressCallback
 from visloc.store import MapData, MapStore
 
 

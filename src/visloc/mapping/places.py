@@ -75,7 +75,7 @@ def pose_places(dataset: Dataset, n_places: int, heading_weight: float) -> Datas
     """Places from k-means over the images' poses, and edges the trajectory passes along."""
     if any(r.pose is None for r in dataset.images):
         raise DatasetError("the poses place policy needs a pose for every image")
-    poses = np.stack([r.pose for r in dataset.images])
+    poses = np.stack([np.asarray(r.pose) for r in dataset.images])  # all checked above
     labels, centres = cluster_poses(poses, n_places, heading_weight)
     names = [f"place-{i:02d}" for i in range(len(centres))]
     places = [

@@ -55,6 +55,8 @@ def relative_pose(
     a: Features, b: Features, options: RegistrationOptions
 ) -> tuple[np.ndarray, int] | None:
     """T with a's camera-frame points ≈ T @ b's (so pose_b = pose_a @ T), and its inliers."""
+    if a.points3d is None or b.points3d is None:
+        return None  # scans without depth cannot be registered rigidly
     valid_a = np.isfinite(a.points3d).all(axis=1)
     valid_b = np.isfinite(b.points3d).all(axis=1)
     da = descriptors_for_matching(a.descriptors[valid_a], True)
@@ -84,7 +86,7 @@ def loop_closure_pairs(
     quantizer = Quantizer(words)
     word_lists = [quantizer.assign(d) for d in descriptors]
     index = InvertedIndex.build(words, word_lists, np.arange(n)).weighted("idf")
-    pairs = []
+    pairs: list[tuple[int, int]] = []
     for j in range(options.loop_gap, n):
         similarity = index.cosine(word_lists[j])[: j - options.loop_gap + 1]
         best = np.argsort(-similarity, kind="stable")[: options.loop_candidates]
@@ -137,7 +139,7 @@ def register_images(
         "pose_graph": options.pose_graph,
     }
     if truth and all(t is not None for t in truth):
-        stacked = np.stack(truth)  # type: ignore[arg-type]
+        stacked = np.stack(truth)  # type: ignore[arg-type]  # no None: checked above
         report["odometry_error"] = trajectory_errors(np.stack(registration.odometry_poses), stacked)
         report["error"] = trajectory_errors(np.stack(registration.poses), stacked)
     return registration.poses, report

@@ -134,7 +134,9 @@ def reconstruct(dataset: Dataset, options: SfmOptions) -> tuple[Dataset, dict[st
     return dataclasses.replace(dataset, images=placed), summary
 
 
-def _fix_scale(placed: list, scale_from: float | str, originals: list) -> tuple[list, float]:
+def _fix_scale(
+    placed: list[Any], scale_from: float | str, originals: list[Any]
+) -> tuple[list[Any], float]:
     """The records moved by a similarity (scale, rotation, translation) chosen by
     ``scale_from``; the scale applied."""
     if scale_from == "none":
@@ -172,9 +174,9 @@ def _fix_scale(placed: list, scale_from: float | str, originals: list) -> tuple[
     return moved, float(scale)
 
 
-def _depth_scale(placed: list, originals: list) -> float:
+def _depth_scale(placed: list[Any], originals: list[Any]) -> float:
     """Median of measured over reconstructed depth at every observation with valid depth."""
-    ratios = []
+    found: list[np.ndarray] = []
     for record, original in zip(placed, originals, strict=True):
         if original.depth_path is None:
             continue
@@ -190,8 +192,8 @@ def _depth_scale(placed: list, originals: list) -> float:
         )
         measured = depth[pixels[inside, 1], pixels[inside, 0]]
         valid = (measured > 0) & (measured < 20.0)  # 7-Scenes marks no depth 65.535 m
-        ratios.append(measured[valid] / camera[inside][valid, 2])
-    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+        found.append(measured[valid] / camera[inside][valid, 2])
+    ratios = np.concatenate(found) if found else np.zeros(0)
     if len(ratios) < 10:
         raise DatasetError("sfm.scale_from=depth needs depth images where the points are seen")
     return float(np.median(ratios))

@@ -27,11 +27,11 @@ from visloc.mapping.build import (
 from visloc.mapping.extract import in_world
 from visloc.mapping.places import PlaceOptions, assign_places
 from visloc.methods import methods
-from visloc.methods.base import ARTEFACT_NAME, IncrementalIndexer, Indexer
+from visloc.methods.indexing import ARTEFACT_NAME, Artefact, IncrementalIndexer, Indexer
 from visloc.store import MapData, MapStore
 
 
-def _indexers() -> dict[str, Indexer]:
+def _indexers() -> dict[str, Indexer[Any]]:
     """Every registered indexer by its artefact key."""
     return {s.indexer.key: s.indexer for s in methods().values() if s.indexer is not None}
 
@@ -49,7 +49,8 @@ def _follow(
         indexer = known.get(key)
         if name == ARTEFACT_NAME and isinstance(indexer, IncrementalIndexer):
             options, arrays = map_data.artefacts[(key, name)]
-            artefact = indexer.artefact.from_arrays(options, arrays)
+            kind: type[Artefact] = indexer.artefact
+            artefact = kind.from_arrays(options, arrays)
             artefact = indexer.update(artefact, added, removed)
             writer.replace_artefact(key, name, artefact.options, artefact.to_arrays())
             updated.append(key)

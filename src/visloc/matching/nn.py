@@ -44,7 +44,7 @@ class KdTreeIndex:
     def __init__(self, descriptors: np.ndarray, options: MatchOptions) -> None:
         self.size = len(descriptors)
         self._checks = options.flann_checks
-        self._index = cv2.flann_Index(
+        self._index = cv2.flann_Index(  # type: ignore[attr-defined]  # not in cv2 stubs
             np.ascontiguousarray(descriptors, dtype=np.float32),
             {"algorithm": _FLANN_KDTREE, "trees": options.flann_trees},
         )

@@ -16,7 +16,6 @@ against each scan and the PnP per candidate scan are tasks on the localizer's ex
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,10 +35,10 @@ from visloc.geometry.pose import (
 from visloc.io.images import centred_camera
 from visloc.matching.nn import KdTreeIndex, ratio_matches, tree_if_needed
 from visloc.matching.options import MatchOptions
-from visloc.methods.base import FeatureLocalizer, elapsed_ms
+from visloc.methods.base import FeatureLocalizer, StageClock
 from visloc.methods.registry import MethodSpec
 from visloc.store import MapData
-from visloc.types import Camera, CameraPose, CameraSource, Candidate, Localization
+from visloc.types import Camera, CameraPose, CameraSource, Candidate, Features, Localization
 
 
 @dataclass(frozen=True)
@@ -99,6 +98,22 @@ def _match_scan(
     return ratio_matches(query, scan.descriptors, matching, scan.tree)
 
 
+#: A scan's pose estimate, the K it used, and where K came from.
+_ScanPose = tuple[PoseEstimate, np.ndarray, CameraSource]
+
+
+@dataclass(frozen=True)
+class _Answered:
+    """What every answer of a query carries: its features, the ranked scans, the winning
+    scan, the stage timings and details."""
+
+    features: Features
+    candidates: list[Candidate]
+    scan: _Scan
+    timings: dict[str, float]
+    details: dict[str, object]
+
+
 class Asift3dLocalizer(FeatureLocalizer):
     """Metric localization against the scans of a 3D feature map."""
 
@@ -135,7 +150,7 @@ class Asift3dLocalizer(FeatureLocalizer):
             )
         self._index = None
         if self.options.retrieval.shortlist > 0:
-            from visloc.methods.base import stored_artefact
+            from visloc.methods.indexing import stored_artefact
             from visloc.methods.placevote.index import KEY, RetrievalIndex
 
             self._index = stored_artefact(map_data, KEY, RetrievalIndex, "visloc")
@@ -151,119 +166,132 @@ class Asift3dLocalizer(FeatureLocalizer):
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
         """ASIFT, matching to every scan, PnP on the best scans, winner-take-all."""
-        options, matching = self.options.asift, self.options.matching
-        started = time.perf_counter()
-        # Computed once and shared by every scan's matching task (the paper's cache file).
-        features = extract_features(rgb, self.settings, options, self._executor)
-        timings = {"asift_ms": elapsed_ms(started)}
-        too_few = self.too_few_features(features, timings)
+        stage = StageClock({})
+        with stage("asift"):
+            # Computed once and shared by every scan's matching task (the paper's cache file).
+            features = extract_features(rgb, self.settings, self.options.asift, self._executor)
+        too_few = self.too_few_features(features, stage.timings)
         if too_few is not None:
             return too_few
-        started = time.perf_counter()
+        matching = self.options.matching
         query = descriptors_for_matching(features.descriptors, matching.rootsift)
         pixels = features.keypoints[:, :2].astype(np.float64)
         scans = self._scans
         if self._index is not None:
-            words = self._index.tree.assign(rootsift(features.descriptors))
-            ids, _ = self._index.inverted.top(words, self.options.retrieval.shortlist)
-            scans = [
-                self._scans[self._scan_position[int(i)]]
-                for i in ids
-                if int(i) in self._scan_position
-            ]
-            timings["retrieval_ms"] = elapsed_ms(started)
-            started = time.perf_counter()
-        matches = list(self._executor.map(_match_scan, scans, query, matching))
-        timings["matching_ms"] = elapsed_ms(started)
-        started = time.perf_counter()
-        counts = np.array([len(q) for q, _ in matches])
-        ranked = np.argsort(-counts, kind="stable")[: options.scans_considered]
+            with stage("retrieval"):
+                scans = self._shortlist(features)
+        with stage("matching"):
+            matches = list(self._executor.map(_match_scan, scans, query, matching))
+        with stage("pose"):
+            counts = np.array([len(q) for q, _ in matches])
+            ranked = [int(k) for k in np.argsort(-counts, kind="stable")]
+            ranked = ranked[: self.options.asift.scans_considered]
+            shape = (rgb.shape[1], rgb.shape[0])
 
-        height, width = rgb.shape[:2]
+            def pose_from_scan(k: int) -> _ScanPose | None:
+                return self._scan_pose(scans[k], matches[k], pixels, camera, shape)
 
-        def pose_from_scan(k: int) -> tuple[PoseEstimate, np.ndarray, CameraSource] | None:
-            """The pose from one scan's matches, the K it used, and where K came from."""
-            scan, (qi, si) = scans[k], matches[k]
-            source: CameraSource
-            if camera is not None:
-                K, source = camera.matrix(), camera.source
-            elif options.unknown_camera == "map" and scan.intrinsics is not None:
-                K, source = scan.intrinsics, "map"
-            else:
-                solved = estimate_pose_unknown_focal(
-                    scan.points[si],
-                    pixels[qi],
-                    (width, height),
-                    # COLMAP's prior for an unknown camera; the estimate moves away from it.
-                    initial_focal=1.2 * max(width, height),
-                    reprojection_px=options.reprojection_px,
-                    min_inliers=options.min_inliers,
-                )
-                if solved is None:
-                    return None
-                estimate, focal = solved
-                return estimate, centred_camera(focal, width, height).matrix(), "estimated"
-            found = estimate_pose_pnp(
-                scan.points[si],
-                pixels[qi],
-                K,
-                reprojection_px=options.reprojection_px,
-                min_inliers=options.min_inliers,
-            )
-            return None if found is None else (found, K, source)
-
-        estimates = dict(
-            zip(
-                (int(k) for k in ranked),
-                self._executor.map(pose_from_scan, [int(k) for k in ranked]),
-                strict=True,
-            )
-        )
-        inliers = {k: (0 if e is None else int(e[0].inliers.sum())) for k, e in estimates.items()}
-        winner = max(ranked, key=lambda k: (inliers[int(k)], counts[k]))
-        timings["pose_ms"] = elapsed_ms(started)
+            estimates = dict(zip(ranked, self._executor.map(pose_from_scan, ranked), strict=True))
+            inliers = {
+                k: (0 if e is None else int(e[0].inliers.sum())) for k, e in estimates.items()
+            }
+            winner = max(ranked, key=lambda k: (inliers[k], counts[k]))
         candidates = [
             Candidate(
                 image_id=scans[k].id,
                 image=scans[k].name,
                 place=scans[k].place,
-                score=float(inliers[int(k)]),
+                score=float(inliers[k]),
                 forward=int(counts[k]),
-                inliers=inliers[int(k)],
+                inliers=inliers[k],
             )
-            for k in sorted(ranked, key=lambda k: (-inliers[int(k)], -counts[k]))
+            for k in sorted(ranked, key=lambda k: (-inliers[k], -counts[k]))
         ]
-        found = estimates[int(winner)]
-        scan = scans[winner]
-        details: dict[str, object] = {
-            "matches": int(counts[winner]),
-            "inliers": inliers[int(winner)],
-        }
+        details: dict[str, object] = {"matches": int(counts[winner]), "inliers": inliers[winner]}
+        answered = _Answered(features, candidates, scans[winner], stage.timings, details)
+        return self._decide(answered, estimates[winner], inliers[winner], matches[winner], pixels)
+
+    def _shortlist(self, features: Features) -> list[_Scan]:
+        """The scans the map's retrieval index ranks highest for the query (where it has one)."""
+        assert self._index is not None
+        words = self._index.tree.assign(rootsift(features.descriptors))
+        ids, _ = self._index.inverted.top(words, self.options.retrieval.shortlist)
+        return [
+            self._scans[self._scan_position[int(i)]] for i in ids if int(i) in self._scan_position
+        ]
+
+    def _scan_pose(
+        self,
+        scan: _Scan,
+        match: tuple[np.ndarray, np.ndarray],
+        pixels: np.ndarray,
+        camera: Camera | None,
+        size: tuple[int, int],
+    ) -> _ScanPose | None:
+        """The pose from one scan's matches, the K it used, and where K came from: the
+        query's camera, else the scan's (``unknown_camera=map``), else estimated (P4Pf)."""
+        options, (qi, si) = self.options.asift, match
+        width, height = size
+        source: CameraSource
+        if camera is not None:
+            K, source = camera.matrix(), camera.source
+        elif options.unknown_camera == "map" and scan.intrinsics is not None:
+            K, source = scan.intrinsics, "map"
+        else:
+            solved = estimate_pose_unknown_focal(
+                scan.points[si],
+                pixels[qi],
+                (width, height),
+                # COLMAP's prior for an unknown camera; the estimate moves away from it.
+                initial_focal=1.2 * max(width, height),
+                reprojection_px=options.reprojection_px,
+                min_inliers=options.min_inliers,
+            )
+            if solved is None:
+                return None
+            estimate, focal = solved
+            return estimate, centred_camera(focal, width, height).matrix(), "estimated"
+        found = estimate_pose_pnp(
+            scan.points[si],
+            pixels[qi],
+            K,
+            reprojection_px=options.reprojection_px,
+            min_inliers=options.min_inliers,
+        )
+        return None if found is None else (found, K, source)
+
+    def _decide(
+        self,
+        answered: _Answered,
+        found: _ScanPose | None,
+        inliers: int,
+        match: tuple[np.ndarray, np.ndarray],
+        pixels: np.ndarray,
+    ) -> Localization:
+        """The winner's answer: its PnP pose (the paper's triangulation beside it), or
+        "pose unknown" below the decision threshold."""
+        scan = answered.scan
         # Below the decision threshold a PnP solution is as likely chance agreement as the
         # query's pose (images of other buildings keep up to 38 ASIFT inliers): not reported.
-        needed = max(float(options.min_inliers), self.options.decision.uncertain_below)
-        if found is None or inliers[int(winner)] < needed:
+        needed = max(float(self.options.asift.min_inliers), self.options.decision.uncertain_below)
+        if found is None or inliers < needed:
             return self.answer(
-                features,
-                candidates,
+                answered.features,
+                answered.candidates,
                 view_pose=scan.pose,
-                timings=timings,
-                score=float(inliers[int(winner)]),
+                timings=answered.timings,
+                score=float(inliers),
                 uncertain_reason=(
                     f"pose unknown: the best scan, {scan.name} ({scan.place}), gave "
-                    f"{inliers[int(winner)]} PnP inliers, fewer than {needed:g}"
+                    f"{inliers} PnP inliers, fewer than {needed:g}"
                 ),
-                details=details,
+                details=answered.details,
             )
         estimate, K, source = found
         camera_pose = CameraPose.of(
-            estimate.camera_to_world,
-            estimator="pnp",
-            inliers=inliers[int(winner)],
-            K=K,
-            camera=source,
+            estimate.camera_to_world, estimator="pnp", inliers=inliers, K=K, camera=source
         )
-        qi, si = matches[winner]
+        qi, si = match
         chosen = estimate.inliers
         alternatives = []
         if scan.pose is not None and chosen.sum() >= 3:
@@ -280,17 +308,16 @@ class Asift3dLocalizer(FeatureLocalizer):
                 )
             )
         return self.answer(
-            features,
-            candidates,
+            answered.features,
+            answered.candidates,
             view_pose=scan.pose,
             camera_pose=camera_pose,
             alternatives=alternatives,
-            timings=timings,
+            timings=answered.timings,
             uncertain_reason=(
-                f"{inliers[int(winner)]} PnP inliers, fewer than "
-                f"{self.options.decision.uncertain_below:g}"
+                f"{inliers} PnP inliers, fewer than {self.options.decision.uncertain_below:g}"
             ),
-            details=details,
+            details=answered.details,
         )
 
 

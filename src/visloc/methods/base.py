@@ -1,31 +1,37 @@
-"""What every method is made of: the Localizer protocol, the build-time Indexer protocol and
-its typed Artefact, and the steps the localizers share."""
+"""What every localizer is made of: the Localizer protocol (and the Observer a tracker needs),
+and the steps the localizers share (query features with the map's settings, stage timings,
+the structure guard, the answer from ranked candidates). The build-time side is
+:mod:`visloc.methods.indexing`."""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
 from visloc.config import bounded
-from visloc.engine.executor import LocalExecutor
 from visloc.engine.heap import retain_freed_memory
 from visloc.engine.threads import single_thread_blas
 from visloc.errors import IncompatibleMapError, OptionError
 from visloc.features import extract_features
 from visloc.features.options import EXTRACTOR, FeatureSettings
 from visloc.features.registry import LocalFeature, local_feature
-from visloc.io.layouts import Dataset
 from visloc.matching.places import matchable_unit
 from visloc.matching.verify import verified_inliers
 from visloc.store import MapData
-from visloc.types import Camera, CameraPose, Candidate, Features, Localization, View
-
-ProgressCallback = Callable[[int, int], None]
-
+from visloc.types import (
+    Camera,
+    CameraPose,
+    Candidate,
+    Features,
+    FrameEvidence,
+    Localization,
+    View,
+)
 
 #: A method's (or an index's) options: a frozen dataclass of sections.
 OptionsT = TypeVar("OptionsT")
@@ -47,124 +53,35 @@ class Localizer(Protocol[OptionsT]):
         """Release worker pools."""
 
 
-class Artefact(Protocol):
-    """A method's stored index: arrays and the options that made them (never pickled)."""
-
-    #: The options that made it, as plain JSON types.
-    options: dict[str, Any]
-
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """The arrays to store, by name."""
-
-    @classmethod
-    def from_arrays(cls, options: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
-        """The artefact stored by :meth:`to_arrays`."""
-
-
-@dataclass(frozen=True)
-class IndexImage:
-    """A map image as an indexer sees it."""
-
-    id: int
-    name: str
-    path: str
-    place: str
-
-
-@dataclass
-class IndexInput:
-    """What an indexer builds from: the map's images (in map order) with their places, their
-    features, and any per-image extras the build computed beside them."""
-
-    map_name: str
-    images: list[IndexImage]
-    features: Callable[[int], Features]
-    settings: FeatureSettings
-    #: image id -> {extra name: value}, from :meth:`Indexer.per_image` stages at build time.
-    extras: dict[int, dict[str, Any]] = field(default_factory=dict)
-
-    def extra(
-        self,
-        name: str,
-        compute: Callable[[IndexImage], Any],
-        progress: ProgressCallback | None = None,
-    ) -> list[Any]:
-        """One extra per image: as the build computed it, else computed now (from the file),
-        on a thread per CPU — decoding and the pixel stages release the GIL."""
-        missing = [i for i in self.images if name not in self.extras.get(i.id, {})]
-        computed: dict[int, Any] = {}
-        if missing:
-            with LocalExecutor() as executor:
-                for done, (image, value) in enumerate(
-                    zip(missing, executor.map(compute, missing), strict=True), start=1
-                ):
-                    computed[image.id] = value
-                    if progress is not None:
-                        progress(done, len(missing))
-        return [
-            computed[i.id] if i.id in computed else self.extras[i.id][name] for i in self.images
-        ]
-
-
-class Indexer(Protocol[OptionsT]):
-    """The build-time stage of a method: a stored map in, the method's artefact out."""
-
-    #: The artefact's name space in the store (several methods may share one artefact).
-    key: str
-    #: The index options (a frozen dataclass instance with the defaults).
-    options: OptionsT
-    #: The artefact's type.
-    artefact: ClassVar[type]
-
-    def per_image(self, options: OptionsT) -> dict[str, Callable[[np.ndarray], Any]]:
-        """Stages run on each image's pixels during a build (none: {})."""
-
-    def places(
-        self, dataset: Dataset, extras: list[dict[str, Any]], options: OptionsT
-    ) -> Dataset | None:
-        """The method's own places for a new map (None: the build's place policy decides)."""
-
-    def build(
-        self, source: IndexInput, options: OptionsT, progress: ProgressCallback | None
-    ) -> Any:
-        """The artefact of a map."""
-
-
 @runtime_checkable
-class IncrementalIndexer(Indexer[OptionsT], Protocol[OptionsT]):
-    """An indexer whose artefact follows images being added and removed, untrained (what
-    ``map add`` and ``map remove`` keep up to date; others' artefacts are dropped)."""
+class Observer(Protocol):
+    """A localizer whose answers come with the per-image evidence a tracker weighs (the
+    default's): ``within``, a tracker's expected map images, most likely first."""
 
-    def update(self, artefact: Any, added: IndexInput | None, removed: list[int]) -> Any:
-        """The artefact with images added (their features in ``added``) and removed."""
-
-
-ARTEFACT_NAME = "index"
-
-A = TypeVar("A")
-
-
-def stored_artefact(map_data: MapData, key: str, kind: type[A], method: str) -> A:
-    """The typed artefact stored under ``key``, or an error saying how to make it."""
-    found = map_data.artefacts.get((key, ARTEFACT_NAME))
-    if found is None:
-        raise IncompatibleMapError(
-            f"map {map_data.info.name!r} has no {key} index: run 'visloc map index --map "
-            f"{map_data.info.name} --method {method}' (or build with --method {method})"
-        )
-    options, arrays = found
-    try:
-        return kind.from_arrays(options, arrays)  # type: ignore[attr-defined]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise IncompatibleMapError(
-            f"map {map_data.info.name!r} holds a {key} index this visloc cannot read ({exc}): "
-            f"run 'visloc map index --map {map_data.info.name} --method {method} --replace'"
-        ) from exc
+    def observe(
+        self, rgb: np.ndarray, camera: Camera | None = None, within: np.ndarray | None = None
+    ) -> tuple[Localization, FrameEvidence | None]:
+        """The answer and its evidence (None: too few features to search)."""
+        ...
 
 
 def elapsed_ms(started: float) -> float:
     """Milliseconds since ``started`` (a perf_counter reading), rounded to microseconds."""
     return round((time.perf_counter() - started) * 1000.0, 3)
+
+
+class StageClock:
+    """Times the stages of one query into its timings: ``with stage("pose"): ...`` records
+    ``pose_ms``, so stages are timed around, not from inside."""
+
+    def __init__(self, timings: dict[str, float]) -> None:
+        self.timings = timings
+
+    @contextmanager
+    def __call__(self, stage: str) -> Iterator[None]:
+        started = time.perf_counter()
+        yield
+        self.timings[f"{stage}_ms"] = elapsed_ms(started)
 
 
 def view_of(candidate: Candidate, pose: np.ndarray | None) -> View:

@@ -21,7 +21,8 @@ from typing import Any, Generic
 from visloc.config import apply_overrides, config_assignments, option_names
 from visloc.errors import OptionError
 from visloc.features.options import EXTRACTOR
-from visloc.methods.base import Indexer, Localizer, OptionsT
+from visloc.methods.base import Localizer, OptionsT
+from visloc.methods.indexing import Indexer
 
 #: The method a user gets without choosing one.
 DEFAULT_METHOD = "visloc"
@@ -75,7 +76,7 @@ class MethodSpec(Generic[OptionsT]):
             "name": self.name,
             "description": self.description,
             "reproduces": self.reproduces,
-            "options": dataclasses.asdict(self.options),  # type: ignore[call-overload]
+            "options": dataclasses.asdict(self.options),  # type: ignore[call-overload]  # a dataclass
             "index": None
             if self.indexer is None
             else {"key": self.indexer.key, "options": dataclasses.asdict(self.indexer.options)},

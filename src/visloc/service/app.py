@@ -17,11 +17,8 @@ with its worker, not with the service.
 from __future__ import annotations
 
 import sys
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 
 from visloc.config import DB_ENVIRONMENT
@@ -31,15 +28,15 @@ from visloc.service.form import FrameForm
 from visloc.service.metrics import ServiceMetrics
 from visloc.service.options import ServiceOptions
 from visloc.service.pool import PoolBusyError, QueryTimeoutError, WorkerError, WorkerPool
-from visloc.service.refusals import add_error_handlers, error
-from visloc.service.routes import add_routes
+from visloc.service.refusals import error
 from visloc.service.security import RateLimiter
 from visloc.service.sessions import SessionTable
 from visloc.service.topview import top_view
 from visloc.store import MapData, MapStore
+from visloc.tracking import state_bytes
 from visloc.tracking.tracker import split_settings, tracking_options
 
-__all__ = ["LocalizationService", "ServiceOptions", "create_app"]
+__all__ = ["LocalizationService", "ServiceOptions"]
 
 
 class LocalizationService:
@@ -109,8 +106,6 @@ class LocalizationService:
 
     def open_session(self, owner: str) -> JSONResponse:
         """A new tracking session (``POST /sessions``)."""
-        from visloc.tracking.tracker import state_bytes
-
         images = len(self.map_data.images)
         if images > self.tracking.max_images:
             return error(422, "MapTooLarge", f"a stream is not tracked over {images} images")
@@ -174,40 +169,3 @@ class LocalizationService:
     async def close(self) -> None:
         """Stop the workers."""
         await self.pool.close()
-
-
-def create_app(service: LocalizationService, *, started: bool = False) -> FastAPI:
-    """The FastAPI application serving ``service`` (whose pool is started here unless
-    ``started``)."""
-    options = service.options
-
-    @asynccontextmanager
-    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        if not started:
-            await service.start()
-        try:
-            yield
-        finally:
-            await service.close()
-
-    app = FastAPI(
-        title="visloc",
-        summary="Where am I? One image in, a place and a pose out.",
-        lifespan=lifespan,
-        docs_url=None,
-        redoc_url=None,
-        openapi_url=None,
-    )
-    add_error_handlers(app, options.max_upload_bytes)
-    add_routes(app, service)
-    if options.cors_origin:
-        from starlette.middleware.cors import CORSMiddleware
-
-        app.add_middleware(
-            CORSMiddleware,
-            allow_origins=[options.cors_origin],
-            allow_methods=["GET", "POST"],
-            allow_headers=["Authorization", "X-API-Key", "X-Request-ID"],
-            expose_headers=["X-Request-ID", "Retry-After"],
-        )
-    return app

@@ -15,14 +15,10 @@ import re
 import sys
 import time
 import uuid
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from typing import Any
 
-Scope = dict[str, Any]
-Message = dict[str, Any]
-Receive = Callable[[], Awaitable[Message]]
-Send = Callable[[Message], Awaitable[None]]
-ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 _DIGITS = re.compile(r"^[0-9]{1,20}$")
@@ -36,7 +32,9 @@ def host_name(host: str) -> str:
     return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
-def _json_response(status: int, kind: str, detail: str, headers: list | None = None) -> list:
+def _json_response(
+    status: int, kind: str, detail: str, headers: list[tuple[bytes, bytes]] | None = None
+) -> list[dict[str, Any]]:
     body = json.dumps({"error": kind, "detail": detail[:300]}).encode()
     return [
         {

@@ -152,7 +152,8 @@ class WorkerPool:
             await self.close()
             raise failed[0]
         for worker in started:
-            self._idle.put_nowait(worker)
+            if isinstance(worker, _Process):
+                self._idle.put_nowait(worker)
         self.stats.idle = self._idle.qsize()
 
     async def _replace(self, worker: _Process) -> None:

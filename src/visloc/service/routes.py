@@ -8,12 +8,13 @@ import html
 import math
 import secrets
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, Path, Request
 from fastapi.responses import HTMLResponse, Response
 
 from visloc.service.apidocs import api_docs
+from visloc.service.app import LocalizationService
 from visloc.service.form import (
     FRAME_BODY,
     LOCATE_BODY,
@@ -26,9 +27,6 @@ from visloc.service.refusals import Refused
 from visloc.service.security import key_from_headers, origin_allowed
 from visloc.service.sessions import SESSION_ID
 from visloc.service.topview import thumbnail
-
-if TYPE_CHECKING:
-    from visloc.service.app import LocalizationService
 
 #: A view id in a path: decimal ASCII digits only (no sign, space or other scripts' digits).
 VIEW_ID = r"^[0-9]{1,18}$"
@@ -108,9 +106,18 @@ def _limit(service: LocalizationService, limiter: Any, client: str) -> None:
 
 
 def add_routes(app: FastAPI, service: LocalizationService) -> None:
-    """Every route of the service on ``app``."""
-    options = service.options
+    """Every route of the service on ``app``: a room per kind (a new route goes with its kind,
+    behind ``guarded`` unless a browser must reach it without a key)."""
     guarded = [Depends(access_check(service))]
+    _query_routes(app, service, guarded)
+    _session_routes(app, service, guarded)
+    _map_routes(app, service, guarded)
+    _page_routes(app, service, guarded)
+
+
+def _query_routes(app: FastAPI, service: LocalizationService, guarded: list[Any]) -> None:
+    """``/health`` and ``/locate``."""
+    options = service.options
 
     @app.get("/health", summary="The map served and the state of the worker pool.")
     def health() -> dict[str, Any]:
@@ -133,6 +140,11 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
     async def locate(request: Request) -> Response:
         image, method, focal = await read_locate_form(request, options.max_upload_bytes)
         return await service.locate(image, method or service.default_method, focal)
+
+
+def _session_routes(app: FastAPI, service: LocalizationService, guarded: list[Any]) -> None:
+    """Tracking sessions: open, a frame, close."""
+    options = service.options
 
     @app.post(
         "/sessions",
@@ -172,6 +184,10 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
         service.close_session(session_id, owner_of(request))
         return Response(status_code=204)
 
+
+def _map_routes(app: FastAPI, service: LocalizationService, guarded: list[Any]) -> None:
+    """The map's top view, its thumbnails and the service's metrics."""
+
     @app.get("/map.json", dependencies=guarded, summary="The map's top view, as drawn by the page.")
     def map_json() -> dict[str, Any]:
         return service.top_view
@@ -193,6 +209,11 @@ def add_routes(app: FastAPI, service: LocalizationService) -> None:
             service.metrics.render(service.pool.snapshot()),
             media_type="text/plain; version=0.0.4",
         )
+
+
+def _page_routes(app: FastAPI, service: LocalizationService, guarded: list[Any]) -> None:
+    """The page, and the API documents where ``docs`` is on."""
+    options = service.options
 
     # The page holds no map data (it asks for the key when the service has keys), so a
     # browser can open it without one; everything it then loads is guarded.

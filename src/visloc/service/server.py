@@ -1,15 +1,23 @@
-"""Running the service: the socket bound first (a port in use is a clear error), the workers
-started, then uvicorn with the connection limits of :mod:`visloc.service.wire` and the request
-limits of :mod:`visloc.service.limits`."""
+"""Running the service: the application assembled (routes, error handlers, CORS), the socket
+bound first (a port in use is a clear error), the workers started, then uvicorn with the
+connection limits of :mod:`visloc.service.wire` and the request limits of
+:mod:`visloc.service.limits`."""
 
 from __future__ import annotations
 
 import asyncio
 import socket
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from starlette.middleware.cors import CORSMiddleware
 
 from visloc.errors import ServiceError
-from visloc.service.app import LocalizationService, create_app
+from visloc.service.app import LocalizationService
 from visloc.service.limits import RequestGuard
+from visloc.service.refusals import add_error_handlers
+from visloc.service.routes import add_routes
 from visloc.service.wire import guarded_protocol
 
 #: Room for the multipart framing and the text fields around the image.
@@ -24,6 +32,41 @@ def bind(host: str, port: int) -> socket.socket:
         return socket.create_server((host, port), backlog=2048)
     except OSError as exc:
         raise ServiceError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+
+
+def create_app(service: LocalizationService, *, started: bool = False) -> FastAPI:
+    """The FastAPI application serving ``service`` (whose pool is started here unless
+    ``started``)."""
+    options = service.options
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        if not started:
+            await service.start()
+        try:
+            yield
+        finally:
+            await service.close()
+
+    app = FastAPI(
+        title="visloc",
+        summary="Where am I? One image in, a place and a pose out.",
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
+    )
+    add_error_handlers(app, options.max_upload_bytes)
+    add_routes(app, service)
+    if options.cors_origin:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=[options.cors_origin],
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "X-API-Key", "X-Request-ID"],
+            expose_headers=["X-Request-ID", "Retry-After"],
+        )
+    return app
 
 
 def guarded_app(service: LocalizationService) -> RequestGuard:

@@ -10,7 +10,7 @@ import numpy as np
 from visloc.errors import ImageError, NotFoundError
 from visloc.geometry.places import top_view_basis
 from visloc.io.images import decode_reduced, read_image_bytes
-from visloc.store import MapData
+from visloc.store import MapData, StoredImage
 
 #: Thumbnails are at most this many pixels on their longer side.
 THUMBNAIL_SIDE = 240
@@ -61,7 +61,7 @@ def top_view(map_data: MapData) -> dict[str, Any]:
     }
 
 
-def _diagram(images: list, place_index: dict[int, int], n_places: int) -> np.ndarray:
+def _diagram(images: list[StoredImage], place_index: dict[int, int], n_places: int) -> np.ndarray:
     """Places on a unit circle, each place's images on a small circle around it."""
     angle = 2 * np.pi * np.arange(max(n_places, 1)) / max(n_places, 1)
     centres = np.stack([np.cos(angle), np.sin(angle)], axis=1)

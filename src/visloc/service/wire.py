@@ -22,6 +22,7 @@ import json
 import time
 from collections import Counter
 from dataclasses import dataclass
+from typing import ClassVar
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
@@ -63,132 +64,142 @@ def json_refusal(status: int, kind: str, detail: str, retry_after: int | None = 
     return b"\r\n".join(head) + b"\r\n\r\n" + body
 
 
+class GuardedH11Protocol(H11Protocol):
+    """uvicorn's HTTP/1.1 protocol with the limits of :class:`WireLimits` (a subclass per
+    server, made by :func:`guarded_protocol`, holds them and the connection counts)."""
+
+    limits: ClassVar[WireLimits]
+    #: Open connections by client address, shared by every connection of one server.
+    open_by_client: ClassVar[Counter[str]]
+    #: How often a body's progress is checked (seconds).
+    tick_s: ClassVar[float]
+    _timer: asyncio.TimerHandle | None = None
+    _peer: str | None = None
+    _body_started: float | None = None
+    _body_bytes = 0
+    _lingering: int | None = None  # bytes drained since the server stopped reading
+
+    # uvicorn declares BaseTransport; a TCP connection is a Transport.
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._peer = self.client[0] if self.client else "?"
+        self.open_by_client[self._peer] += 1
+        if self.open_by_client[self._peer] > self.limits.max_connections_per_ip:
+            self._refuse(503, "TooManyConnections", "too many connections from your address")
+        elif self.open_by_client.total() > self.limits.max_connections:
+            self._refuse(503, "TooManyConnections", "the service has too many connections")
+        else:
+            self._arm(self.limits.header_timeout_s, self._headers_too_slow)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        if self._peer is not None:
+            self.open_by_client[self._peer] -= 1
+            if self.open_by_client[self._peer] <= 0:
+                del self.open_by_client[self._peer]
+            self._peer = None
+        super().connection_lost(exc)
+
+    # -- timers ---------------------------------------------------------------------------
+    def _arm(self, delay: float, callback: object) -> None:
+        self._disarm()
+        self._timer = self.loop.call_later(delay, callback)  # type: ignore[arg-type]  # a method
+
+    def _disarm(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def _waiting_for_headers(self) -> bool:
+        return self.cycle is None or self.cycle.response_complete
+
+    def _headers_too_slow(self) -> None:
+        self._timer = None
+        if self._waiting_for_headers():
+            self._refuse(408, "RequestTimeout", "the request headers took too long")
+
+    def _check_body(self) -> None:
+        self._timer = None
+        if self._body_started is None:
+            return
+        elapsed = time.monotonic() - self._body_started
+        if elapsed > self.limits.body_timeout_s:
+            detail = f"the request body took longer than {self.limits.body_timeout_s:g} s"
+            self._refuse(408, "RequestTimeout", detail)
+            return
+        # Only while the app waits for the body: a paused read is the server's doing.
+        slow = self._body_bytes < self.limits.min_body_rate * elapsed and not self.flow.read_paused
+        if elapsed > self.limits.rate_grace_s and slow:
+            detail = f"the request body arrived slower than {self.limits.min_body_rate} bytes/s"
+            self._refuse(408, "RequestTimeout", detail)
+            return
+        self._arm(self.tick_s, self._check_body)
+
+    # -- data -----------------------------------------------------------------------------
+    def data_received(self, data: bytes) -> None:
+        if self._lingering is not None:
+            self._lingering += len(data)
+            if self._lingering > self.limits.linger_bytes:
+                self.transport.close()
+            return
+        super().data_received(data)
+        if self._waiting_for_headers() or self.transport.is_closing():
+            return
+        if self.conn.their_state is h11.SEND_BODY:
+            if self._body_started is None:
+                self._body_started = time.monotonic()
+                self._arm(self.tick_s, self._check_body)
+            self._body_bytes += len(data)
+        elif self._body_started is not None or self._timer is not None:
+            self._body_started = None  # the body is complete
+            self._disarm()
+
+    def on_response_complete(self) -> None:
+        unread_body = self.conn.their_state is h11.SEND_BODY
+        self._body_started, self._body_bytes = None, 0
+        super().on_response_complete()
+        if self.transport.is_closing() or self._lingering is not None:
+            return
+        if unread_body:
+            self._linger_then_close()
+        else:
+            self._arm(self.limits.header_timeout_s, self._headers_too_slow)
+
+    # -- closing --------------------------------------------------------------------------
+    def send_400_response(self, msg: str) -> None:  # uvicorn's, for malformed requests
+        """The JSON error instead of uvicorn's plain text, then a bounded close."""
+        self._refuse(400, "BadRequest", msg)
+
+    def _refuse(self, status: int, kind: str, detail: str) -> None:
+        """Answer with a JSON error unless a response has begun, then close (bounded)."""
+        if self.transport.is_closing() or self._lingering is not None:
+            return
+        cycle = self.cycle  # the last request's, possibly complete (keep-alive)
+        responding = cycle is not None and cycle.response_started and not cycle.response_complete
+        if not responding:
+            retry_after = 1 if status == 503 else None
+            self.transport.write(json_refusal(status, kind, detail, retry_after))
+        if self.cycle is not None and not self.cycle.response_complete:
+            # The app is told the client is gone; whatever it sends is dropped.
+            self.cycle.disconnected = True
+            self.cycle.message_event.set()
+        self._linger_then_close()
+
+    def _linger_then_close(self) -> None:
+        self._disarm()
+        self._lingering = 0
+        self.flow.resume_reading()
+        if self.transport.can_write_eof():
+            self.transport.write_eof()
+        self._timer = self.loop.call_later(self.limits.linger_s, self.transport.close)
+
+
 def guarded_protocol(limits: WireLimits) -> type[H11Protocol]:
     """An H11Protocol class enforcing ``limits``; its connection counts are shared by every
     connection of the server that uses the class."""
-    open_by_client: Counter[str] = Counter()
-    tick_s = min(1.0, limits.body_timeout_s / 4, limits.header_timeout_s / 4)
-
-    class GuardedH11Protocol(H11Protocol):
-        _timer: asyncio.TimerHandle | None = None
-        _peer: str | None = None
-        _body_started: float | None = None
-        _body_bytes = 0
-        _lingering: int | None = None  # bytes drained since the server stopped reading
-
-        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            self._peer = self.client[0] if self.client else "?"
-            open_by_client[self._peer] += 1
-            if open_by_client[self._peer] > limits.max_connections_per_ip:
-                self._refuse(503, "TooManyConnections", "too many connections from your address")
-            elif open_by_client.total() > limits.max_connections:
-                self._refuse(503, "TooManyConnections", "the service has too many connections")
-            else:
-                self._arm(limits.header_timeout_s, self._headers_too_slow)
-
-        def connection_lost(self, exc: Exception | None) -> None:
-            self._disarm()
-            if self._peer is not None:
-                open_by_client[self._peer] -= 1
-                if open_by_client[self._peer] <= 0:
-                    del open_by_client[self._peer]
-                self._peer = None
-            super().connection_lost(exc)
-
-        # -- timers ---------------------------------------------------------------------------
-        def _arm(self, delay: float, callback: object) -> None:
-            self._disarm()
-            self._timer = self.loop.call_later(delay, callback)  # type: ignore[arg-type]
-
-        def _disarm(self) -> None:
-            if self._timer is not None:
-                self._timer.cancel()
-                self._timer = None
-
-        def _waiting_for_headers(self) -> bool:
-            return self.cycle is None or self.cycle.response_complete
-
-        def _headers_too_slow(self) -> None:
-            self._timer = None
-            if self._waiting_for_headers():
-                self._refuse(408, "RequestTimeout", "the request headers took too long")
-
-        def _check_body(self) -> None:
-            self._timer = None
-            if self._body_started is None:
-                return
-            elapsed = time.monotonic() - self._body_started
-            if elapsed > limits.body_timeout_s:
-                detail = f"the request body took longer than {limits.body_timeout_s:g} s"
-                self._refuse(408, "RequestTimeout", detail)
-                return
-            # Only while the app waits for the body: a paused read is the server's doing.
-            slow = self._body_bytes < limits.min_body_rate * elapsed and not self.flow.read_paused
-            if elapsed > limits.rate_grace_s and slow:
-                detail = f"the request body arrived slower than {limits.min_body_rate} bytes/s"
-                self._refuse(408, "RequestTimeout", detail)
-                return
-            self._arm(tick_s, self._check_body)
-
-        # -- data -----------------------------------------------------------------------------
-        def data_received(self, data: bytes) -> None:
-            if self._lingering is not None:
-                self._lingering += len(data)
-                if self._lingering > limits.linger_bytes:
-                    self.transport.close()
-                return
-            super().data_received(data)
-            if self._waiting_for_headers() or self.transport.is_closing():
-                return
-            if self.conn.their_state is h11.SEND_BODY:
-                if self._body_started is None:
-                    self._body_started = time.monotonic()
-                    self._arm(tick_s, self._check_body)
-                self._body_bytes += len(data)
-            elif self._body_started is not None or self._timer is not None:
-                self._body_started = None  # the body is complete
-                self._disarm()
-
-        def on_response_complete(self) -> None:
-            unread_body = self.conn.their_state is h11.SEND_BODY
-            self._body_started, self._body_bytes = None, 0
-            super().on_response_complete()
-            if self.transport.is_closing() or self._lingering is not None:
-                return
-            if unread_body:
-                self._linger_then_close()
-            else:
-                self._arm(limits.header_timeout_s, self._headers_too_slow)
-
-        # -- closing --------------------------------------------------------------------------
-        def send_400_response(self, msg: str) -> None:  # uvicorn's, for malformed requests
-            """The JSON error instead of uvicorn's plain text, then a bounded close."""
-            self._refuse(400, "BadRequest", msg)
-
-        def _refuse(self, status: int, kind: str, detail: str) -> None:
-            """Answer with a JSON error unless a response has begun, then close (bounded)."""
-            if self.transport.is_closing() or self._lingering is not None:
-                return
-            cycle = self.cycle  # the last request's, possibly complete (keep-alive)
-            responding = (
-                cycle is not None and cycle.response_started and not cycle.response_complete
-            )
-            if not responding:
-                retry_after = 1 if status == 503 else None
-                self.transport.write(json_refusal(status, kind, detail, retry_after))
-            if self.cycle is not None and not self.cycle.response_complete:
-                # The app is told the client is gone; whatever it sends is dropped.
-                self.cycle.disconnected = True
-                self.cycle.message_event.set()
-            self._linger_then_close()
-
-        def _linger_then_close(self) -> None:
-            self._disarm()
-            self._lingering = 0
-            self.flow.resume_reading()
-            if self.transport.can_write_eof():
-                self.transport.write_eof()
-            self._timer = self.loop.call_later(limits.linger_s, self.transport.close)
-
-    return GuardedH11Protocol
+    attributes = {
+        "limits": limits,
+        "open_by_client": Counter(),
+        "tick_s": min(1.0, limits.body_timeout_s / 4, limits.header_timeout_s / 4),
+    }
+    return type("GuardedH11Protocol", (GuardedH11Protocol,), attributes)

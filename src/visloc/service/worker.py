@@ -21,6 +21,9 @@ from collections.abc import Callable
 from typing import Any, BinaryIO
 
 from visloc.config import DB_ENVIRONMENT
+from visloc.errors import VislocError
+from visloc.session import MapSession
+from visloc.tracking import TrackState, open_tracker, split_settings
 
 #: Frames larger than this are refused (the front end limits uploads well below it).
 MAX_FRAME = 256 * 1024 * 1024
@@ -70,9 +73,6 @@ class Worker:
         *,
         indexes: bool = True,
     ) -> None:
-        from visloc.session import MapSession
-        from visloc.tracking.tracker import split_settings
-
         # The service's --set: the tracker's section for sessions, the rest for every method.
         self._tracking, method_settings = split_settings(overrides)
         self.session = MapSession.open(
@@ -86,8 +86,6 @@ class Worker:
 
     def handle(self, header: dict[str, Any], payload: bytes) -> dict[str, Any]:
         """One request: its op's answer, or an error with its HTTP status."""
-        from visloc.errors import VislocError
-
         op = OPS.get(str(header.get("op", "locate")))
         if op is None:
             return {"status": 400, "body": _error("UnknownOp", f"no op {header.get('op')!r}")}
@@ -118,10 +116,8 @@ class Worker:
         """``track``: one frame of a stream folded into the state the front end sent (none:
         a fresh one); the frame's answer and the new state. Any worker can take any frame:
         the state travels with it."""
-        from visloc.tracking.tracker import TrackState
-
         if self._tracker is None:
-            self._tracker = self.session.tracker(self._tracking)
+            self._tracker = open_tracker(self.session, self._tracking)
         tracker = self._tracker
         state = header.get("state")
         if state is None:
@@ -171,8 +167,6 @@ def main(argv: list[str] | None = None) -> None:
     # Nothing else may write to the answer stream.
     sys.stdout = sys.stderr
     _limit_memory(args.memory_mb)
-    from visloc.errors import VislocError
-
     try:
         worker = Worker(db, args.map, args.set, args.cache_mb, indexes=not args.no_index)
         for method in args.prepare:

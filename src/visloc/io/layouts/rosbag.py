@@ -16,7 +16,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -90,7 +90,7 @@ def _decode_image(message: Any, msgtype: str, depth: bool) -> np.ndarray:
     rows = data[: height * step].reshape(height, step)[
         :, : width * channels * np.dtype(dtype).itemsize
     ]
-    order = ">" if message.is_bigendian else "<"
+    order: Literal[">", "<"] = ">" if message.is_bigendian else "<"
     array = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(order)).astype(dtype)
     array = array.reshape(height, width, channels) if channels > 1 else array.reshape(height, width)
     if depth:
@@ -149,11 +149,11 @@ def _read_bag(path: Path, options: RosbagOptions) -> dict[str, Any]:
                 f"{options.pose_topic} is a {topics[options.pose_topic]}: use {POSE_TYPES}"
             )
         by_topic = {topic: role for role, topic in roles.items() if topic}
-        found: dict[str, list] = {role: [] for role in roles}
+        found: dict[str, list[tuple[float, str, Any]]] = {role: [] for role in roles}
         wanted = [c for c in reader.connections if c.topic in by_topic]
         for connection, _time, raw in reader.messages(connections=wanted):
             role = by_topic[connection.topic]
-            message = reader.deserialize(raw, connection.msgtype)
+            message: Any = reader.deserialize(raw, connection.msgtype)
             # Images keep only their time and position in the bag (memory stays bounded by
             # one message): the chosen ones are read again and written by _write_frames.
             kept = len(found[role]) if role in IMAGE_ROLES else message

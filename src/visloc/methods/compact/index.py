@@ -21,7 +21,7 @@ from visloc.index.codebook import place_codebook, stack_codebooks
 from visloc.index.selection import category_entropy, outlier_mask, select_categories
 from visloc.index.vocabulary import Quantizer, train_vocabulary
 from visloc.io.layouts import Dataset
-from visloc.methods.base import IndexInput, ProgressCallback
+from visloc.methods.indexing import IndexInput, PlaceLabels, ProgressCallback
 
 KEY = "compact-topological"
 
@@ -129,7 +129,7 @@ class CompactIndexer:
 
     def places(
         self, dataset: Dataset, extras: list[dict[str, Any]], options: CompactIndexOptions
-    ) -> Dataset | None:
+    ) -> PlaceLabels | None:
         """The map's own places are the classes."""
         return None
 

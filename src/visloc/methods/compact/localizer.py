@@ -19,9 +19,10 @@ from scipy import sparse
 
 from visloc.config import bounded
 from visloc.matching.cosine import CosineIndex, similarity_to_cosine
-from visloc.methods.base import FeatureLocalizer, StructureGuardOptions, stored_artefact
+from visloc.methods.base import FeatureLocalizer, StructureGuardOptions
 from visloc.methods.compact.index import KEY, CompactIndex
 from visloc.methods.hierarchical.localizer import ThresholdDecision
+from visloc.methods.indexing import stored_artefact
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Features, Localization
 

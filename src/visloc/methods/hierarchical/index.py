@@ -32,8 +32,8 @@ from visloc.index.vocabulary import (
 )
 from visloc.io.images import load_image
 from visloc.io.layouts import Dataset
-from visloc.methods.base import IndexImage, IndexInput, ProgressCallback
 from visloc.methods.hierarchical.places import ColourClusterOptions, colour_labels, colour_places
+from visloc.methods.indexing import IndexImage, IndexInput, PlaceLabels, ProgressCallback
 
 KEY = "hierarchical"
 SIGNATURE = "colour_signature"
@@ -108,7 +108,7 @@ class HierarchicalIndex:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Everything as named raw arrays."""
-        arrays = {
+        arrays: dict[str, np.ndarray] = {
             "image_ids": self.image_ids.astype(np.int64),
             "image_place": self.image_place.astype(np.int64),
             "segment_counts": self.segment_counts.astype(np.int64),
@@ -170,11 +170,11 @@ class HierarchicalIndexer:
 
     def places(
         self, dataset: Dataset, extras: list[dict[str, Any]], options: HierarchicalIndexOptions
-    ) -> Dataset | None:
+    ) -> PlaceLabels | None:
         """Places from Algorithm 1 for a new map, or None to keep the build's places."""
         if not options.cluster_places:
             return None
-        return colour_places(dataset, [e[SIGNATURE] for e in extras], options.clustering)
+        return colour_places([e[SIGNATURE] for e in extras], options.clustering)
 
     def build(
         self,

@@ -21,13 +21,9 @@ from visloc.errors import IncompatibleMapError
 from visloc.features.colour import dissimilarities, segment_signature
 from visloc.features.sift import descriptors_for_matching
 from visloc.index.vocabulary import Quantizer, WeightedIndex
-from visloc.methods.base import (
-    FeatureLocalizer,
-    StructureGuardOptions,
-    elapsed_ms,
-    stored_artefact,
-)
+from visloc.methods.base import FeatureLocalizer, StructureGuardOptions, elapsed_ms
 from visloc.methods.hierarchical.index import KEY, HierarchicalIndex
+from visloc.methods.indexing import stored_artefact
 from visloc.store import MapData
 from visloc.types import Camera, Candidate, Localization
 

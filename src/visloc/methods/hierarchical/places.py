@@ -9,8 +9,8 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.features.colour import SegmentSignature, matching_segments
-from visloc.io.layouts import Dataset, PlaceSpec
-from visloc.mapping.places import labelled_places
+from visloc.io.layouts import PlaceSpec
+from visloc.methods.indexing import PlaceLabels
 
 
 @dataclass(frozen=True)
@@ -22,9 +22,7 @@ class ColourClusterOptions:
     min_similar: int = bounded(4, 0, 10_000)
 
 
-def colour_places(
-    dataset: Dataset, signatures: list[SegmentSignature], options: ColourClusterOptions
-) -> Dataset:
+def colour_places(signatures: list[SegmentSignature], options: ColourClusterOptions) -> PlaceLabels:
     """Places by Algorithm 1 over the images' colour signatures (in image order)."""
     labels = colour_labels(signatures, options)
     names = [f"place-{k:03d}" for k in range(int(labels.max()) + 1)] if len(labels) else []
@@ -34,7 +32,7 @@ def colour_places(
         )
         for k, name in enumerate(names)
     ]
-    return labelled_places(dataset, labels, names, places)
+    return PlaceLabels(labels, names, places)
 
 
 def colour_labels(signatures: list[SegmentSignature], options: ColourClusterOptions) -> np.ndarray:

@@ -14,12 +14,19 @@ from visloc.types import PlaceScore
 Decision = Literal["localized", "ambiguous", "not_found"]
 
 
+def shows_scene(evidence_inliers: int, options: DecisionOptions) -> bool:
+    """The not-found rule: the scene is in the map at all only where some verified image has
+    at least ``decision.min_inliers`` inliers, the chance-level floor (docs/results.md §8).
+    A pose is estimated, and a followed frame accepted, only past it."""
+    return evidence_inliers >= options.min_inliers
+
+
 def decide(
     score: float, rival: float, view_inliers: int, evidence_inliers: int, options: DecisionOptions
 ) -> Decision:
     """The answer's status from its evidence: the best place's score and the best competing
     place's, the view's verified inliers and the most any verified image has."""
-    if evidence_inliers < options.min_inliers:
+    if not shows_scene(evidence_inliers, options):
         return "not_found"
     if (
         score < options.min_votes

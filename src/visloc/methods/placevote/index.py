@@ -19,7 +19,7 @@ from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary import training_rows
 from visloc.index.vocabulary_tree import VocabularyTree, train_tree, tree_branching
 from visloc.io.layouts import Dataset
-from visloc.methods.base import IndexInput, ProgressCallback
+from visloc.methods.indexing import IndexInput, PlaceLabels, ProgressCallback
 
 KEY = "visloc"
 
@@ -98,7 +98,7 @@ class RetrievalIndexer:
 
     def places(
         self, dataset: Dataset, extras: list[dict[str, Any]], options: RetrievalIndexOptions
-    ) -> Dataset | None:
+    ) -> PlaceLabels | None:
         """The build's place policy decides."""
         return None
 

@@ -16,12 +16,13 @@ from visloc.features.registry import LocalFeature
 from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary_tree import VocabularyTree
 from visloc.matching.places import MAX_REACH_PAIRS, place_reach
-from visloc.methods.base import ARTEFACT_NAME, stored_artefact
+from visloc.methods.indexing import ARTEFACT_NAME, stored_artefact
 from visloc.methods.placevote.index import KEY, RetrievalIndex
 from visloc.methods.placevote.neighbourhood import Likeness, auto_hops, neighbour_likeness
 from visloc.methods.placevote.options import VislocOptions
+from visloc.methods.placevote.ray_shards import attach_shards
 from visloc.methods.placevote.search import ImageSearch, Shard, VerificationOptions, word_cells
-from visloc.store import MapData
+from visloc.store import MapData, MapStore
 from visloc.store.records import StoredImage
 
 _log = logging.getLogger(__name__)
@@ -53,6 +54,26 @@ class PreparedMap:
     #: ...and ``verification`` with its ratio on them.
     verification: VerificationOptions
 
+    def knows(self, ids: np.ndarray) -> bool:
+        """Whether every image id is one of the map as prepared."""
+        return {int(i) for i in ids} <= self.images.keys()
+
+    def is_current(self, ids: np.ndarray) -> bool:
+        """Whether a shortlist comes from the map as prepared: its search indexes as many
+        images and names only known ones (not so once shards were synced with a changed map,
+        or return images this process has not seen)."""
+        return self.search.indexed == self.n_indexed and self.knows(ids)
+
+
+def reread(map_data: MapData) -> MapData:
+    """The map's metadata read again from its store, its features shared with ``map_data``:
+    what a localizer prepares anew once the map changed (attaching syncs shards that do not
+    hold exactly the map's images)."""
+    with MapStore.open(map_data.source) as store:
+        fresh = store.load_map(map_data.info.name, features="none", artefacts=False)
+    fresh.features = map_data.features
+    return fresh
+
 
 def prepare_map(
     map_data: MapData, options: VislocOptions, feature: LocalFeature, method: str
@@ -62,8 +83,6 @@ def prepare_map(
     inverted: InvertedFile | None = None
     search: ImageSearch
     if options.executor.kind == "ray":
-        from visloc.methods.placevote.ray_shards import attach_shards
-
         tree, sharded = attach_shards(map_data, options)
         search, indexed = sharded, set(sharded.owner)
     else:
@@ -145,8 +164,6 @@ def choose_hops(
 def stored_inverted_file(map_data: MapData) -> InvertedFile:
     """The index's inverted file read on its own from the map's store (a front end of shards
     on a cluster holds only the tree)."""
-    from visloc.store import MapStore
-
     with MapStore.open(map_data.source) as store:
         found = store.load_artefact(map_data.info.name, KEY, ARTEFACT_NAME, prefix="inverted.")
     if found is None:

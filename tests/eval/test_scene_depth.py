@@ -1,6 +1,6 @@
 import numpy as np
 
-from visloc.eval.map3d import stratified_by_angle
+from visloc.eval.scene_depth import stratified_by_angle
 
 
 def test_far_queries_are_kept_when_queries_are_thinned():

@@ -1,0 +1,255 @@
+"""The default's answer, built once from what a path gathered: the search over the whole map
+and a followed frame both end in an :class:`Outcome`, and :func:`build_answer` turns either into
+the :class:`~visloc.types.Localization` (and :func:`search_evidence` / :func:`followed_evidence`
+into what a tracker weighs)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from visloc.geometry.places import assign_to_places
+from visloc.methods.base import view_of
+from visloc.methods.placevote.decision import Verdict
+from visloc.methods.placevote.prepared import PreparedMap
+from visloc.methods.placevote.search import ImageMatches
+from visloc.methods.placevote.voting import Voted, image_share_of_votes
+from visloc.types import CameraPose, Candidate, FrameEvidence, Localization, PlaceScore
+
+
+@dataclass(frozen=True)
+class Verified:
+    """One verified image: its position among the images considered and its matches."""
+
+    position: int
+    matches: ImageMatches
+
+    @property
+    def inliers(self) -> np.ndarray:
+        """Which mutual matches agree with the two-view model."""
+        return self.matches.inliers
+
+    @property
+    def count(self) -> int:
+        """How many inliers it has."""
+        return int(self.matches.inliers.sum())
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one path found, ready to be answered: the verdict, the images it considered (by
+    position) with the score each ranks by, the verified ones and the view among them, the
+    answer's place (its number), score, scored places and pose, and the path's details."""
+
+    verdict: Verdict
+    ids: np.ndarray
+    image_scores: np.ndarray
+    verified: list[Verified]
+    view: Verified
+    place: int
+    score: float
+    places: list[PlaceScore]
+    camera_pose: CameraPose | None
+    details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def view_id(self) -> int:
+        """The view's map image id."""
+        return int(self.ids[self.view.position])
+
+
+@dataclass(frozen=True)
+class Region:
+    """Verification of the winning place's neighbourhood: its images by votes, each
+    shortlisted image's votes, the verified images with their inliers (by position), and the
+    view among them."""
+
+    by_votes: np.ndarray
+    image_votes: np.ndarray
+    verified: list[Verified]
+    inliers: dict[int, int]
+    view: Verified
+
+    @property
+    def evidence(self) -> int:
+        """Evidence that the scene is in the map at all: the best verified image anywhere."""
+        return max(self.inliers.values())
+
+
+def answer_place(prepared: PreparedMap, view_id: int, camera_pose: CameraPose | None) -> int:
+    """The view's place; for places made from poses, the place whose centre is nearest the
+    estimated camera pose (the view can sit just across a place boundary)."""
+    if camera_pose is None or prepared.centres is None:
+        return prepared.place_of[view_id]
+    pose = np.asarray(camera_pose.camera_to_world, np.float64)[None]
+    return int(assign_to_places(pose, prepared.centres, prepared.heading_weight)[0])
+
+
+def ranked_candidates(
+    prepared: PreparedMap,
+    ids: np.ndarray,
+    image_scores: np.ndarray,
+    verified: list[Verified],
+    view: int,
+) -> list[Candidate]:
+    """The images considered, ranked: the view, then by score (the best place's images have
+    votes), verified images before the others."""
+    checked = {v.position: v for v in verified}
+    order = sorted(
+        range(len(ids)),
+        key=lambda k: (k != view, -image_scores[k], k not in checked, k),
+    )
+    out = []
+    for k in order:
+        image_id = int(ids[k])
+        entry = checked.get(k)
+        out.append(
+            Candidate(
+                image_id=image_id,
+                image=prepared.images[image_id].name,
+                place=prepared.place_names[prepared.place_of[image_id]],
+                score=float(image_scores[k]),
+                mutual=None if entry is None else len(entry.matches.query_rows),
+                inliers=None if entry is None else entry.count,
+            )
+        )
+    return out
+
+
+def build_answer(
+    outcome: Outcome,
+    prepared: PreparedMap,
+    *,
+    method: str,
+    n_features: int,
+    top_k: int,
+    timings: dict[str, float],
+) -> Localization:
+    """The answer, built once from the outcome: place, view and pose only where the verdict
+    found the scene; the contenders of an ambiguous verdict as its places."""
+    verdict = outcome.verdict
+    candidates = ranked_candidates(
+        prepared, outcome.ids, outcome.image_scores, outcome.verified, outcome.view.position
+    )
+    view_id = outcome.view_id
+    view = next(c for c in candidates if c.image_id == view_id)
+    found = verdict.status != "not_found"
+    return Localization(
+        status=verdict.status,
+        method=method,
+        n_features=n_features,
+        place=prepared.place_names[outcome.place] if found else None,
+        score=outcome.score,
+        view=view_of(view, prepared.images[view_id].pose) if found else None,
+        camera_pose=outcome.camera_pose if found else None,
+        candidates=candidates[:top_k],
+        places=verdict.contenders if verdict.contenders is not None else outcome.places,
+        reason=verdict.reason,
+        timings=timings,
+        details=outcome.details,
+    )
+
+
+def verified_details(
+    prepared: PreparedMap, voted: Voted, verified: list[Verified]
+) -> list[dict[str, Any]]:
+    """Each verified image of a search: its name, place, inliers and its place's score."""
+    rows = []
+    for v in verified:
+        image_id = int(voted.ids[v.position])
+        rows.append(
+            {
+                "image": prepared.images[image_id].name,
+                "place": prepared.place_names[prepared.place_of[image_id]],
+                "inliers": v.count,
+                "place_score": float(voted.scores[voted.image_place[v.position]]),
+            }
+        )
+    return rows
+
+
+def search_evidence(voted: Voted, inliers: dict[int, int], floor: int) -> FrameEvidence:
+    """What a tracker weighs of a search over the map, per shortlisted image."""
+    return FrameEvidence(
+        image_ids=voted.ids,
+        votes=image_share_of_votes(voted),
+        neighbourhood=voted.scores[voted.image_place],
+        inliers=np.array([inliers.get(k, -1) for k in range(len(voted.ids))], np.int64),
+        inlier_floor=floor,
+    )
+
+
+def followed_evidence(ids: np.ndarray, counts: np.ndarray, floor: int) -> FrameEvidence:
+    """What a tracker weighs of a followed frame: the expected images' inliers, no votes."""
+    nothing = np.zeros(len(ids))
+    return FrameEvidence(ids, nothing, nothing, counts, floor, True)
+
+
+def searched_outcome(
+    prepared: PreparedMap,
+    voted: Voted,
+    region: Region,
+    verdict: Verdict,
+    similarity: np.ndarray,
+    camera_pose: CameraPose | None,
+    hops: int,
+) -> Outcome:
+    """A search's outcome: the verdict on the vote and the verified region, the five best
+    places by their neighbourhood's votes."""
+    names = prepared.place_names
+    return Outcome(
+        verdict=verdict,
+        ids=voted.ids,
+        image_scores=region.image_votes,
+        verified=region.verified,
+        view=region.view,
+        place=answer_place(prepared, int(voted.ids[region.view.position]), camera_pose),
+        score=float(voted.scores[voted.winner]),
+        places=[
+            PlaceScore(names[int(voted.places[k])], float(voted.scores[k]))
+            for k in voted.ranked[:5]
+        ],
+        camera_pose=camera_pose,
+        details={
+            "shortlist": len(voted.ids),
+            "hops": hops,
+            "voters": int((voted.votes.voter_place >= 0).sum()),
+            "view_inliers": region.inliers[region.view.position],
+            "evidence_inliers": region.evidence,
+            "verified": verified_details(prepared, voted, region.verified),
+            "rival_score": voted.rival,
+            "retrieval_top_similarity": float(similarity[0]) if len(similarity) else 0.0,
+        },
+    )
+
+
+def followed_outcome(
+    prepared: PreparedMap,
+    ids: np.ndarray,
+    counts: np.ndarray,
+    view: Verified,
+    verified: list[Verified],
+    camera_pose: CameraPose | None,
+) -> Outcome:
+    """A followed frame's outcome: localized at the view, scored by its inliers."""
+    place = answer_place(prepared, int(ids[view.position]), camera_pose)
+    score = float(counts[view.position])
+    return Outcome(
+        verdict=Verdict("localized"),
+        ids=ids,
+        image_scores=counts,
+        verified=verified,
+        view=view,
+        place=place,
+        score=score,
+        places=[PlaceScore(prepared.place_names[place], score)],
+        camera_pose=camera_pose,
+        details={
+            "followed": len(ids),
+            "shortlist": len(ids),
+            "view_inliers": int(counts[view.position]),
+            "evidence_inliers": int(counts[view.position]),
+        },
+    )

@@ -1,0 +1,124 @@
+"""What a tracked stream carries from frame to frame and what it answers per frame: the
+state (a float32 belief and a few counters, JSON both ways, so any worker can take the next
+frame) and the tracked frame's answer."""
+
+from __future__ import annotations
+
+import base64
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from visloc.errors import IncompatibleMapError, OptionError
+from visloc.tracking.belief import SPEEDS
+from visloc.types import CameraPose
+
+TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
+
+#: Version of a tracked frame's JSON.
+TRACK_SCHEMA = "visloc.track/1"
+#: The state's bytes besides the belief (its counters and times).
+STATE_OVERHEAD_BYTES = 64
+
+
+def state_bytes(n_images: int) -> int:
+    """What a stream's state holds over a map of ``n_images``: the float32 belief over
+    (pace, image), 4 x 11 x images, and its counters."""
+    return 4 * len(SPEEDS) * n_images + STATE_OVERHEAD_BYTES
+
+
+@dataclass
+class TrackState:
+    """Everything the next frame needs, small and explicit: the belief over (speed, map
+    image) as float32, "not in this map", and where the stream stands."""
+
+    belief: np.ndarray
+    off_map: float = 0.0
+    frames: int = 0
+    fixed: bool = False
+    below: int = 0
+    timestamp: float | None = None
+    #: Frames since one whose own search supported the answer (``tracking.support_votes``).
+    unsupported: int = 1_000_000
+    #: Of the frames searched, how many verified an image above the floor (the stream's
+    #: :func:`~visloc.tracking.belief.verify_rate`: a stream off the map lowers it, and then
+    #: silence counts for less, never more).
+    verified_frames: int = 0
+    observed_frames: int = 0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the state holds (:func:`state_bytes`)."""
+        return int(self.belief.nbytes) + STATE_OVERHEAD_BYTES
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON types; the belief as little-endian float32 bytes (base64) with its shape."""
+        data = np.ascontiguousarray(self.belief, dtype="<f4")
+        numbers = {name: getattr(self, name) for name in _STATE_NUMBERS}
+        belief = base64.b64encode(data.tobytes()).decode("ascii")
+        return {"belief": belief, "shape": list(data.shape), **numbers}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any], n_images: int) -> TrackState:
+        """A state from :meth:`to_json`, checked against the map it tracks over."""
+        try:
+            shape = tuple(int(v) for v in data["shape"])
+            raw = base64.b64decode(data["belief"], validate=True)
+            numbers = {name: _STATE_NUMBERS[name](data[name]) for name in _STATE_NUMBERS}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OptionError(f"not a tracking state: {exc}") from None
+        if shape != (len(SPEEDS), n_images) or len(raw) != 4 * len(SPEEDS) * n_images:
+            raise IncompatibleMapError(
+                f"a tracking state over {shape[-1:]} images does not fit a map of {n_images}"
+            )
+        belief = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
+        return cls(belief, **numbers)
+
+
+def _seconds(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+#: The state's fields besides the belief, and how each is read back from JSON.
+_STATE_NUMBERS: dict[str, Any] = {
+    "off_map": float,
+    "frames": int,
+    "fixed": bool,
+    "below": int,
+    "timestamp": _seconds,
+    "unsupported": int,
+    "verified_frames": int,
+    "observed_frames": int,
+}
+
+
+@dataclass
+class TrackedFrame:
+    """The answer for one frame of a stream."""
+
+    #: The frame's number among those this belief has folded (None: a frame that could not
+    #: be read, which the belief never saw).
+    frame: int | None
+    timestamp: float | None
+    status: TrackStatus | Literal["error"]
+    place: str | None = None
+    #: The map image the belief is behind, and the belief within the window around it.
+    view: str | None = None
+    view_id: int | None = None
+    mass: float = 0.0
+    off_map: float = 0.0
+    camera_pose: CameraPose | None = None
+    #: The frame's own single-frame answer (status, place, view).
+    frame_status: str | None = None
+    frame_place: str | None = None
+    frame_view: str | None = None
+    #: The frame was answered by verifying only where the belief is (no global search).
+    followed: bool = False
+    error: str | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    schema: str = TRACK_SCHEMA
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain dict of JSON types."""
+        return asdict(self)
