@@ -569,3 +569,23 @@ def test_the_command_line_does_not_import_what_only_some_steps_need():
     slow = ["sklearn", "skimage", "scipy.optimize", "scipy.spatial"]
     probe = f"import sys, visloc.cli; print([m for m in {slow!r} if m in sys.modules])"
     assert fresh_python(probe) == "[]"
+
+
+def test_exit_codes_are_the_documented_ones(tmp_path):
+    """A database that cannot be created is 5, an option out of range 2, a missing query
+    folder 4 (before any other flag it needs); nothing is created by any of them."""
+    rooms = tmp_path / "rooms"
+    write_places(rooms, 2, 2)
+    assert_clean_failure(visloc("map", "build", str(rooms), "--db", "/proc/none/x.db"), 5, "")
+    built = tmp_path / "rooms.db"
+    assert visloc("map", "build", str(rooms), "--db", str(built)).returncode == 0
+    scene = tmp_path / "scene"
+    (scene / "frames").mkdir(parents=True)
+    (scene / "camera-intrinsics.txt").write_text("585 0 320\n0 585 240\n0 0 1\n")
+    db = tmp_path / "map.db"
+    args = ["map", "build", str(scene), "--layout", "7scenes", "--focal", "0", "--db", str(db)]
+    assert_clean_failure(visloc(*args), 2, "--focal must be positive")
+    assert not db.exists()
+    args = ["eval", "queries", "--db", str(built), "--layout", "sequence"]
+    args += ["--queries", str(tmp_path / "nonexistent")]
+    assert_clean_failure(visloc(*args), 4, "nonexistent")

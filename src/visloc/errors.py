@@ -35,6 +35,15 @@ class DatabaseError(VislocError):
     http_status = 424
 
 
+class DatabaseUnavailableError(DatabaseError):
+    """The database stopped answering mid-work (its server stopped, restarting, out of reach):
+    the same request may succeed shortly. The service answers it 503 with ``Retry-After`` and
+    :attr:`public_detail` (the message, which names the server, goes to its log)."""
+
+    http_status = 503
+    public_detail = "the map database is not answering: try again shortly"
+
+
 class IncompatibleMapError(VislocError):
     """The map was built by another schema version or with settings the request cannot use."""
 
@@ -61,6 +70,13 @@ class OptionError(VislocError):
 
     exit_code = 2
     http_status = 422
+
+
+class FrameOrderError(OptionError):
+    """A stream's frame stamped before the one it follows: a conflict with the stream's state
+    (HTTP 409), not a bad value."""
+
+    http_status = 409
 
 
 class ServiceError(VislocError):

@@ -155,3 +155,40 @@ def test_an_image_that_would_decode_too_large_is_refused_before_decoding():
     # A JPEG is reduced in the decoder first (1/2: 1500x1500), then it fits.
     rgb, scale = decode_reduced(jpeg.getvalue(), reduce_to=1024, max_decoded=4_000_000)
     assert rgb.shape == (1500, 1500, 3) and scale == 0.5
+
+
+def _modes(size: tuple[int, int]) -> dict[str, bytes]:
+    """The same grey ramp in every mode Pillow decodes, as PNG (TIFF for 32-bit grey)."""
+    height, width = size
+    grey = np.tile(np.linspace(0, 255, width, dtype=np.uint8), (height, 1))
+    rgb = np.dstack([grey] * 3)
+    images = {
+        "P": (Image.fromarray(rgb).convert("P"), "PNG"),
+        "1": (Image.fromarray(grey).convert("1"), "PNG"),
+        "L": (Image.fromarray(grey), "PNG"),
+        "I;16": (Image.fromarray(grey.astype(np.uint16) * 257), "PNG"),
+        "LA": (Image.fromarray(grey).convert("LA"), "PNG"),
+        "RGBA": (Image.fromarray(rgb).convert("RGBA"), "PNG"),
+        "CMYK": (Image.fromarray(rgb).convert("CMYK"), "JPEG"),
+        "I": (Image.fromarray(grey.astype(np.int32) * 257), "TIFF"),
+    }
+    out = {}
+    for mode, (image, fmt) in images.items():
+        data = io.BytesIO()
+        image.save(data, fmt)
+        assert Image.open(io.BytesIO(data.getvalue())).mode == mode
+        out[mode] = data.getvalue()
+    return out
+
+
+@pytest.mark.parametrize("size", [(300, 400), (2100, 2200)])
+def test_every_mode_pillow_decodes_is_read_at_any_allowed_size(size):
+    from visloc.io.images import decode_reduced
+
+    for mode, data in _modes(size).items():
+        rgb, scale = decode_reduced(data, reduce_to=1024)
+        expected = 0.5 if size[1] >= 2048 else 1.0
+        assert rgb.dtype == np.uint8 and rgb.shape[2] == 3 and scale == expected, mode
+        # The ramp survives: 16- and 32-bit grey scaled to 8 bits, not clipped to white.
+        left, right = rgb[:, : rgb.shape[1] // 10].mean(), rgb[:, -rgb.shape[1] // 10 :].mean()
+        assert left < 40 and right > 215, (mode, left, right)

@@ -102,7 +102,7 @@ def test_7scenes_focal_override(tmp_path):
     dataset = read_7scenes(tmp_path, SevenScenesOptions(focal=520.5), n_places=1)
     K = dataset.images[0].intrinsics
     assert K[0, 0] == K[1, 1] == 520.5 and K[0, 2] == 320
-    with pytest.raises(DatasetError, match="positive"):
+    with pytest.raises(OptionError, match="positive"):  # a bad option, not a bad dataset
         read_7scenes(tmp_path, SevenScenesOptions(focal=-1.0))
 
 

@@ -263,12 +263,16 @@ def test_errors_for_unknown_routes_and_docs_without_cdn(server):
     assert "multipart/form-data" in schema["paths"]["/locate"]["post"]["requestBody"]["content"]
 
 
-def test_fuzzing_every_route_finds_no_server_error(server, tmp_path):
+def test_fuzzing_every_route_finds_no_server_error_and_the_schema_holds(server, tmp_path):
     """Property-based requests generated from the OpenAPI schema (schemathesis): whatever
-    they hold, the answer is never a 5xx."""
+    they hold, the answer is never a 5xx, and every answer conforms to the document (its
+    status, media type, headers and body are the ones declared; a request the schema forbids
+    is refused). Not checked: that every schema-valid request is accepted — the schema cannot
+    say that an upload must be a decodable image, or that odometry needs a posed map."""
     command = [str(Path(sys.executable).parent / "schemathesis"), "run"]
-    command += [f"{server.url}/openapi.json", "--checks", "not_a_server_error"]
-    command += ["--max-examples", "40", "--seed", "1", "--no-color"]
+    command += [f"{server.url}/openapi.json", "--checks", "all"]
+    command += ["--exclude-checks", "positive_data_acceptance"]
+    command += ["--max-examples", "100", "--seed", "1", "--no-color"]
     command += ["--report-dir", str(tmp_path)]
     run = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]

@@ -15,7 +15,7 @@ from visloc.service.pool import PoolBusyError, QueryTimeoutError, WorkerError, W
 
 SLEEPER = """
 import json, os, sys, time
-from visloc.service.worker import read_frame, write_frame
+from visloc.service.frames import ACKNOWLEDGED, read_frame, write_frame
 out = sys.stdout.buffer
 write_frame(out, json.dumps({"ready": True}).encode())
 while True:
@@ -23,6 +23,7 @@ while True:
     image = read_frame(sys.stdin.buffer) if header is not None else None
     if image is None:
         break
+    write_frame(out, ACKNOWLEDGED)
     request = json.loads(header)
     if request.get("die"):
         os._exit(3)
@@ -109,3 +110,31 @@ def test_a_worker_killed_while_idle_is_replaced_before_a_query_reaches_it(capsys
     said = capsys.readouterr().err
     assert f"a worker (pid {first}) exited (signal 9); starting another" in said
     assert "Unknown child process" not in said
+
+
+def test_a_worker_killed_while_idle_gets_no_query_and_is_not_counted():
+    """Right after an idle worker is killed, queries still go to the live one (never a
+    WorkerError), and the pool counts live workers only (the dead one left the idle queue)."""
+
+    async def scenario():
+        pool = _pool(size=2, max_waiting=8, deadline_s=10)
+        await pool.start()
+        try:
+            for _ in range(6):
+                victim = (await pool.locate({}, b""))["body"]["pid"]
+                os.kill(victim, signal.SIGKILL)
+                reply = await pool.locate({}, b"x")  # at once: no sleep for the watcher
+                assert reply["status"] == 200 and reply["body"]["pid"] != victim
+                await asyncio.sleep(0.05)
+                snapshot = pool.snapshot()
+                assert snapshot["idle"] <= snapshot["workers"] <= 2, snapshot
+            for _ in range(100):  # every dead one replaced
+                if pool.snapshot()["workers"] == 2 and pool.snapshot()["idle"] == 2:
+                    break
+                await asyncio.sleep(0.05)
+            assert pool.snapshot()["workers"] == pool.snapshot()["idle"] == 2
+            assert pool.snapshot()["restarts"] == 6
+        finally:
+            await pool.close()
+
+    asyncio.run(scenario())

@@ -66,7 +66,8 @@ def test_a_stream_is_tracked_through_a_session(corridor_db, shared_data, tmp_pat
         )
         assert bad.status_code == 422 and bad.json()["error"] == "ImageError"
         late = send(client, server.url, session, frames[-1], "5")
-        assert late.status_code == 422 and "out of time order" in late.json()["detail"]
+        # A conflict with the stream so far (409), not a bad value.
+        assert late.status_code == 409 and "out of time order" in late.json()["detail"]
         nan = send(client, server.url, session, frames[-1], "nan")
         assert nan.status_code == 422
         for odometry, said in (("nan", "finite"), ("0.5", "poses"), ("-1", "odometry")):

@@ -212,3 +212,77 @@ def test_json_refusal_is_a_whole_response():
     assert b"retry-after: 2" in head and b"connection: close" in head
     assert int(head.split(b"content-length: ")[1].split(b"\r\n")[0]) == len(body)
     assert len(json.loads(body)["detail"]) == 300
+
+
+def _health_ms(client: httpx.Client | None, url: str) -> float:
+    started = time.perf_counter()
+    answer = client.get(url) if client is not None else httpx.get(url)
+    assert answer.status_code == 200
+    return (time.perf_counter() - started) * 1000.0
+
+
+def test_keep_alive_requests_are_not_held_back_by_nagle(server):
+    """A request on a kept-alive connection costs no more than one on a new connection
+    (without TCP_NODELAY each waited ~40 ms for the client's delayed ACK)."""
+    url = f"{server.url}/health"
+    fresh = sorted(_health_ms(None, url) for _ in range(15))
+    with httpx.Client() as client:
+        _health_ms(client, url)
+        kept = sorted(_health_ms(client, url) for _ in range(15))
+    assert kept[7] < fresh[7] + 10.0, (kept, fresh)
+
+
+def _idle_from(
+    addresses: list[str], port: int, per_address: int, total: int = 10_000
+) -> list[socket.socket]:
+    """Connections that send nothing, ``per_address`` from each loopback address (at most
+    ``total``)."""
+    held: list[socket.socket] = []
+    for address in addresses:
+        for _ in range(per_address):
+            if len(held) == total:
+                return held
+            sock = socket.socket()
+            sock.bind((address, 0))
+            sock.settimeout(5)
+            sock.connect(("127.0.0.1", port))
+            held.append(sock)
+    return held
+
+
+def test_idle_sockets_from_many_addresses_cannot_starve_health(server):
+    """The whole connection cap (512) held idle from other addresses, each under its own
+    cap: a new connection closes the oldest idle one, and /health answers within 1 s."""
+    addresses = [f"127.0.{k // 250}.{k % 250 + 2}" for k in range(86)]  # 86 x 6 = 516
+    held = _idle_from(addresses, server.port, PER_IP)
+    try:
+        started = time.monotonic()
+        answer = httpx.get(f"{server.url}/health", timeout=5)
+        assert answer.status_code == 200 and time.monotonic() - started < 1.0
+        # The oldest idle connection made room: the server closed it.
+        held[0].settimeout(2)
+        assert held[0].recv(1) == b""
+    finally:
+        for sock in held:
+            sock.close()
+    time.sleep(0.3)
+    assert httpx.get(f"{server.url}/health").status_code == 200
+
+
+def test_with_no_idle_connection_to_close_a_reserve_still_answers_health(server):
+    """The cap held by connections in the middle of a request (not idle): the next few
+    connections answer /health and nothing else."""
+    addresses = [f"127.1.{k // 250}.{k % 250 + 2}" for k in range(86)]
+    held = _idle_from(addresses, server.port, PER_IP, total=512)
+    try:
+        for sock in held:
+            sock.sendall(b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # headers unfinished
+        time.sleep(0.2)
+        with httpx.Client(timeout=5) as client:
+            assert client.get(f"{server.url}/health").status_code == 200
+        refused = httpx.get(f"{server.url}/map.json", timeout=5)
+        assert refused.status_code == 503 and refused.json()["error"] == "TooManyConnections"
+        assert refused.headers["retry-after"] == "1"
+    finally:
+        for sock in held:
+            sock.close()

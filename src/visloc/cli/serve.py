@@ -47,6 +47,10 @@ def serve(
     worker_memory_mb: Annotated[
         int, typer.Option(help="Address-space limit of each worker in MiB (0: none).")
     ] = 0,
+    cache_mb: Annotated[
+        int,
+        typer.Option(help="Each worker's cache of map features in MiB (0: read as needed)."),
+    ] = 256,
     api_keys: Annotated[
         Path | None,
         typer.Option(help="File of API keys, one per line: every route but /health needs one."),
@@ -125,6 +129,7 @@ def serve(
         max_connections=max_connections,
         max_connections_per_ip=max_connections_per_ip,
         worker_memory_mb=worker_memory_mb,
+        cache_mb=cache_mb,
         rate_limit=rate_limit,
         burst=burst,
         auth_rate_limit=auth_rate_limit,

@@ -73,6 +73,26 @@ def decode_image(
     return decode_reduced(data, name=name, max_pixels=max_pixels)[0]
 
 
+#: Modes Pillow's ``reduce`` takes; every other mode is made 8-bit L or RGB(A) first.
+_REDUCIBLE = ("L", "LA", "RGB", "RGBA", "CMYK", "YCbCr")
+
+
+def eight_bit(image: Image.Image) -> Image.Image:
+    """The image in a mode of 8 bits a channel that ``reduce`` and ``convert("RGB")`` take:
+    palette and 1-bit images as RGB(A), 16- and 32-bit grey scaled to 8 bits (not clipped:
+    ``convert`` would turn every value above 255 white), float grey clipped to 0-255."""
+    if image.mode in _REDUCIBLE:
+        return image
+    if image.mode in ("1", "P", "PA", "La", "RGBa", "RGBX", "LAB", "HSV"):
+        return image.convert("RGBA" if "transparency" in image.info else "RGB")
+    grey = np.asarray(image)
+    if image.mode.startswith("I") and grey.size and int(grey.max()) > 255:
+        scaled = (np.clip(grey, 0, 65535).astype(np.uint32) >> 8).astype(np.uint8)
+    else:
+        scaled = np.clip(grey, 0, 255).astype(np.uint8)
+    return Image.fromarray(np.ascontiguousarray(scaled), mode="L")
+
+
 def decode_reduced(
     data: bytes,
     *,
@@ -114,6 +134,7 @@ def decode_reduced(
                     "smaller image)"
                 )
             image.load()
+            image = eight_bit(image)
             longer_now = max(image.size)
             if reduce_to > 0 and longer_now >= 2 * reduce_to:
                 image = image.reduce(longer_now // reduce_to)

@@ -100,9 +100,8 @@ class LocalizationService:
         body = reply["body"]
         if reply["status"] == 200:
             self.metrics.answer(method, body.get("timings") or {})
-        else:
-            self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
-        return JSONResponse(status_code=reply["status"], content=body)
+            return JSONResponse(content=body)
+        return self._refused(reply)
 
     def open_session(self, owner: str) -> JSONResponse:
         """A new tracking session (``POST /sessions``)."""
@@ -135,8 +134,7 @@ class LocalizationService:
                 return reply
             body = reply["body"]
             if reply["status"] != 200:
-                self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
-                return JSONResponse(status_code=reply["status"], content=body)
+                return self._refused(reply)
             session.state = body["state"]
         frame = body["frame"]
         self.metrics.tracked(frame["status"], frame.get("timings") or {})
@@ -146,6 +144,14 @@ class LocalizationService:
         """Close a session (``DELETE /sessions/{id}``)."""
         self.sessions.close(key, owner)
         self.metrics.sessions.set(len(self.sessions))
+
+    def _refused(self, reply: dict[str, Any]) -> JSONResponse:
+        """A worker's error reply as the response (with its Retry-After), counted."""
+        body = reply["body"]
+        self.metrics.errors.labels(str(body.get("error", "error"))[:40]).inc()
+        retry = reply.get("retry_after")
+        headers = {"Retry-After": str(int(retry))} if retry is not None else None
+        return JSONResponse(status_code=reply["status"], content=body, headers=headers)
 
     async def _ask(self, header: dict[str, Any], image: bytes) -> dict[str, Any] | JSONResponse:
         """A worker's reply to one request, or the response that says why there is none."""

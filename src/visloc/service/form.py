@@ -13,10 +13,11 @@ from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
-from visloc.io.images import check_focal
+from visloc.io.images import FOCAL_RANGE, check_focal
 from visloc.methods import methods
 from visloc.service.limits import BodyStalled, BodyTooLarge
 from visloc.service.refusals import Refused
+from visloc.tracking.tracker import MAX_ODOMETRY_M
 
 #: The form fields /locate accepts, and the longest value of a text field.
 FIELDS = ("image", "method", "focal")
@@ -29,12 +30,19 @@ _NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?
 def form_body(fields: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The OpenAPI request body of a multipart form: a required ``image`` file and ``fields``."""
     properties = {"image": {"type": "string", "format": "binary"}, **fields}
-    schema = {"type": "object", "required": ["image"], "properties": properties}
+    schema = {
+        "type": "object",
+        "required": ["image"],
+        "properties": properties,
+        "additionalProperties": False,  # an unknown field is refused (422 UnknownField)
+    }
     return {"required": True, "content": {"multipart/form-data": {"schema": schema}}}
 
 
+#: A focal length as the service takes it (pixels of the image as sent).
+FOCAL_FIELD = {"type": "number", "minimum": FOCAL_RANGE[0], "maximum": FOCAL_RANGE[1]}
 LOCATE_BODY = form_body(
-    {"method": {"type": "string", "enum": list(methods())}, "focal": {"type": "number"}}
+    {"method": {"type": "string", "enum": list(methods())}, "focal": FOCAL_FIELD}
 )
 
 
@@ -120,7 +128,11 @@ async def read_locate_form(
 #: and odometry (metres moved since the previous frame).
 FRAME_FIELDS = ("image", "timestamp", "focal", "odometry")
 FRAME_BODY = form_body(
-    {"timestamp": {"type": "number"}, "focal": {"type": "number"}, "odometry": {"type": "number"}}
+    {
+        "timestamp": {"type": "number"},
+        "focal": FOCAL_FIELD,
+        "odometry": {"type": "number", "minimum": 0, "maximum": MAX_ODOMETRY_M},
+    }
 )
 
 
@@ -149,7 +161,8 @@ async def read_frame_form(request: Request, max_bytes: int) -> FrameForm:
 
 
 def text_field(value: Any, name: str) -> str | None:
-    """A text field's value, stripped (None when absent or blank), at most MAX_FIELD_CHARS."""
+    """A text field's value, stripped (None when absent), at most MAX_FIELD_CHARS; a blank
+    one is refused (leave a field out for its default: an empty number is no number)."""
     if value is None:
         return None
     if not isinstance(value, str):
@@ -157,4 +170,6 @@ def text_field(value: Any, name: str) -> str | None:
     if len(value) > MAX_FIELD_CHARS:
         raise Refused(422, "OptionError", f"{name}: at most {MAX_FIELD_CHARS} characters")
     value = value.strip()
-    return value or None
+    if not value:
+        raise Refused(422, "OptionError", f"{name}: empty (leave the field out for its default)")
+    return value

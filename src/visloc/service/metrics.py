@@ -44,6 +44,7 @@ class ServiceMetrics:
         self.queue = Gauge(
             "visloc_queue_depth", "Queries waiting for a worker", registry=self.registry
         )
+        self.workers = Gauge("visloc_workers", "Worker processes alive", registry=self.registry)
         self.idle = Gauge(
             "visloc_idle_workers", "Workers ready for a query", registry=self.registry
         )
@@ -78,4 +79,5 @@ class ServiceMetrics:
         if pool is not None:
             self.queue.set(pool.get("waiting", 0))
             self.idle.set(pool.get("idle", 0))
+            self.workers.set(pool.get("workers", 0))
         return generate_latest(self.registry)

@@ -16,6 +16,7 @@ from starlette.middleware.cors import CORSMiddleware
 from visloc.errors import ServiceError
 from visloc.service.app import LocalizationService
 from visloc.service.limits import RequestGuard
+from visloc.service.openapi import service_openapi
 from visloc.service.refusals import add_error_handlers
 from visloc.service.routes import add_routes
 from visloc.service.wire import guarded_protocol
@@ -58,6 +59,8 @@ def create_app(service: LocalizationService, *, started: bool = False) -> FastAP
     )
     add_error_handlers(app, options.max_upload_bytes)
     add_routes(app, service)
+    # FastAPI's way to give a schema of one's own: the refusals as the service sends them.
+    app.openapi = lambda: service_openapi(app)  # type: ignore[method-assign]
     if options.cors_origin:
         app.add_middleware(
             CORSMiddleware,

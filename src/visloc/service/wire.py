@@ -3,8 +3,14 @@
 * a deadline for the request headers (for the first request and every keep-alive one);
 * a deadline for the whole request body and a minimum transfer rate (a client that sends one
   byte every few seconds is cut off, not only one that stalls completely);
+* TCP_NODELAY on every connection (a listening socket made with protocol 0 does not pass it
+  on, and Nagle's algorithm meeting the client's delayed ACK cost every keep-alive request
+  ~40 ms);
 * a cap on open connections, overall and per client address (refused with 503 and
-  ``Retry-After`` as soon as the connection opens);
+  ``Retry-After`` as soon as the connection opens). Idle connections (waiting for a request)
+  give way first: a connection over the cap closes the oldest idle one instead, idle ones
+  time out sooner once three quarters of the cap are taken, and where none is idle a small
+  reserve of connections still answers ``/health``;
 * a bounded close whenever the server stops reading a request (a refusal sent before the body
   was read — 413 from ``Content-Length``, 401, 408 — or a cut-off): the server half-closes,
   drains what is still in flight for at most :attr:`WireLimits.linger_s` or
@@ -18,11 +24,13 @@ Every refusal made here is the service's JSON error ``{"error", "detail"}``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import socket
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
@@ -48,6 +56,71 @@ class WireLimits:
     #: closes the connection.
     linger_s: float = 1.0
     linger_bytes: int = 1 << 20
+    #: Seconds an idle connection may wait for its next request once three quarters of
+    #: ``max_connections`` are open (``header_timeout_s`` otherwise).
+    idle_timeout_under_pressure_s: float = 1.0
+    #: Connections past ``max_connections``, when none is idle to close, that answer
+    #: ``/health`` only (503 for anything else).
+    health_reserve: int = 8
+
+
+class Connections:
+    """One server's open connections: how many from each client address, and the idle ones
+    (open, waiting for a request), oldest first."""
+
+    def __init__(self) -> None:
+        self.by_client: Counter[str] = Counter()
+        self.idle: dict[GuardedH11Protocol, None] = {}
+
+    def total(self) -> int:
+        """Open connections in all."""
+        return self.by_client.total()
+
+    def close_oldest_idle(self, keep: GuardedH11Protocol) -> bool:
+        """Close the longest-idle connection other than ``keep``; whether there was one."""
+        for connection in self.idle:
+            if connection is not keep:
+                connection.close_idle()
+                return True
+        return False
+
+
+async def _health_only_refusal(send: Any) -> None:
+    body = json.dumps(
+        {
+            "error": "TooManyConnections",
+            "detail": "the service has too many connections: this one answers /health only",
+        }
+    ).encode()
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+        (b"retry-after", b"1"),
+        (b"connection", b"close"),
+    ]
+    await send({"type": "http.response.start", "status": 503, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+def health_only(app: Any) -> Any:
+    """``app`` for ``/health`` alone: any other request is answered 503 (a reserve
+    connection's)."""
+
+    async def reserve(scope: Any, receive: Any, send: Any) -> None:
+        if scope.get("type") != "http" or scope.get("path") == "/health":
+            await app(scope, receive, send)
+        else:
+            await _health_only_refusal(send)
+
+    return reserve
+
+
+def no_delay(transport: asyncio.BaseTransport) -> None:
+    """TCP_NODELAY on a connection's socket (TLS transports included)."""
+    sock = transport.get_extra_info("socket")
+    if sock is not None and sock.family in (socket.AF_INET, socket.AF_INET6):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def json_refusal(status: int, kind: str, detail: str, retry_after: int | None = None) -> bytes:
@@ -69,8 +142,8 @@ class GuardedH11Protocol(H11Protocol):
     server, made by :func:`guarded_protocol`, holds them and the connection counts)."""
 
     limits: ClassVar[WireLimits]
-    #: Open connections by client address, shared by every connection of one server.
-    open_by_client: ClassVar[Counter[str]]
+    #: The open connections, shared by every connection of one server.
+    house: ClassVar[Connections]
     #: How often a body's progress is checked (seconds).
     tick_s: ClassVar[float]
     _timer: asyncio.TimerHandle | None = None
@@ -82,23 +155,47 @@ class GuardedH11Protocol(H11Protocol):
     # uvicorn declares BaseTransport; a TCP connection is a Transport.
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
+        no_delay(transport)
+        house, limits = self.house, self.limits
         self._peer = self.client[0] if self.client else "?"
-        self.open_by_client[self._peer] += 1
-        if self.open_by_client[self._peer] > self.limits.max_connections_per_ip:
+        house.by_client[self._peer] += 1
+        if house.by_client[self._peer] > limits.max_connections_per_ip:
             self._refuse(503, "TooManyConnections", "too many connections from your address")
-        elif self.open_by_client.total() > self.limits.max_connections:
-            self._refuse(503, "TooManyConnections", "the service has too many connections")
+        elif house.total() <= limits.max_connections or house.close_oldest_idle(self):
+            self._wait_for_request()
+        elif house.total() <= limits.max_connections + limits.health_reserve:
+            self.app = health_only(self.app)
+            self._wait_for_request()
         else:
-            self._arm(self.limits.header_timeout_s, self._headers_too_slow)
+            self._refuse(503, "TooManyConnections", "the service has too many connections")
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
-        if self._peer is not None:
-            self.open_by_client[self._peer] -= 1
-            if self.open_by_client[self._peer] <= 0:
-                del self.open_by_client[self._peer]
-            self._peer = None
+        self._release()
         super().connection_lost(exc)
+
+    def _release(self) -> None:
+        """This connection no longer counts (closed, or closing)."""
+        self.house.idle.pop(self, None)
+        if self._peer is not None:
+            self.house.by_client[self._peer] -= 1
+            if self.house.by_client[self._peer] <= 0:
+                del self.house.by_client[self._peer]
+            self._peer = None
+
+    def _wait_for_request(self) -> None:
+        """Idle: waiting for the next request's headers, for less time under pressure."""
+        self.house.idle[self] = None
+        limits = self.limits
+        pressed = 4 * self.house.total() >= 3 * limits.max_connections
+        timeout = limits.idle_timeout_under_pressure_s if pressed else limits.header_timeout_s
+        self._arm(min(timeout, limits.header_timeout_s), self._headers_too_slow)
+
+    def close_idle(self) -> None:
+        """Close this idle connection to make room (no request is in flight on it)."""
+        self._disarm()
+        self._release()
+        self.transport.close()
 
     # -- timers ---------------------------------------------------------------------------
     def _arm(self, delay: float, callback: object) -> None:
@@ -142,6 +239,8 @@ class GuardedH11Protocol(H11Protocol):
             if self._lingering > self.limits.linger_bytes:
                 self.transport.close()
             return
+        if data:
+            self.house.idle.pop(self, None)  # a request begins
         super().data_received(data)
         if self._waiting_for_headers() or self.transport.is_closing():
             return
@@ -163,7 +262,7 @@ class GuardedH11Protocol(H11Protocol):
         if unread_body:
             self._linger_then_close()
         else:
-            self._arm(self.limits.header_timeout_s, self._headers_too_slow)
+            self._wait_for_request()
 
     # -- closing --------------------------------------------------------------------------
     def send_400_response(self, msg: str) -> None:  # uvicorn's, for malformed requests
@@ -199,7 +298,7 @@ def guarded_protocol(limits: WireLimits) -> type[H11Protocol]:
     connection of the server that uses the class."""
     attributes = {
         "limits": limits,
-        "open_by_client": Counter(),
+        "house": Connections(),
         "tick_s": min(1.0, limits.body_timeout_s / 4, limits.header_timeout_s / 4),
     }
     return type("GuardedH11Protocol", (GuardedH11Protocol,), attributes)

@@ -15,40 +15,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import struct
 import sys
+import traceback
 from collections.abc import Callable
-from typing import Any, BinaryIO
+from typing import Any
 
 from visloc.config import DB_ENVIRONMENT
-from visloc.errors import VislocError
+from visloc.errors import DatabaseError, DatabaseUnavailableError, VislocError
+from visloc.service.frames import ACKNOWLEDGED, read_frame, write_frame
 from visloc.session import MapSession
 from visloc.tracking import TrackState, open_tracker, split_settings
 
-#: Frames larger than this are refused (the front end limits uploads well below it).
-MAX_FRAME = 256 * 1024 * 1024
-#: The length prefix of every frame (both directions).
-FRAME_LENGTH = struct.Struct("<Q")
-
-
-def write_frame(stream: BinaryIO, payload: bytes) -> None:
-    """One length-prefixed frame."""
-    stream.write(FRAME_LENGTH.pack(len(payload)) + payload)
-    stream.flush()
-
-
-def read_frame(stream: BinaryIO) -> bytes | None:
-    """The next frame, or None at the end of the stream."""
-    head = stream.read(FRAME_LENGTH.size)
-    if len(head) < FRAME_LENGTH.size:
-        return None
-    (length,) = FRAME_LENGTH.unpack(head)
-    if length > MAX_FRAME:
-        raise ValueError(f"frame of {length} bytes is larger than {MAX_FRAME}")
-    payload = stream.read(length)
-    if len(payload) < length:
-        return None
-    return payload
+#: Seconds a client is told to wait before it asks again while the database is away.
+DATABASE_RETRY_S = 5
 
 
 def _limit_memory(megabytes: int) -> None:
@@ -91,6 +70,15 @@ class Worker:
             return {"status": 400, "body": _error("UnknownOp", f"no op {header.get('op')!r}")}
         try:
             return {"status": 200, "body": op(self, header, payload)}
+        except DatabaseError as exc:
+            # The message names the server (host, port, driver text): the log has it, the
+            # client is told to come back.
+            print(f"visloc: {exc}", file=sys.stderr, flush=True)
+            return {
+                "status": 503,
+                "body": _error("DatabaseUnavailable", DatabaseUnavailableError.public_detail),
+                "retry_after": DATABASE_RETRY_S,
+            }
         except VislocError as exc:
             return {"status": exc.http_status, "body": _error(type(exc).__name__, str(exc))}
         except MemoryError:
@@ -99,11 +87,9 @@ class Worker:
                 "body": _error("OutOfMemory", "the query needed more memory than a worker has"),
                 "restart": True,
             }
-        except Exception as exc:  # a bug: answered and logged, the worker carries on
-            import traceback
-
+        except Exception:  # a bug: answered and logged, the worker carries on
             traceback.print_exc(file=sys.stderr)
-            return {"status": 500, "body": _error("InternalError", f"{type(exc).__name__}: {exc}")}
+            return {"status": 500, "body": _error("InternalError", "an internal error (logged)")}
 
     def locate(self, header: dict[str, Any], image: bytes) -> dict[str, Any]:
         """``locate``: one uploaded image, with the method and focal length of its form."""
@@ -181,6 +167,7 @@ def main(argv: list[str] | None = None) -> None:
             image = read_frame(stdin) if header_frame is not None else None
             if header_frame is None or image is None:
                 break
+            write_frame(stdout, ACKNOWLEDGED)
             reply = worker.handle(json.loads(header_frame), image)
             write_frame(stdout, json.dumps(reply, default=float).encode())
             if reply.get("restart"):

@@ -48,6 +48,11 @@ def has_password(target: str) -> bool:
         return masked_url(target) != target
 
 
+def driver_reason(exc: sa_exc.DBAPIError) -> str:
+    """The driver's first line about a failure."""
+    return str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+
+
 def sqlite_bytes(conn: Connection) -> int:
     """The size of a SQLite database (its pages, the write-ahead log's included)."""
     pages = conn.exec_driver_sql("PRAGMA page_count").scalar_one()
@@ -79,7 +84,12 @@ def connect(target: str, *, create: bool = False) -> tuple[Engine, str, str]:
         if not create and not path.is_file():
             raise NotFoundError(f"no map database at {path} (build one with 'visloc map build')")
         if create:
-            path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise DatabaseError(
+                    f"cannot create a database at {path}: {exc.strerror or exc}"
+                ) from exc
     connect_args: dict[str, Any] = {}
     if parsed.get_backend_name() == "postgresql":
         connect_args["connect_timeout"] = 5

@@ -13,10 +13,15 @@ from sqlalchemy import Connection, Engine, insert, select
 from sqlalchemy import exc as sa_exc
 
 from visloc import __version__
-from visloc.errors import DatabaseError, IncompatibleMapError, NotFoundError
+from visloc.errors import (
+    DatabaseError,
+    DatabaseUnavailableError,
+    IncompatibleMapError,
+    NotFoundError,
+)
 from visloc.store import schema
 from visloc.store.arrays import decode_array
-from visloc.store.engine import connect, sqlite_bytes
+from visloc.store.engine import connect, driver_reason, sqlite_bytes
 from visloc.store.queries import array_bytes, features_of, map_info_of
 from visloc.store.records import (
     FeatureCache,
@@ -72,8 +77,7 @@ class MapStore:
             store._initialise(create)
         except sa_exc.DBAPIError as exc:
             engine.dispose()
-            reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
-            raise DatabaseError(f"cannot use database {shown}: {reason}") from exc
+            raise DatabaseError(f"cannot use database {shown}: {driver_reason(exc)}") from exc
         except BaseException:
             engine.dispose()
             raise
@@ -93,13 +97,25 @@ class MapStore:
                 finally:
                     conn.info.pop(FREED_SHARE, None)
         except sa_exc.DBAPIError as exc:
-            reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+            reason = driver_reason(exc)
             raise DatabaseError(f"cannot write to {self.description}: {reason}") from exc
         if freed >= COMPACT_SHARE:
             try:
                 self.compact()
             except DatabaseError as exc:
                 _log.warning("%s; the maps in it are intact", exc)
+
+    @contextmanager
+    def _reading(self) -> Iterator[Connection]:
+        """A connection to read with; the server gone mid-work (stopped, restarting, out of
+        reach) is a :class:`DatabaseUnavailableError`."""
+        try:
+            with self.engine.connect() as conn:
+                yield conn
+        except (sa_exc.OperationalError, sa_exc.InterfaceError) as exc:
+            raise DatabaseUnavailableError(
+                f"database {self.description} is not answering: {driver_reason(exc)}"
+            ) from exc
 
     def compact(self) -> tuple[int, int] | None:
         """Rewrite a SQLite file in table order (``VACUUM``) and empty its write-ahead log:
@@ -116,7 +132,7 @@ class MapStore:
                 conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
                 return before, sqlite_bytes(conn)
         except sa_exc.DBAPIError as exc:
-            reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+            reason = driver_reason(exc)
             raise DatabaseError(f"could not compact {self.description}: {reason}") from exc
 
     def _initialise(self, create: bool) -> None:
@@ -192,7 +208,7 @@ class MapStore:
 
     def check_new_map(self, name: str, *, replace: bool = False) -> None:
         """Fail early, before a long build, when ``name`` is taken and may not be replaced."""
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             refuse_existing(conn, name, replace, self.description)
 
     def write_artefact(
@@ -234,13 +250,13 @@ class MapStore:
 
     def list_maps(self) -> list[MapInfo]:
         """Every map in the database, oldest first."""
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             rows = conn.execute(select(schema.maps).order_by(schema.maps.c.id)).mappings().all()
             return [map_info_of(conn, row) for row in rows]
 
     def map_info(self, name: str | None = None) -> MapInfo:
         """The named map, or the only map when no name is given."""
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             map_id = self._map_id(conn, name)
             row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id)).mappings()
             return map_info_of(conn, row.one())
@@ -256,7 +272,7 @@ class MapStore:
         """A map: places, edges, images, artefacts (unless not wanted) and the images'
         features — every one in memory (``all``), read on demand through a bounded cache
         (``lazy``), or none."""
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             map_id = self._map_id(conn, name)
             info_row = conn.execute(select(schema.maps).where(schema.maps.c.id == map_id))
             info = map_info_of(conn, info_row.mappings().one())
@@ -339,7 +355,7 @@ class MapStore:
     def read_features(self, image_ids: list[int]) -> dict[int, Features]:
         """The stored features of some images (of any map), by image id, in one query."""
         loaded: dict[int, Features] = {}
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             for start in range(0, len(image_ids), 500):
                 chunk = image_ids[start : start + 500]
                 rows = conn.execute(
@@ -356,13 +372,13 @@ class MapStore:
     ) -> tuple[dict[str, Any], dict[str, np.ndarray]] | None:
         """A method artefact's options and arrays (those whose names start with ``prefix``),
         or None where the map has none by that name."""
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             found = self._load_artefacts(conn, self._map_id(conn, map_name), prefix)
             return found.get((method, name))
 
     def stored_bytes(self, name: str | None = None) -> dict[str, int]:
         """Bytes of array data a map holds: its feature blobs, and each method's artefacts."""
-        with self.engine.connect() as conn:
+        with self._reading() as conn:
             map_id = self._map_id(conn, name)
             return array_bytes(conn, map_id)
 

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from visloc.config import apply_overrides
-from visloc.errors import OptionError
+from visloc.errors import FrameOrderError, OptionError
 from visloc.methods.base import Localizer, Observer
 from visloc.store import MapData
 from visloc.store.records import StoredImage
@@ -253,7 +253,9 @@ class Tracker:
         if timestamp is not None and not np.isfinite(timestamp):
             raise OptionError(f"a frame's timestamp must be a finite number, got {timestamp}")
         if timestamp is not None and last is not None and timestamp < last:
-            raise OptionError(f"frames out of time order: {timestamp} after {last} (reset first)")
+            raise FrameOrderError(
+                f"frames out of time order: {timestamp} after {last} (reset first)"
+            )
 
     def _pace(self, odometry: float | None) -> float | None:
         """Odometry's distance as map images along the capture order (the map's median step

@@ -40,6 +40,7 @@ class SequenceReader:
 
     def queries(self, root: Path, options: SequenceOptions, truth: Path | None) -> list[Query]:
         """The queries a ``query,matching_refs`` CSV lists, found in the folder."""
+        root = require_folder(Path(root))  # a missing folder is named before a missing flag
         if truth is None:
             raise OptionError("--truth FILE is needed with --layout sequence (or folder)")
-        return queries_from_truth_csv(Path(root), truth)
+        return queries_from_truth_csv(root, truth)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from visloc.config import bounded
-from visloc.errors import DatasetError
+from visloc.errors import DatasetError, OptionError
 from visloc.io.layouts.base import Dataset, ImageRecord, Query, read_matrix, require_folder
 
 
@@ -55,7 +55,7 @@ def records(root: Path, options: SevenScenesOptions) -> list[ImageRecord]:
     intrinsics = depth_intrinsics
     if options.focal is not None:
         if not options.focal > 0:
-            raise DatasetError(f"--focal must be positive, got {options.focal}")
+            raise OptionError(f"--focal must be positive, got {options.focal}")
         intrinsics = intrinsics.copy()
         intrinsics[0, 0] = intrinsics[1, 1] = options.focal
     found = []
