@@ -3,6 +3,10 @@ camera stream at R frames a second, for S seconds; throughput, p50/p95 of a fram
 the tracked statuses, and the server's resident memory.
 
     cd bench && python session_load.py [--sessions 4] [--rate 2] [--seconds 60] [--workers 2]
+        [--flood 8]
+
+``--flood N``: N more clients send single images to ``/locate`` as fast as they are answered
+(bench/service_load.py's clients) for the same seconds: are the streams still served?
 
 The map is bench/service_load.py's kitchen (every 8th of the first 400 frames); the stream
 is the second pass, every 4th frame of 400-799, in order.
@@ -20,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 from common import data_root, machine
-from service_load import OUT, build_map, free_port, resident_mb, wait_for_health
+from service_load import OUT, build_map, free_port, query_folder, resident_mb, wait_for_health
 
 HERE = Path(__file__).resolve().parent
 
@@ -39,6 +43,7 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=2.0)
     parser.add_argument("--seconds", type=int, default=60)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--flood", type=int, default=0, help="/locate clients beside them.")
     args = parser.parse_args()
     scene = data_root() / "7scenes-redkitchen"
     db = OUT / "load-kitchen.db"
@@ -57,7 +62,18 @@ def main() -> None:
         run = [locust, "-f", str(HERE / "session_locustfile.py"), "--headless", "--host", url]
         run += ["-u", str(args.sessions), "-r", str(args.sessions), "-t", f"{args.seconds}s"]
         run += ["--csv", str(prefix), "--only-summary", "--loglevel", "ERROR"]
+        flood = None
+        if args.flood:
+            flood_env = dict(os.environ, VISLOC_LOAD_QUERIES=str(query_folder(scene)))
+            flooding = [locust, "-f", str(HERE / "locustfile.py"), "--headless", "--host", url]
+            flooding += ["-u", str(args.flood), "-r", str(args.flood), "-t", f"{args.seconds}s"]
+            flooding += ["--csv", str(OUT / "flood"), "--only-summary", "--loglevel", "ERROR"]
+            flood = subprocess.Popen(
+                flooding, env=flood_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
         subprocess.run(run, env=env, check=False, capture_output=True, timeout=args.seconds + 120)
+        if flood is not None:
+            flood.wait(timeout=120)
         memory = resident_mb(server.pid)
     finally:
         server.terminate()
@@ -80,6 +96,15 @@ def main() -> None:
         f"| {float(frame['95%']):.0f} | {float(frame['99%']):.0f} | {frame['Failure Count']} | "
         f"{', '.join(f'{k} {v}' for k, v in sorted(statuses.items()))} | {memory:.0f} |"
     )
+    if args.flood:
+        with open(OUT / "flood_stats.csv") as table:
+            locate = {row["Name"]: row for row in csv.DictReader(table)}["/locate"]
+        answered = int(frame["Request Count"]) - int(frame["Failure Count"])
+        print(
+            f"\nbeside {args.flood} clients flooding /locate ({locate['Request Count']} "
+            f"requests, {locate['Failure Count']} refused or failed): the sessions' frames "
+            f"answered {answered}/{frame['Request Count']}"
+        )
 
 
 if __name__ == "__main__":

@@ -128,6 +128,9 @@ def test_the_map_top_view(server):
         (_jpeg(textured_scene(3)), {"focal": "\u0661\u0660\u0660\u0660"}, 422, "a number like"),
         (_jpeg(textured_scene(3)), {"focal": "infinity"}, 422, "a number like"),
         (_jpeg(textured_scene(3)), {"colour": "red"}, 422, "unknown form field"),
+        # A field sent blank is no value: leave it out for the default.
+        (_jpeg(textured_scene(3)), {"focal": ""}, 422, "empty"),
+        (_jpeg(textured_scene(3)), {"method": "  "}, 422, "empty"),
     ],
 )
 def test_bad_requests_get_a_4xx_json_error(server, data, form, status, text):
@@ -267,11 +270,14 @@ def test_fuzzing_every_route_finds_no_server_error_and_the_schema_holds(server, 
     """Property-based requests generated from the OpenAPI schema (schemathesis): whatever
     they hold, the answer is never a 5xx, and every answer conforms to the document (its
     status, media type, headers and body are the ones declared; a request the schema forbids
-    is refused). Not checked: that every schema-valid request is accepted — the schema cannot
-    say that an upload must be a decodable image, or that odometry needs a posed map."""
+    is refused). Left out: that every schema-valid request is accepted (the schema cannot say
+    that an upload must be a decodable image, or that odometry needs a posed map), and that
+    every schema-violating one is refused — in a multipart form an empty array is no part at
+    all, the same bytes as an optional field left out (the refusals of bad, blank, unknown and
+    repeated fields are tested above)."""
     command = [str(Path(sys.executable).parent / "schemathesis"), "run"]
     command += [f"{server.url}/openapi.json", "--checks", "all"]
-    command += ["--exclude-checks", "positive_data_acceptance"]
+    command += ["--exclude-checks", "positive_data_acceptance,negative_data_rejection"]
     command += ["--max-examples", "100", "--seed", "1", "--no-color"]
     command += ["--report-dir", str(tmp_path)]
     run = subprocess.run(command, capture_output=True, text=True, timeout=600)
