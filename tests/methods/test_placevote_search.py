@@ -2,15 +2,18 @@
 (in this process) answering exactly as one shard over the whole map."""
 
 import numpy as np
+import pytest
 
 from tests.synthetic import random_homography, textured_scene, warped_view, write_places
 from visloc.actions import maps
 from visloc.engine import LocalExecutor
 from visloc.features import extract_features
 from visloc.features.options import FeatureSettings
+from visloc.features.registry import local_feature
 from visloc.features.sift import rootsift
+from visloc.index.binary_tree import BinaryVocabularyTree, tree_rows
 from visloc.io.layouts import read_dataset
-from visloc.mapping.build import IndexRequest, build_map
+from visloc.mapping.build import BuildOptions, ExtractorChoice, IndexRequest, build_map
 from visloc.matching.places import matchable_rows, nearest_in_images
 from visloc.methods import get_method
 from visloc.methods.placevote.index import KEY, RetrievalIndex
@@ -29,7 +32,7 @@ def test_partition_balances_features_in_id_order_and_keeps_earlier_images():
     assert partition(ids, counts, 1).tolist() == [0] * 5
 
 
-def _rooms(tmp_path):
+def _rooms(tmp_path, extractor: str = "sift"):
     """A stored map of 4 generated rooms (3 views each) with its image index."""
     write_places(tmp_path / "data", n_places=4, views=3)
     db = str(tmp_path / "m.db")
@@ -40,6 +43,7 @@ def _rooms(tmp_path):
             store,
             ex,
             name="rooms",
+            options=BuildOptions(features=ExtractorChoice(extractor)),
             indexes=[IndexRequest(indexer, indexer.options)],
         )
     return db
@@ -55,7 +59,7 @@ def _whole_map_shard(store):
         index.feature_words,
         word_cells(index),
         64,
-        unit_rows=rootsift,
+        feature=local_feature(map_data.info.feature_options["extractor"]),
     )
     return whole, index, map_data
 
@@ -67,11 +71,15 @@ def _query_of_room(map_data, room: int):
         warped_view(scene, random_homography(5, scene.shape[:2], 1.5)),
         settings,
     )
-    return features, rootsift(features.descriptors)
+    feature = local_feature(settings.extractor)
+    return features, feature.unit_rows(features.descriptors, 1.0)
 
 
-def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
-    db = _rooms(tmp_path)
+@pytest.mark.parametrize("extractor", ["sift", "orb-teblid"])
+def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path, extractor):
+    """Exact in any shard: a binary feature's Hamming distances too (matched on its packed
+    bits; the tree descends on its unit rows)."""
+    db = _rooms(tmp_path, extractor)
     store = MapStore.open(db)
     whole, index, map_data = _whole_map_shard(store)
     shards = [StoredShard(db, "rooms", k, 3, cache_mb=64) for k in range(3)]
@@ -79,8 +87,12 @@ def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
     assert sorted(np.concatenate(owned).tolist()) == sorted(i.id for i in map_data.images)
     together = ShardSet(3, call_directly(shards), owned)
 
-    features, query = _query_of_room(map_data, 1)
-    words = index.tree.assign(query)
+    features, unit = _query_of_room(map_data, 1)
+    feature = local_feature(extractor)
+    query = features.descriptors if feature.binary else unit  # what is matched
+    descended = tree_rows(index.tree, features.descriptors, feature.unit_rows)  # a tree of bits
+    assert isinstance(index.tree, BinaryVocabularyTree) == feature.binary
+    words = index.tree.assign(descended)
     for k in (1, 5, 12):
         a, b = whole.top(words, k), together.top(words, k)
         np.testing.assert_array_equal(a[0], b[0])
@@ -89,7 +101,7 @@ def test_stored_shards_asked_as_one_answer_as_the_whole_map(tmp_path):
     np.testing.assert_array_equal(
         whole.nearest(query, ids, None), together.nearest(query, ids, None)
     )
-    cells = index.tree.top_cells(query, 2)
+    cells = index.tree.top_cells(descended, 2)
     np.testing.assert_array_equal(
         whole.nearest(query, ids, cells), together.nearest(query, ids, cells)
     )

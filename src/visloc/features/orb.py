@@ -87,4 +87,5 @@ FEATURE = LocalFeature(
     unit_rows=binary_unit_rows,
     descriptor_bytes=DESCRIPTOR_BYTES,
     distance_power=1.0,
+    metric="hamming",
 )

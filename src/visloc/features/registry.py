@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import import_module
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from visloc.types import Features
 
 #: Stored descriptors (uint8) -> float32 unit rows times ``scale``.
 UnitRows = Callable[[np.ndarray, float], np.ndarray]
+Metric = Literal["l2", "hamming"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,15 @@ class LocalFeature:
     #: The unit rows' squared distance is the descriptor's own distance to this power
     #: (RootSIFT: 2, a Euclidean distance; binary: 1, the Hamming distance).
     distance_power: float = 2.0
+    #: How descriptors are compared where they are matched: ``l2`` on unit rows, or
+    #: ``hamming`` on the packed bits as stored (:mod:`visloc.matching.hamming`; the
+    #: vocabulary tree still descends on unit rows).
+    metric: Metric = "l2"
+
+    @property
+    def binary(self) -> bool:
+        """Whether it is matched by Hamming distance on packed bits."""
+        return self.metric == "hamming"
 
     def row_ratio(self, ratio_squared: float) -> float:
         """A ratio test's threshold on the unit rows' squared distances, for a squared ratio

@@ -106,7 +106,8 @@ class CellRows:
     every shortlisted image by slicing instead of sorting the shortlist's rows again."""
 
     #: The integer rows of :func:`quantize` / :func:`matchable_rows` as int16 (every value is
-    #: at most SCALE): half the memory of float32, turned back into float32 cell by cell.
+    #: at most SCALE): half the memory of float32, turned back into float32 cell by cell. A
+    #: binary feature's rows are its packed uint8 descriptors (:mod:`visloc.matching.hamming`).
     rows: np.ndarray
     bounds: np.ndarray
     order: np.ndarray
@@ -117,20 +118,27 @@ class CellRows:
         return self.rows.nbytes + self.bounds.nbytes + self.order.nbytes
 
     def in_feature_order(self) -> np.ndarray:
-        """The unit descriptors (as quantized) in the image's own order (row i = feature i)."""
+        """The unit descriptors (as quantized) in the image's own order (row i = feature i);
+        a binary feature's packed rows as they are."""
+        if self.rows.dtype == np.uint8:
+            packed = np.empty_like(self.rows)
+            packed[self.order] = self.rows
+            return packed
         restored = np.empty(self.rows.shape, np.float32)
         restored[self.order] = self.rows
         return np.divide(restored, np.float32(SCALE), out=restored)
 
 
 def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows:
-    """Quantized descriptor ``rows`` (M, D) grouped by their ``cells`` (M,) in
-    ``0..n_cells-1``; the order within a cell is the features' own."""
+    """Quantized descriptor ``rows`` (M, D), or a binary feature's packed uint8 rows, grouped
+    by their ``cells`` (M,) in ``0..n_cells-1``; the order within a cell is the features'
+    own."""
     cells = np.asarray(cells, np.int64)
     order = np.argsort(cells, kind="stable")
     bounds = np.searchsorted(cells[order], np.arange(n_cells + 1))
-    as_int = np.ascontiguousarray(rows, np.int16)  # exact: integers up to SCALE
-    grouped = _row_items(as_int)[order].view(np.int16).reshape(as_int.shape)
+    kind = np.uint8 if rows.dtype == np.uint8 else np.int16  # int16: exact up to SCALE
+    as_int = np.ascontiguousarray(rows, kind)
+    grouped = _row_items(as_int)[order].view(kind).reshape(as_int.shape)
     return CellRows(grouped, bounds.astype(np.int64), order.astype(np.int32))
 
 
@@ -157,7 +165,7 @@ class _CellArena:
     by_count: np.ndarray
 
 
-def _cell_arena(images: Sequence[CellRows]) -> _CellArena:
+def cell_arena(images: Sequence[CellRows]) -> _CellArena:
     """:class:`_CellArena` of the images (one scatter of each image's rows, no sort of rows)."""
     bounds = np.stack([image.bounds for image in images])  # (K, C + 1)
     counts = np.diff(bounds, axis=1)
@@ -205,7 +213,7 @@ def nearest_in_images_by_cells(
     n, k = len(query), len(images)
     if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
-    arena = _cell_arena(images)
+    arena = cell_arena(images)
     q = quantize(query)
     # Two float32 tables of (rows x m, K) per block: the one filled by cell and its reordering.
     rows_per_pass = max(1, CELL_TABLE_BYTES // (8 * max(query_cells.shape[1], 1) * k))
@@ -216,18 +224,26 @@ def nearest_in_images_by_cells(
     return _sqdist(best)
 
 
+def entries_by_cell(
+    query_cells: np.ndarray, n_cells: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (query row, cell) entries of ``query_cells`` (N, m) grouped by cell: their order,
+    each entry's query row, and each cell's first entry (cells past ``n_cells`` are left out:
+    the map has no rows there)."""
+    flat_cells = np.asarray(query_cells, np.int64).ravel()
+    by_cell = np.argsort(flat_cells, kind="stable")
+    entry_rows = by_cell // query_cells.shape[1]
+    q_bounds = np.searchsorted(flat_cells[by_cell], np.arange(n_cells + 1))
+    return by_cell, entry_rows, q_bounds
+
+
 def _largest_products(
     q: np.ndarray, query_cells: np.ndarray, arena: _CellArena, k: int
 ) -> np.ndarray:
     """(N, K): each quantized query row's largest product with each image's rows in the row's
     cells (-1: none there)."""
     n, m = len(q), query_cells.shape[1]
-    n_cells = len(arena.widths)
-    # (query row, cell) entries grouped by cell; cells the map does not have are ignored.
-    flat_cells = np.asarray(query_cells, np.int64).ravel()
-    by_cell = np.argsort(flat_cells, kind="stable")
-    entry_rows = by_cell // m
-    q_bounds = np.searchsorted(flat_cells[by_cell], np.arange(n_cells + 1))
+    by_cell, entry_rows, q_bounds = entries_by_cell(query_cells, len(arena.widths))
     searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
     found = np.full((n * m, k), -1.0, np.float32)
     sizes = arena.widths.sum(axis=1).tolist()

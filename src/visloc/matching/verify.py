@@ -13,6 +13,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from visloc.matching import hamming
 from visloc.matching.nn import mutual_matches
 from visloc.matching.options import MatchOptions
 
@@ -64,12 +65,18 @@ def verified_matches(
     ratio_squared: float = 0.64,
     model: Model = "fundamental",
     threshold_px: float = 3.0,
+    binary: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mutual ratio-test matches between two images' unit descriptors (e.g. RootSIFT; rows of
-    ``unit_a`` index ``keypoints_a``): their row pairs, and which agree with one model."""
-    rows, columns = mutual_matches(
-        unit_a, unit_b, MatchOptions(ratio_squared=ratio_squared, matcher="brute")
-    )
+    ``unit_a`` index ``keypoints_a``), or with ``binary`` their packed bits compared by Hamming
+    distance (:mod:`visloc.matching.hamming`): their row pairs, and which agree with one
+    model."""
+    if binary:
+        rows, columns = hamming.mutual_matches(unit_a, unit_b, ratio_squared)
+    else:
+        rows, columns = mutual_matches(
+            unit_a, unit_b, MatchOptions(ratio_squared=ratio_squared, matcher="brute")
+        )
     inliers = geometric_inliers(
         keypoints_a[rows, :2], keypoints_b[columns, :2], model, threshold_px=threshold_px
     )

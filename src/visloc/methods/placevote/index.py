@@ -15,9 +15,10 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.features.registry import UnitRows, local_feature
+from visloc.index.binary_tree import WordTree, stored_tree, train_binary_tree, tree_rows
 from visloc.index.inverted_file import InvertedFile
 from visloc.index.vocabulary import training_rows
-from visloc.index.vocabulary_tree import VocabularyTree, train_tree, tree_branching
+from visloc.index.vocabulary_tree import train_tree, tree_branching
 from visloc.io.layouts import Dataset
 from visloc.methods.indexing import IndexInput, PlaceLabels, ProgressCallback
 
@@ -34,6 +35,9 @@ class RetrievalIndexOptions:
     #: The vocabulary is trained on at most this many features, sampled evenly over images.
     training_sample: int = bounded(300_000, 1000, 10_000_000)
     seed: int = 0
+    #: A binary feature's words are bit vectors (k-majority on its packed bits, found by
+    #: Hamming distance: :mod:`visloc.index.binary_tree`); off: k-means on its unit rows.
+    binary_words: bool = True
 
 
 @dataclass
@@ -41,7 +45,7 @@ class RetrievalIndex:
     """The artefact: the vocabulary tree, the inverted file, and each map feature's word."""
 
     options: dict[str, Any]
-    tree: VocabularyTree
+    tree: WordTree
     inverted: InvertedFile
     #: image id -> the word of each of its features (in the stored feature order).
     feature_words: dict[int, np.ndarray]
@@ -64,7 +68,7 @@ class RetrievalIndex:
         parts = np.split(arrays["feature_words"], np.cumsum(arrays["feature_word_counts"])[:-1])
         return cls(
             options,
-            VocabularyTree.from_arrays(arrays, "tree."),
+            stored_tree(arrays, "tree."),
             inverted,
             {int(i): w for i, w in zip(inverted.image_ids, parts, strict=True)},
         )
@@ -73,7 +77,7 @@ class RetrievalIndex:
         self, image_ids: list[int], descriptors: list[np.ndarray], unit_rows: UnitRows
     ) -> None:
         """Index more images with the trained vocabulary (no retraining)."""
-        each = (unit_rows(d, 1.0) for d in descriptors)
+        each = (tree_rows(self.tree, d, unit_rows) for d in descriptors)
         words = [w.astype(np.int32) for w in self.tree.assign_each(each)]
         self.inverted.add(words, np.asarray(image_ids, np.int64))
         self.feature_words.update(dict(zip(image_ids, words, strict=True)))
@@ -122,18 +126,19 @@ class RetrievalIndexer:
     ) -> RetrievalIndex:
         """Sample, train, then assign every image's features (two passes over the images)."""
         ids = [i.id for i in source.images]
-        unit_rows = local_feature(source.settings.extractor).unit_rows
+        feature = local_feature(source.settings.extractor)
+        bits = feature.binary and options.binary_words
         rng = np.random.default_rng(options.seed)
         per_image = max(1, math.ceil(options.training_sample / max(len(ids), 1)))
         sample, total = [], 0
         for image_id in ids:
             descriptors = source.features(image_id).descriptors
             total += len(descriptors)
-            sample.append(
-                unit_rows(descriptors[training_rows(len(descriptors), per_image, rng)], 1.0)
-            )
+            kept = descriptors[training_rows(len(descriptors), per_image, rng)]
+            sample.append(kept if bits else feature.unit_rows(kept, 1.0))
         branching = tree_branching(total, options.features_per_word, options.max_branching)
-        tree = train_tree(
+        train = train_binary_tree if bits else train_tree
+        tree: WordTree = train(
             np.concatenate(sample), branching, sample=options.training_sample, seed=options.seed
         )
         index = RetrievalIndex(
@@ -143,7 +148,10 @@ class RetrievalIndexer:
             {},
         )
         words = []
-        each = (unit_rows(source.features(image_id).descriptors, 1.0) for image_id in ids)
+        each = (
+            tree_rows(tree, source.features(image_id).descriptors, feature.unit_rows)
+            for image_id in ids
+        )
         for done, image_words in enumerate(tree.assign_each(each), start=1):
             words.append(image_words.astype(np.int32))
             if progress is not None:

@@ -28,7 +28,7 @@ import numpy as np
 from visloc.errors import IncompatibleMapError
 from visloc.features.registry import feature_names
 from visloc.geometry.places import view_is_near
-from visloc.index.vocabulary_tree import VocabularyTree
+from visloc.index.binary_tree import tree_rows
 from visloc.methods.base import FeatureLocalizer, StageClock
 from visloc.methods.placevote.answer import (
     Outcome,
@@ -97,16 +97,21 @@ class VislocLocalizer(FeatureLocalizer):
         too_few = self.too_few_features(features, timings)
         if too_few is not None:
             return too_few, None
-        query = self.feature.unit_rows(features.descriptors, 1.0)
+        # Matching takes a binary feature's packed bits as they are (Hamming distances), a
+        # float feature's unit rows; the vocabulary tree its own kind (a tree of bits: the
+        # packed bits, never unpacked).
+        query = tree_rows(self.prepared.tree, features.descriptors, self.feature.unit_rows)
+        matched = features.descriptors if self.feature.binary else query
         if within is not None:
-            followed = self.follow(query, features, rgb.shape, camera, within, timings)
+            followed = self.follow(matched, features, rgb.shape, camera, within, timings)
             if followed is not None:
                 return followed
-        return self._search(query, features, rgb.shape, camera, timings)
+        return self._search(query, matched, features, rgb.shape, camera, timings)
 
     def _search(
         self,
         query: np.ndarray,
+        matched: np.ndarray,
         features: Features,
         shape: tuple[int, ...],
         camera: Camera | None,
@@ -117,15 +122,15 @@ class VislocLocalizer(FeatureLocalizer):
         with stage("retrieval"):
             ids, similarity, query_cells = self._shortlist(query)
         with stage("matching"):
-            best = self._nearest(query, ids, query_cells)
+            best = self._nearest(matched, ids, query_cells)
         with stage("voting"):
             voted = self._vote(ids, best)
         with stage("verification"):
-            region = self._verify_region(query, features, voted)
+            region = self._verify_region(matched, features, voted)
         camera_pose = None
         if self._wants_pose(region.evidence):
             with stage("pose"):
-                camera_pose = self._pose(query, features, shape, camera, voted, region)
+                camera_pose = self._pose(matched, features, shape, camera, voted, region)
         verdict = self._judge(voted, region)
         outcome = searched_outcome(
             self.prepared, voted, region, verdict, similarity, camera_pose, self.hops
@@ -137,7 +142,7 @@ class VislocLocalizer(FeatureLocalizer):
 
     def follow(
         self,
-        query: np.ndarray,
+        matched: np.ndarray,
         features: Features,
         shape: tuple[int, ...],
         camera: Camera | None,
@@ -156,7 +161,7 @@ class VislocLocalizer(FeatureLocalizer):
             ids = self._expected(within)
             # Every expected image, not the first that passes: stopping there answered
             # look-alike stretches of the loop wrong (docs/results.md §12).
-            verified = self._verify(query, features, ids, list(range(len(ids))))
+            verified = self._verify(matched, features, ids, list(range(len(ids))))
         inliers = {v.position: v.count for v in verified}
         if not verified or not shows_scene(max(inliers.values()), self.options.decision):
             return None
@@ -194,16 +199,16 @@ class VislocLocalizer(FeatureLocalizer):
     def retrieve(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The ``k`` map images the inverted file scores highest for the unit rows
         ``query``: their ids, tf-idf similarities, and each feature's vocabulary cells."""
-        tree: VocabularyTree = self.prepared.tree
+        tree = self.prepared.tree
         query_cells = tree.top_cells(query, max(1, self.options.voting.cells))
         words = tree.assign(query, query_cells[:, 0])
         ids, similarity = self.prepared.search.top(words, k)
         return ids, similarity, query_cells
 
-    def _nearest(self, query: np.ndarray, ids: np.ndarray, query_cells: np.ndarray) -> np.ndarray:
+    def _nearest(self, matched: np.ndarray, ids: np.ndarray, query_cells: np.ndarray) -> np.ndarray:
         """Place-level matching: each voting feature's nearest distance in each shortlisted
         image (within its vocabulary cells where ``voting.cells`` is set)."""
-        voters = self._voters(query)
+        voters = self._voters(matched)
         cells = query_cells[: len(voters)] if self.options.voting.cells > 0 else None
         return self.prepared.search.nearest(voters, ids, cells, self.options.voting.map_features)
 
@@ -212,7 +217,7 @@ class VislocLocalizer(FeatureLocalizer):
         map_places = np.array([self.prepared.place_of[int(i)] for i in ids], np.int64)
         return vote(ids, best, map_places, self.prepared.reach, self.prepared.voting_ratio)
 
-    def _verify_region(self, query: np.ndarray, features: Features, voted: Voted) -> Region:
+    def _verify_region(self, matched: np.ndarray, features: Features, voted: Voted) -> Region:
         """Verification of the winner's neighbourhood: its best-voted images, and the
         retrieval's two best wherever they are (when no feature tells places apart, these
         still show whether the scene is here); the view among them (:meth:`_view`)."""
@@ -222,14 +227,14 @@ class VislocLocalizer(FeatureLocalizer):
         home = [k for k in by_votes.tolist() if voted.image_place[k] == voted.winner][:1]
         first = [*home, *by_votes[: self.options.verification.images].tolist(), 0, 1]
         chosen = [k for k in dict.fromkeys(first) if k < len(voted.ids)]
-        verified = self._verify(query, features, voted.ids, chosen)
+        verified = self._verify(matched, features, voted.ids, chosen)
         inliers = {v.position: v.count for v in verified}
         view = self._view(voted, verified, inliers, image_votes)
         return Region(by_votes, image_votes, verified, inliers, view)
 
     def _pose(
         self,
-        query: np.ndarray,
+        matched: np.ndarray,
         features: Features,
         shape: tuple[int, ...],
         camera: Camera | None,
@@ -242,7 +247,7 @@ class VislocLocalizer(FeatureLocalizer):
         more = [k for k in region.by_votes[: self.options.pose.images].tolist() if k not in checked]
         pooled = region.verified
         if more:
-            pooled = pooled + self._verify(query, features, voted.ids, more)
+            pooled = pooled + self._verify(matched, features, voted.ids, more)
         view_intrinsics = self.prepared.images[int(voted.ids[region.view.position])].intrinsics
         return pose_from_matches(
             features, shape, camera, [v.matches for v in pooled], view_intrinsics, self.options.pose
@@ -316,11 +321,11 @@ class VislocLocalizer(FeatureLocalizer):
             and shows_scene(evidence_inliers, self.options.decision)
         )
 
-    def _voters(self, query: np.ndarray) -> np.ndarray:
-        """The query features that vote: its ``voting.query_features`` strongest (all: the
-        query itself, which a cluster shares once for both rounds)."""
+    def _voters(self, matched: np.ndarray) -> np.ndarray:
+        """The query rows that vote: its ``voting.query_features`` strongest (all: the query's
+        matched rows themselves, which a cluster shares once for both rounds)."""
         strongest = self.options.voting.query_features
-        return query if not strongest or strongest >= len(query) else query[:strongest]
+        return matched if not strongest or strongest >= len(matched) else matched[:strongest]
 
     def _view(
         self,
@@ -345,13 +350,13 @@ class VislocLocalizer(FeatureLocalizer):
         return min(retrieval.shortlist, max(1, int(retrieval.max_share * self.prepared.n_indexed)))
 
     def _verify(
-        self, query: np.ndarray, features: Features, ids: np.ndarray, order: list[int]
+        self, matched: np.ndarray, features: Features, ids: np.ndarray, order: list[int]
     ) -> list[Verified]:
         """Mutual matches and a two-view model for some of the images (positions in ids)."""
         if not order:
             return []
         found = self.prepared.search.verify(
-            query,
+            matched,
             features.keypoints,
             [int(ids[position]) for position in order],
             self.prepared.verification,

@@ -13,8 +13,8 @@ from scipy import sparse
 
 from visloc.errors import IncompatibleMapError
 from visloc.features.registry import LocalFeature
+from visloc.index.binary_tree import WordTree
 from visloc.index.inverted_file import InvertedFile
-from visloc.index.vocabulary_tree import VocabularyTree
 from visloc.matching.places import MAX_REACH_PAIRS, place_reach
 from visloc.methods.indexing import ARTEFACT_NAME, stored_artefact
 from visloc.methods.placevote.index import KEY, RetrievalIndex
@@ -34,7 +34,7 @@ class PreparedMap:
 
     #: The map's images answered from: one shard here, or the shards on a cluster.
     search: ImageSearch
-    tree: VocabularyTree
+    tree: WordTree
     images: dict[int, StoredImage]
     n_indexed: int
     place_names: list[str]
@@ -94,7 +94,7 @@ def prepare_map(
             index.feature_words,
             word_cells(index),
             options.memory.matchable_cache_mb,
-            unit_rows=feature.unit_rows,
+            feature=feature,
         )
         indexed = set(index.inverted.image_ids.tolist())
     if indexed - set(images):

@@ -25,7 +25,7 @@ import numpy as np
 from visloc.config import DB_ENVIRONMENT
 from visloc.engine.ray_executor import NAMESPACE, connect, ray_module
 from visloc.errors import IncompatibleMapError, OptionError, ServiceError, VislocError
-from visloc.index.vocabulary_tree import VocabularyTree
+from visloc.index.binary_tree import WordTree, stored_tree
 from visloc.methods.placevote.index import KEY
 from visloc.methods.placevote.sharding import ShardSet, StoredShard
 from visloc.store import MapData, MapStore
@@ -78,7 +78,7 @@ def _errors_to_visloc(ray: Any, what: str, timeout: float) -> Iterator[None]:
         raise ServiceError(f"{what}: a shard is down: {' '.join(str(exc).split())[:300]}") from None
 
 
-def attach_shards(map_data: MapData, method_options: Any) -> tuple[VocabularyTree, ShardSet]:
+def attach_shards(map_data: MapData, method_options: Any) -> tuple[WordTree, ShardSet]:
     """The map's vocabulary tree (read here) and its shards on the cluster of
     ``executor.ray_address``, created where they do not exist yet (``shards.*``)."""
     options = method_options.shards
@@ -92,7 +92,7 @@ def attach_shards(map_data: MapData, method_options: Any) -> tuple[VocabularyTre
         raise IncompatibleMapError(
             f"map {name!r} has no visloc index: run 'visloc map index --map {name}'"
         )
-    tree = VocabularyTree.from_arrays(found[1], "tree.")
+    tree = stored_tree(found[1], "tree.")
     count = options.count or max(1, int(ray.cluster_resources().get("CPU", 1)))
     # BLAS threads per shard: the cluster's CPUs shared among the shards (Ray's default for
     # an actor without CPUs is one thread; one shard on a 2-core machine matched 1.3x slower).

@@ -29,8 +29,9 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.errors import IncompatibleMapError
-from visloc.features.registry import UnitRows
+from visloc.features.registry import LocalFeature
 from visloc.index.inverted_file import InvertedFile
+from visloc.matching import hamming
 from visloc.matching.places import (
     CellRows,
     group_by_cell,
@@ -139,11 +140,11 @@ class Shard:
         cells: np.ndarray,
         cache_mb: int,
         *,
-        unit_rows: UnitRows,
+        feature: LocalFeature,
         label: str = "shard 1/1",
     ) -> None:
         self._read = read
-        self._unit_rows = unit_rows
+        self._feature = feature
         self.inverted = inverted
         self._feature_words = feature_words
         self._word_cell = cells
@@ -186,9 +187,12 @@ class Shard:
         """Each query row's nearest squared distance in each image (see
         :class:`ImageSearch`); with ``query_cells``, only within the features' nearest cells."""
         images = self._matchable([int(i) for i in image_ids], map_features)
+        binary = self._feature.binary
         if query_cells is None:
-            return nearest_in_images(query, [image.rows for image in images])
-        return nearest_in_images_by_cells(query, query_cells, images)
+            nearest = hamming.nearest_in_images if binary else nearest_in_images
+            return nearest(query, [image.rows for image in images])
+        by_cells = hamming.nearest_in_images_by_cells if binary else nearest_in_images_by_cells
+        return by_cells(query, query_cells, images)
 
     def verify(
         self,
@@ -215,6 +219,7 @@ class Shard:
                 ratio_squared=options.ratio_squared,
                 model=options.model,
                 threshold_px=options.threshold_px,
+                binary=self._feature.binary,
             )
             points = None if features.points3d is None else features.points3d[columns]
             out.append(ImageMatches(image_id, rows, columns, inliers, points))
@@ -258,9 +263,16 @@ class Shard:
             for key in missing:
                 image_id = key[0]
                 cells = self._word_cell[self._feature_words[image_id]][:strongest]
-                rows = matchable_rows(features[image_id].descriptors[:strongest], self._unit_rows)
+                rows = self._rows(features[image_id].descriptors[:strongest])
                 found[key] = self._remember(key, group_by_cell(rows, cells, self._n_cells))
         return [found[key] for key in keys]
+
+    def _rows(self, descriptors: np.ndarray) -> np.ndarray:
+        """Stored descriptors as they are matched: packed bits for a binary feature, else
+        quantized unit rows."""
+        if self._feature.binary:
+            return np.ascontiguousarray(descriptors, np.uint8)
+        return matchable_rows(descriptors, self._feature.unit_rows)
 
     def _remember(self, key: tuple[int, int], grouped: CellRows) -> CellRows:
         """Keep an image's grouped descriptors in the byte-bounded LRU (oldest out first)."""

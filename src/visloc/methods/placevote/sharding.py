@@ -65,7 +65,7 @@ class StoredShard(Shard):
             {},
             np.zeros(0, np.int64),
             cache_mb,
-            unit_rows=local_feature(stored.extractor).unit_rows,
+            feature=local_feature(stored.extractor),
             label=f"{number + 1}/{count}",
         )
         self.sync()

@@ -1,0 +1,209 @@
+"""A two-level vocabulary tree of bit vectors, for binary descriptors (as DBoW2 builds one for
+ORB): k-majority of k-majority — words are the per-bit majority of their members, and
+descriptors go to the nearest word by Hamming distance — over the packed bits as stored, so a
+binary feature is never unpacked to find its words. The same interface and the same arrays as
+:class:`visloc.index.vocabulary_tree.VocabularyTree` (uint8 rows where that has float32), which
+:func:`stored_tree` tells apart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import faiss
+import numpy as np
+
+from visloc.features.registry import UnitRows
+from visloc.index.vocabulary_tree import BATCH_ROWS, VocabularyTree
+
+
+def _binary_index(words: np.ndarray) -> faiss.IndexBinaryFlat:
+    index = faiss.IndexBinaryFlat(8 * words.shape[1])
+    index.add(np.ascontiguousarray(words, np.uint8))
+    return index
+
+
+def _packed(rows: np.ndarray) -> np.ndarray:
+    """Packed descriptors as faiss takes them; anything else (unit rows) is refused."""
+    if rows.dtype != np.uint8:
+        raise TypeError(f"a tree of bits takes packed uint8 descriptors, not {rows.dtype}")
+    return np.ascontiguousarray(rows)
+
+
+def _nearest(index: faiss.IndexBinaryFlat, rows: np.ndarray, count: int = 1) -> np.ndarray:
+    _, found = index.search(_packed(rows), count)
+    return found.astype(np.int64)
+
+
+@dataclass
+class BinaryVocabularyTree:
+    """Top words and the leaf words of each (rows ``leaf_starts[c]`` to
+    ``leaf_starts[c + 1]`` of ``leaves``), packed bits; a word's id is its leaf row."""
+
+    top: np.ndarray  # (B, bytes) uint8
+    leaves: np.ndarray  # (W, bytes) uint8
+    leaf_starts: np.ndarray  # (B + 1,) int64
+
+    def __post_init__(self) -> None:
+        self._top_index = _binary_index(self.top)
+        self._leaf_indexes = [
+            _binary_index(self.leaves[a:b])
+            for a, b in zip(self.leaf_starts[:-1], self.leaf_starts[1:], strict=True)
+        ]
+
+    @property
+    def n_words(self) -> int:
+        """Leaf words in the tree."""
+        return len(self.leaves)
+
+    def top_cells(self, descriptors: np.ndarray, count: int = 1) -> np.ndarray:
+        """The ``count`` nearest top words of each packed descriptor, nearest first."""
+        if len(descriptors) == 0:
+            return np.zeros((0, count), np.int64)
+        return _nearest(self._top_index, descriptors, min(count, len(self.top)))
+
+    def assign(self, descriptors: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
+        """The leaf word of each packed descriptor, through its nearest top word (or the
+        given ``cells``)."""
+        data = _packed(descriptors)
+        if cells is None:
+            cells = self.top_cells(data)[:, 0]
+        words = np.zeros(len(data), np.int64)
+        order = np.argsort(cells, kind="stable")
+        present, starts = np.unique(cells[order], return_index=True)
+        bounds = np.append(starts, len(order))
+        for cell, a, b in zip(present, bounds[:-1], bounds[1:], strict=True):
+            rows = order[a:b]
+            words[rows] = (
+                self.leaf_starts[cell] + _nearest(self._leaf_indexes[cell], data[rows])[:, 0]
+            )
+        return words
+
+    def assign_each(
+        self, descriptor_sets: Iterable[np.ndarray], *, batch_rows: int = BATCH_ROWS
+    ) -> Iterator[np.ndarray]:
+        """The leaf words of each descriptor set in turn, assigned in batches."""
+        pending: list[np.ndarray] = []
+        rows = 0
+        for descriptors in descriptor_sets:
+            pending.append(_packed(descriptors))
+            rows += len(descriptors)
+            if rows >= batch_rows:
+                yield from self._assign_batch(pending)
+                pending, rows = [], 0
+        if pending:
+            yield from self._assign_batch(pending)
+
+    def _assign_batch(self, sets: list[np.ndarray]) -> list[np.ndarray]:
+        words = self.assign(np.concatenate(sets))
+        return np.split(words, np.cumsum([len(d) for d in sets])[:-1])
+
+    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The tree as raw arrays (uint8 words)."""
+        return {
+            f"{prefix}top": self.top,
+            f"{prefix}leaves": self.leaves,
+            f"{prefix}leaf_starts": self.leaf_starts.astype(np.int64),
+        }
+
+
+#: Either tree: they answer the same calls.
+WordTree = VocabularyTree | BinaryVocabularyTree
+
+
+def tree_rows(tree: WordTree, descriptors: np.ndarray, unit_rows: UnitRows) -> np.ndarray:
+    """Stored descriptors as ``tree`` descends on them: packed bits for a tree of bits, unit
+    rows for a tree of floats."""
+    if isinstance(tree, BinaryVocabularyTree):
+        return np.ascontiguousarray(descriptors, np.uint8)
+    return unit_rows(descriptors, 1.0)
+
+
+def stored_tree(arrays: dict[str, np.ndarray], prefix: str = "") -> WordTree:
+    """The tree stored under ``prefix``: of bits where its words are uint8, else of floats
+    (every map indexed before binary trees has one of those, and keeps it)."""
+    top, leaves = arrays[f"{prefix}top"], arrays[f"{prefix}leaves"]
+    starts = arrays[f"{prefix}leaf_starts"]
+    if top.dtype == np.uint8:
+        return BinaryVocabularyTree(top, leaves, starts)
+    return VocabularyTree(top, leaves, starts)
+
+
+#: k-majority's seeding looks at most this many rows (a random sample of larger sets).
+SEEDING_ROWS = 20_000
+
+
+def _seed_words(unique: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """k distinct rows chosen as k-means++ chooses (each next one with probability in
+    proportion to its squared Hamming distance to the nearest chosen): far apart, so that
+    no cluster starts with two words and another with none."""
+    pool = unique
+    if len(pool) > SEEDING_ROWS:
+        pool = pool[np.sort(rng.choice(len(pool), SEEDING_ROWS, replace=False))]
+    chosen = [int(rng.integers(len(pool)))]
+    nearest = np.bitwise_count(pool ^ pool[chosen[0]]).sum(axis=1, dtype=np.int64)
+    for _ in range(1, k):
+        weights = nearest.astype(np.float64) ** 2
+        total = weights.sum()
+        pick = int(rng.choice(len(pool), p=weights / total)) if total > 0 else len(chosen)
+        chosen.append(pick)
+        distance = np.bitwise_count(pool ^ pool[pick]).sum(axis=1, dtype=np.int64)
+        np.minimum(nearest, distance, out=nearest)
+    return pool[chosen].copy()
+
+
+def k_majority(data: np.ndarray, k: int, seed: int = 0, iterations: int = 10) -> np.ndarray:
+    """``k`` words of packed rows: seeded as k-means++ seeds, then every row assigned to its
+    nearest word (Hamming) and each word made its members' per-bit majority, ``iterations``
+    times or until no word changes (a word left without members keeps its bits)."""
+    data = np.ascontiguousarray(data, np.uint8)
+    # Distinct rows, each row one opaque item (np.unique over axis 0 sorts column by column).
+    items = np.unique(data.view(np.dtype((np.void, data.shape[1]))).ravel())
+    unique = items.view(np.uint8).reshape(len(items), data.shape[1])
+    k = min(k, len(unique))
+    words = _seed_words(unique, k, np.random.default_rng(seed))
+    bits = np.unpackbits(data, axis=1)
+    for _ in range(iterations):
+        labels = _nearest(_binary_index(words), data)[:, 0]
+        order = np.argsort(labels, kind="stable")
+        present, starts = np.unique(labels[order], return_index=True)
+        sums = np.add.reduceat(bits[order].astype(np.int32), starts, axis=0)
+        counts = np.diff(np.append(starts, len(order)))
+        majority = np.packbits((2 * sums > counts[:, None]).astype(np.uint8), axis=1)
+        if np.array_equal(words[present], majority):
+            break
+        words[present] = majority
+    return words
+
+
+def train_binary_tree(
+    descriptors: np.ndarray,
+    branching: int,
+    *,
+    sample: int = 300_000,
+    seed: int = 0,
+    iterations: int = 10,
+) -> BinaryVocabularyTree:
+    """A tree of bits trained on (a random sample of) packed descriptors: k-majority for the
+    top words, then k-majority of each top word's share of the sample for its leaves."""
+    data = np.ascontiguousarray(descriptors, np.uint8)
+    rng = np.random.default_rng(seed)
+    if len(data) > sample:
+        data = data[np.sort(rng.choice(len(data), sample, replace=False))]
+    top = k_majority(data, min(branching, len(data)), seed, iterations)
+    cells = _nearest(_binary_index(top), data)[:, 0]
+    leaves, starts = [], [0]
+    for cell in range(len(top)):
+        members = data[cells == cell]
+        if len(members) == 0:  # an empty top word keeps itself as its one leaf
+            words = top[cell : cell + 1]
+        else:
+            words = k_majority(members, min(branching, len(members)), seed + cell, iterations)
+        leaves.append(words)
+        starts.append(starts[-1] + len(words))
+    return BinaryVocabularyTree(
+        np.ascontiguousarray(top, np.uint8),
+        np.ascontiguousarray(np.concatenate(leaves), np.uint8),
+        np.asarray(starts, np.int64),
+    )

@@ -1,0 +1,130 @@
+"""Binary descriptors matched as bits: Hamming distances by popcount (faiss' SIMD kernels) on
+the packed uint8 rows as they are stored — 32 bytes a TEBLID-256 descriptor, where its unit
+rows (:func:`visloc.features.orb.binary_unit_rows`) take 1 KiB and a float matrix product.
+
+Every distance is given back on the unit rows' scale, ``4 H / bits`` — exactly the squared
+distance of the ±1/√bits rows, without their float rounding — so the place-level ratio test,
+the mutual ratio test and :data:`visloc.matching.places.MAX_SQDIST` (chance level, half the
+bits differing) keep their meaning for a binary feature. Integer distances: the same image
+gives the same distances in any block, any shard.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import faiss
+import numpy as np
+
+from visloc.matching.nn import mutual_mask, two_nearest
+from visloc.matching.places import MAX_SQDIST, CellRows, cell_arena, entries_by_cell
+
+#: At most this many distance entries (int32) at once.
+BLOCK_ENTRIES = 4_000_000
+
+
+def hamming_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) int32 Hamming distances between packed rows ``a`` (N, B) and ``b`` (M, B)."""
+    a = np.ascontiguousarray(a, np.uint8)
+    b = np.ascontiguousarray(b, np.uint8)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"rows of {a.shape[1]} and {b.shape[1]} bytes cannot be compared")
+    out = np.empty((len(a), len(b)), np.int32)
+    if len(a) and len(b):
+        if a.shape[1] % 8 == 0:
+            # faiss' SWIG functions have no stubs.
+            faiss.hammings(  # type: ignore[attr-defined]
+                faiss.swig_ptr(a), faiss.swig_ptr(b), len(a), len(b), a.shape[1],
+                faiss.swig_ptr(out),
+            )  # fmt: skip
+        else:  # faiss' kernels take whole 64-bit words
+            out[:] = np.bitwise_count(a[:, None, :] ^ b[None, :, :]).sum(axis=2, dtype=np.int32)
+    return out
+
+
+def unit_sqdist(distances: np.ndarray, n_bytes: int) -> np.ndarray:
+    """Hamming distances as the unit rows' squared distances, ``4 H / bits`` (float32)."""
+    return np.multiply(distances, np.float32(4.0 / (8 * n_bytes)), dtype=np.float32)
+
+
+def nearest_in_images(
+    query: np.ndarray, images: Sequence[np.ndarray], *, block: int = 40_000
+) -> np.ndarray:
+    """Each packed query row's smallest distance to every image's packed rows, on the unit
+    rows' scale: (N, K), ``MAX_SQDIST`` for an empty image (as
+    :func:`visloc.matching.places.nearest_in_images` for float rows)."""
+    n, k = len(query), len(images)
+    best = np.full((n, k), -1, np.int32)
+    sizes = np.array([len(i) for i in images], np.int64)
+    start = 0
+    while start < k:
+        stop, columns = start, 0
+        while stop < k and (stop == start or columns + sizes[stop] <= block):
+            columns += sizes[stop]
+            stop += 1
+        present = [j for j in range(start, stop) if sizes[j]]
+        if present and n:
+            distances = hamming_distances(query, np.concatenate([images[j] for j in present]))
+            offsets = np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
+            best[:, present] = np.minimum.reduceat(distances, offsets, axis=1)
+        start = stop
+    return _with_empty(best, query.shape[1])
+
+
+def nearest_in_images_by_cells(
+    query: np.ndarray, query_cells: np.ndarray, images: Sequence[CellRows]
+) -> np.ndarray:
+    """Like :func:`nearest_in_images`, but each query row is compared only with the map rows
+    in one of its ``query_cells`` (N, m) (as the float path's
+    :func:`visloc.matching.places.nearest_in_images_by_cells`)."""
+    n, k = len(query), len(images)
+    if n == 0 or k == 0 or not any(len(image.rows) for image in images):
+        return np.full((n, k), MAX_SQDIST, np.float32)
+    arena = cell_arena(images)
+    m = query_cells.shape[1]
+    by_cell, entry_rows, q_bounds = entries_by_cell(query_cells, len(arena.widths))
+    searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
+    found = np.full((n * m, k), -1, np.int32)
+    sizes = arena.widths.sum(axis=1).tolist()
+    for cell in np.flatnonzero(searched).tolist():
+        low, high = q_bounds[cell], q_bounds[cell + 1]
+        widths = arena.widths[cell]
+        start = arena.cell_start[cell]
+        cell_rows = arena.rows[start : start + sizes[cell]]
+        distances = hamming_distances(cell_rows, query[entry_rows[low:high]])
+        present = int(widths[0])
+        nearest, at = distances[:present], present
+        for width in widths[1:].tolist():
+            if width == 0:
+                break
+            np.minimum(nearest[:width], distances[at : at + width], out=nearest[:width])
+            at += width
+        found[low:high, arena.by_count[:present, cell]] = nearest.T
+    # Each query row's best over its m cells (-1, nothing compared, counts as the worst).
+    per_entry = np.empty_like(found)
+    per_entry[by_cell] = found
+    per_entry = per_entry.reshape(n, m, k)
+    worst = np.iinfo(np.int32).max
+    best = np.where(per_entry < 0, worst, per_entry).min(axis=1)
+    return _with_empty(np.where(best == worst, -1, best), query.shape[1])
+
+
+def _with_empty(best: np.ndarray, n_bytes: int) -> np.ndarray:
+    """Smallest Hamming distances on the unit rows' scale, at most ``MAX_SQDIST``: nothing
+    compared (-1), and anything past chance level (more than half the bits differ), is
+    chance level — as the float path gives it."""
+    unit = np.minimum(unit_sqdist(best, n_bytes), np.float32(MAX_SQDIST))
+    return np.where(best < 0, np.float32(MAX_SQDIST), unit).astype(np.float32)
+
+
+def mutual_matches(
+    a: np.ndarray, b: np.ndarray, ratio_squared: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (rows of a, rows of b) of the mutual ratio-test matches of packed rows:
+    ``ratio_squared`` a threshold on the unit rows' squared distances, as the float path's."""
+    if len(a) < 2 or len(b) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    distances = unit_sqdist(hamming_distances(a, b), a.shape[1])
+    forward, reverse = two_nearest(distances, axis=1), two_nearest(distances, axis=0)
+    rows = np.flatnonzero(mutual_mask(forward, reverse, ratio_squared))
+    return rows, forward.index[rows]
