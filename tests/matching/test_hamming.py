@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from visloc.features.bits import hamming_distances
 from visloc.features.orb import binary_unit_rows
 from visloc.matching import hamming
 from visloc.matching.nn import mutual_matches as float_mutual_matches
@@ -31,10 +32,10 @@ def _popcount_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def test_hamming_distances_are_the_popcount_of_the_xor(n_bytes):
     rng = np.random.default_rng(1)
     a, b = _bits(rng, 37, n_bytes), _bits(rng, 53, n_bytes)
-    assert np.array_equal(hamming.hamming_distances(a, b), _popcount_reference(a, b))
-    assert hamming.hamming_distances(a[:0], b).shape == (0, 53)
+    assert np.array_equal(hamming_distances(a, b), _popcount_reference(a, b))
+    assert hamming_distances(a[:0], b).shape == (0, 53)
     with pytest.raises(ValueError, match="bytes"):
-        hamming.hamming_distances(a, _bits(rng, 3, n_bytes + 1))
+        hamming_distances(a, _bits(rng, 3, n_bytes + 1))
 
 
 def test_unit_scale_is_the_unit_rows_squared_distance():
@@ -42,7 +43,7 @@ def test_unit_scale_is_the_unit_rows_squared_distance():
     a, b = _bits(rng, 20), _bits(rng, 30)
     unit_a, unit_b = binary_unit_rows(a), binary_unit_rows(b)
     exact = ((unit_a[:, None, :] - unit_b[None, :, :]) ** 2).sum(axis=2)
-    scaled = hamming.unit_sqdist(hamming.hamming_distances(a, b), 32)
+    scaled = hamming.unit_sqdist(hamming_distances(a, b), 32)
     assert np.allclose(scaled, exact, atol=1e-6)
     assert hamming.unit_sqdist(np.array([128]), 32)[0] == MAX_SQDIST  # half the bits: chance
 

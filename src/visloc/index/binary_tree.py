@@ -11,29 +11,37 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
-import faiss
 import numpy as np
 
+from visloc.features.bits import hamming_distances
 from visloc.features.registry import UnitRows
 from visloc.index.vocabulary_tree import BATCH_ROWS, VocabularyTree
 
-
-def _binary_index(words: np.ndarray) -> faiss.IndexBinaryFlat:
-    index = faiss.IndexBinaryFlat(8 * words.shape[1])
-    index.add(np.ascontiguousarray(words, np.uint8))
-    return index
+#: At most this many distances (int32) at once when rows are assigned to words.
+NEAREST_ENTRIES = 4_000_000
 
 
 def _packed(rows: np.ndarray) -> np.ndarray:
-    """Packed descriptors as faiss takes them; anything else (unit rows) is refused."""
+    """Packed descriptors as the kernels take them; anything else (unit rows) is refused."""
     if rows.dtype != np.uint8:
         raise TypeError(f"a tree of bits takes packed uint8 descriptors, not {rows.dtype}")
     return np.ascontiguousarray(rows)
 
 
-def _nearest(index: faiss.IndexBinaryFlat, rows: np.ndarray, count: int = 1) -> np.ndarray:
-    _, found = index.search(_packed(rows), count)
-    return found.astype(np.int64)
+def _nearest(words: np.ndarray, rows: np.ndarray, count: int = 1) -> np.ndarray:
+    """The ``count`` nearest words of each row (Hamming; the first word of equal ones), from
+    one popcount distance matrix (a few words a search: faiss' index search costs more in
+    thread start-up than in work)."""
+    rows = _packed(rows)
+    found = np.empty((len(rows), count), np.int64)
+    step = max(1, NEAREST_ENTRIES // max(len(words), 1))  # bounded memory while training
+    for start in range(0, len(rows), step):
+        distances = hamming_distances(rows[start : start + step], words)
+        if count == 1:
+            found[start : start + step, 0] = distances.argmin(axis=1)
+        else:
+            found[start : start + step] = np.argsort(distances, axis=1, kind="stable")[:, :count]
+    return found
 
 
 @dataclass
@@ -46,9 +54,8 @@ class BinaryVocabularyTree:
     leaf_starts: np.ndarray  # (B + 1,) int64
 
     def __post_init__(self) -> None:
-        self._top_index = _binary_index(self.top)
-        self._leaf_indexes = [
-            _binary_index(self.leaves[a:b])
+        self._leaf_words = [
+            np.ascontiguousarray(self.leaves[a:b])
             for a, b in zip(self.leaf_starts[:-1], self.leaf_starts[1:], strict=True)
         ]
 
@@ -61,7 +68,7 @@ class BinaryVocabularyTree:
         """The ``count`` nearest top words of each packed descriptor, nearest first."""
         if len(descriptors) == 0:
             return np.zeros((0, count), np.int64)
-        return _nearest(self._top_index, descriptors, min(count, len(self.top)))
+        return _nearest(self.top, descriptors, min(count, len(self.top)))
 
     def assign(self, descriptors: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
         """The leaf word of each packed descriptor, through its nearest top word (or the
@@ -76,7 +83,7 @@ class BinaryVocabularyTree:
         for cell, a, b in zip(present, bounds[:-1], bounds[1:], strict=True):
             rows = order[a:b]
             words[rows] = (
-                self.leaf_starts[cell] + _nearest(self._leaf_indexes[cell], data[rows])[:, 0]
+                self.leaf_starts[cell] + _nearest(self._leaf_words[cell], data[rows])[:, 0]
             )
         return words
 
@@ -165,7 +172,7 @@ def k_majority(data: np.ndarray, k: int, seed: int = 0, iterations: int = 10) ->
     words = _seed_words(unique, k, np.random.default_rng(seed))
     bits = np.unpackbits(data, axis=1)
     for _ in range(iterations):
-        labels = _nearest(_binary_index(words), data)[:, 0]
+        labels = _nearest(words, data)[:, 0]
         order = np.argsort(labels, kind="stable")
         present, starts = np.unique(labels[order], return_index=True)
         sums = np.add.reduceat(bits[order].astype(np.int32), starts, axis=0)
@@ -192,7 +199,7 @@ def train_binary_tree(
     if len(data) > sample:
         data = data[np.sort(rng.choice(len(data), sample, replace=False))]
     top = k_majority(data, min(branching, len(data)), seed, iterations)
-    cells = _nearest(_binary_index(top), data)[:, 0]
+    cells = _nearest(top, data)[:, 0]
     leaves, starts = [], [0]
     for cell in range(len(top)):
         members = data[cells == cell]

@@ -13,33 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import faiss
 import numpy as np
 
-from visloc.matching.nn import mutual_mask, two_nearest
+from visloc.features.bits import hamming_distances
+from visloc.matching.nn import Neighbours, mutual_mask
 from visloc.matching.places import MAX_SQDIST, CellRows, cell_arena, entries_by_cell
 
 #: At most this many distance entries (int32) at once.
 BLOCK_ENTRIES = 4_000_000
-
-
-def hamming_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) int32 Hamming distances between packed rows ``a`` (N, B) and ``b`` (M, B)."""
-    a = np.ascontiguousarray(a, np.uint8)
-    b = np.ascontiguousarray(b, np.uint8)
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"rows of {a.shape[1]} and {b.shape[1]} bytes cannot be compared")
-    out = np.empty((len(a), len(b)), np.int32)
-    if len(a) and len(b):
-        if a.shape[1] % 8 == 0:
-            # faiss' SWIG functions have no stubs.
-            faiss.hammings(  # type: ignore[attr-defined]
-                faiss.swig_ptr(a), faiss.swig_ptr(b), len(a), len(b), a.shape[1],
-                faiss.swig_ptr(out),
-            )  # fmt: skip
-        else:  # faiss' kernels take whole 64-bit words
-            out[:] = np.bitwise_count(a[:, None, :] ^ b[None, :, :]).sum(axis=2, dtype=np.int32)
-    return out
 
 
 def unit_sqdist(distances: np.ndarray, n_bytes: int) -> np.ndarray:
@@ -124,7 +105,26 @@ def mutual_matches(
     ``ratio_squared`` a threshold on the unit rows' squared distances, as the float path's."""
     if len(a) < 2 or len(b) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    distances = unit_sqdist(hamming_distances(a, b), a.shape[1])
-    forward, reverse = two_nearest(distances, axis=1), two_nearest(distances, axis=0)
+    # Searched on the integers (16 bits: a fraction of the float matrix's time); only the two
+    # nearest distances of each row and column go to the unit rows' scale.
+    distances = hamming_distances(a, b).astype(np.int16)
+    n_bytes = a.shape[1]
+    forward = _two_nearest(distances, 1, n_bytes)
+    reverse = _two_nearest(distances, 0, n_bytes)
     rows = np.flatnonzero(mutual_mask(forward, reverse, ratio_squared))
     return rows, forward.index[rows]
+
+
+def _two_nearest(distances: np.ndarray, axis: int, n_bytes: int) -> Neighbours:
+    """Nearest and second-nearest entries along ``axis`` of an integer Hamming distance matrix
+    (the first of equal ones, as :func:`visloc.matching.nn.two_nearest` takes it), their
+    distances on the unit rows' scale."""
+    best = distances.argmin(axis=axis)
+    others = np.arange(distances.shape[1 - axis])
+    at = (others, best) if axis == 1 else (best, others)
+    best_distance = distances[at].copy()
+    distances[at] = np.iinfo(distances.dtype).max
+    second = distances.min(axis=axis)
+    distances[at] = best_distance
+    pair = unit_sqdist(np.stack([best_distance, second], axis=1), n_bytes)
+    return Neighbours(best.astype(np.int64), pair)
