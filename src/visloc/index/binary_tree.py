@@ -8,14 +8,13 @@ binary feature is never unpacked to find its words. The same interface and the s
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from visloc.features.bits import hamming_distances
 from visloc.features.registry import UnitRows
-from visloc.index.vocabulary_tree import BATCH_ROWS, VocabularyTree
+from visloc.index.vocabulary_tree import TwoLevelTree, VocabularyTree, two_level_words
 
 #: At most this many distances (int32) at once when rows are assigned to words.
 NEAREST_ENTRIES = 4_000_000
@@ -45,13 +44,8 @@ def _nearest(words: np.ndarray, rows: np.ndarray, count: int = 1) -> np.ndarray:
 
 
 @dataclass
-class BinaryVocabularyTree:
-    """Top words and the leaf words of each (rows ``leaf_starts[c]`` to
-    ``leaf_starts[c + 1]`` of ``leaves``), packed bits; a word's id is its leaf row."""
-
-    top: np.ndarray  # (B, bytes) uint8
-    leaves: np.ndarray  # (W, bytes) uint8
-    leaf_starts: np.ndarray  # (B + 1,) int64
+class BinaryVocabularyTree(TwoLevelTree):
+    """The tree of bit-vector words (k-majority): packed uint8 rows, compared by popcount."""
 
     def __post_init__(self) -> None:
         self._leaf_words = [
@@ -59,64 +53,18 @@ class BinaryVocabularyTree:
             for a, b in zip(self.leaf_starts[:-1], self.leaf_starts[1:], strict=True)
         ]
 
-    @property
-    def n_words(self) -> int:
-        """Leaf words in the tree."""
-        return len(self.leaves)
+    def _rows(self, descriptors: np.ndarray) -> np.ndarray:
+        return _packed(descriptors)
 
-    def top_cells(self, descriptors: np.ndarray, count: int = 1) -> np.ndarray:
-        """The ``count`` nearest top words of each packed descriptor, nearest first."""
-        if len(descriptors) == 0:
-            return np.zeros((0, count), np.int64)
-        return _nearest(self.top, descriptors, min(count, len(self.top)))
+    def _nearest_top(self, rows: np.ndarray, count: int) -> np.ndarray:
+        return _nearest(self.top, rows, count)
 
-    def assign(self, descriptors: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
-        """The leaf word of each packed descriptor, through its nearest top word (or the
-        given ``cells``)."""
-        data = _packed(descriptors)
-        if cells is None:
-            cells = self.top_cells(data)[:, 0]
-        words = np.zeros(len(data), np.int64)
-        order = np.argsort(cells, kind="stable")
-        present, starts = np.unique(cells[order], return_index=True)
-        bounds = np.append(starts, len(order))
-        for cell, a, b in zip(present, bounds[:-1], bounds[1:], strict=True):
-            rows = order[a:b]
-            words[rows] = (
-                self.leaf_starts[cell] + _nearest(self._leaf_words[cell], data[rows])[:, 0]
-            )
-        return words
-
-    def assign_each(
-        self, descriptor_sets: Iterable[np.ndarray], *, batch_rows: int = BATCH_ROWS
-    ) -> Iterator[np.ndarray]:
-        """The leaf words of each descriptor set in turn, assigned in batches."""
-        pending: list[np.ndarray] = []
-        rows = 0
-        for descriptors in descriptor_sets:
-            pending.append(_packed(descriptors))
-            rows += len(descriptors)
-            if rows >= batch_rows:
-                yield from self._assign_batch(pending)
-                pending, rows = [], 0
-        if pending:
-            yield from self._assign_batch(pending)
-
-    def _assign_batch(self, sets: list[np.ndarray]) -> list[np.ndarray]:
-        words = self.assign(np.concatenate(sets))
-        return np.split(words, np.cumsum([len(d) for d in sets])[:-1])
-
-    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
-        """The tree as raw arrays (uint8 words)."""
-        return {
-            f"{prefix}top": self.top,
-            f"{prefix}leaves": self.leaves,
-            f"{prefix}leaf_starts": self.leaf_starts.astype(np.int64),
-        }
+    def _nearest_leaf(self, cell: int, rows: np.ndarray) -> np.ndarray:
+        return _nearest(self._leaf_words[cell], rows)[:, 0]
 
 
 #: Either tree: they answer the same calls.
-WordTree = VocabularyTree | BinaryVocabularyTree
+WordTree = TwoLevelTree
 
 
 def tree_rows(tree: WordTree, descriptors: np.ndarray, unit_rows: UnitRows) -> np.ndarray:
@@ -194,23 +142,17 @@ def train_binary_tree(
 ) -> BinaryVocabularyTree:
     """A tree of bits trained on (a random sample of) packed descriptors: k-majority for the
     top words, then k-majority of each top word's share of the sample for its leaves."""
-    data = np.ascontiguousarray(descriptors, np.uint8)
-    rng = np.random.default_rng(seed)
-    if len(data) > sample:
-        data = data[np.sort(rng.choice(len(data), sample, replace=False))]
-    top = k_majority(data, min(branching, len(data)), seed, iterations)
-    cells = _nearest(top, data)[:, 0]
-    leaves, starts = [], [0]
-    for cell in range(len(top)):
-        members = data[cells == cell]
-        if len(members) == 0:  # an empty top word keeps itself as its one leaf
-            words = top[cell : cell + 1]
-        else:
-            words = k_majority(members, min(branching, len(members)), seed + cell, iterations)
-        leaves.append(words)
-        starts.append(starts[-1] + len(words))
-    return BinaryVocabularyTree(
-        np.ascontiguousarray(top, np.uint8),
-        np.ascontiguousarray(np.concatenate(leaves), np.uint8),
-        np.asarray(starts, np.int64),
+
+    def nearest_top(top: np.ndarray, data: np.ndarray) -> np.ndarray:
+        return _nearest(top, data)[:, 0]
+
+    top, leaves, starts = two_level_words(
+        _packed(np.asarray(descriptors)),
+        branching,
+        k_majority,
+        nearest_top,
+        sample=sample,
+        seed=seed,
+        iterations=iterations,
     )
+    return BinaryVocabularyTree(top, leaves, starts)

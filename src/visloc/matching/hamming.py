@@ -17,7 +17,7 @@ import numpy as np
 
 from visloc.features.bits import hamming_distances
 from visloc.matching.nn import Neighbours, mutual_mask
-from visloc.matching.places import MAX_SQDIST, CellRows, cell_arena, entries_by_cell
+from visloc.matching.places import MAX_SQDIST, CellRows, best_in_cells, cell_arena, image_blocks
 
 #: At most this many distance entries (int32) at once.
 BLOCK_ENTRIES = 4_000_000
@@ -34,21 +34,11 @@ def nearest_in_images(
     """Each packed query row's smallest distance to every image's packed rows, on the unit
     rows' scale: (N, K), ``MAX_SQDIST`` for an empty image (as
     :func:`visloc.matching.places.nearest_in_images` for float rows)."""
-    n, k = len(query), len(images)
-    best = np.full((n, k), -1, np.int32)
-    sizes = np.array([len(i) for i in images], np.int64)
-    start = 0
-    while start < k:
-        stop, columns = start, 0
-        while stop < k and (stop == start or columns + sizes[stop] <= block):
-            columns += sizes[stop]
-            stop += 1
-        present = [j for j in range(start, stop) if sizes[j]]
-        if present and n:
+    best = np.full((len(query), len(images)), -1, np.int32)
+    for present, offsets in image_blocks(images, block):
+        if len(query):
             distances = hamming_distances(query, np.concatenate([images[j] for j in present]))
-            offsets = np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
             best[:, present] = np.minimum.reduceat(distances, offsets, axis=1)
-        start = stop
     return _with_empty(best, query.shape[1])
 
 
@@ -62,29 +52,8 @@ def nearest_in_images_by_cells(
     if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
     arena = cell_arena(images)
-    m = query_cells.shape[1]
-    by_cell, entry_rows, q_bounds = entries_by_cell(query_cells, len(arena.widths))
-    searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
-    found = np.full((n * m, k), -1, np.int32)
-    sizes = arena.widths.sum(axis=1).tolist()
-    for cell in np.flatnonzero(searched).tolist():
-        low, high = q_bounds[cell], q_bounds[cell + 1]
-        widths = arena.widths[cell]
-        start = arena.cell_start[cell]
-        cell_rows = arena.rows[start : start + sizes[cell]]
-        distances = hamming_distances(cell_rows, query[entry_rows[low:high]])
-        present = int(widths[0])
-        nearest, at = distances[:present], present
-        for width in widths[1:].tolist():
-            if width == 0:
-                break
-            np.minimum(nearest[:width], distances[at : at + width], out=nearest[:width])
-            at += width
-        found[low:high, arena.by_count[:present, cell]] = nearest.T
+    per_entry = best_in_cells(query, query_cells, arena, k, hamming_distances, np.minimum)
     # Each query row's best over its m cells (-1, nothing compared, counts as the worst).
-    per_entry = np.empty_like(found)
-    per_entry[by_cell] = found
-    per_entry = per_entry.reshape(n, m, k)
     worst = np.iinfo(np.int32).max
     best = np.where(per_entry < 0, worst, per_entry).min(axis=1)
     return _with_empty(np.where(best == worst, -1, best), query.shape[1])

@@ -15,7 +15,7 @@ of a corridor, the next pose cluster of a room) do not compete: they show the sa
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -78,23 +78,32 @@ def nearest_in_images(
     Unit descriptors: ``|a - b|² = 2 - 2 a·b``, so one matrix product per block of images
     gives every distance, and one segmented maximum gives each image's nearest.
     """
-    n, k = len(query), len(images)
-    best = np.full((n, k), -1.0, np.float32)
+    best = np.full((len(query), len(images)), -1.0, np.float32)
     q = quantize(query)
+    for present, offsets in image_blocks(images, block):
+        if len(q):
+            products = q @ np.concatenate([images[j] for j in present], dtype=np.float32).T
+            best[:, present] = np.maximum.reduceat(products, offsets, axis=1)
+    return _sqdist(best)
+
+
+def image_blocks(
+    images: Sequence[np.ndarray], block: int
+) -> Iterator[tuple[list[int], np.ndarray]]:
+    """The non-empty images in consecutive blocks of about ``block`` rows (an image larger
+    than a block alone): each block's image positions and where each image's rows start in
+    the block's rows stacked."""
     sizes = np.array([len(i) for i in images], np.int64)
-    start = 0
+    start, k = 0, len(images)
     while start < k:
         stop, columns = start, 0
         while stop < k and (stop == start or columns + sizes[stop] <= block):
             columns += sizes[stop]
             stop += 1
         present = [j for j in range(start, stop) if sizes[j]]
-        if present and n:
-            products = q @ np.concatenate([images[j] for j in present], dtype=np.float32).T
-            offsets = np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
-            best[:, present] = np.maximum.reduceat(products, offsets, axis=1)
+        if present:
+            yield present, np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
         start = stop
-    return _sqdist(best)
 
 
 @dataclass(frozen=True)
@@ -237,34 +246,55 @@ def entries_by_cell(
     return by_cell, entry_rows, q_bounds
 
 
-def _largest_products(
-    q: np.ndarray, query_cells: np.ndarray, arena: _CellArena, k: int
+def best_in_cells(
+    q: np.ndarray,
+    query_cells: np.ndarray,
+    arena: _CellArena,
+    k: int,
+    score: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    better: np.ufunc,
 ) -> np.ndarray:
-    """(N, K): each quantized query row's largest product with each image's rows in the row's
-    cells (-1: none there)."""
+    """(N, m, K): each query row's best ``score`` (``better``: ``np.maximum`` of products,
+    ``np.minimum`` of distances) with each image's rows in each of its m cells, -1 where the
+    image has no row there. ``score(cell_rows, query_rows)`` gives one cell's (R, E) table;
+    an image's best row in the cell is a running ``better`` over the cell's levels."""
     n, m = len(q), query_cells.shape[1]
     by_cell, entry_rows, q_bounds = entries_by_cell(query_cells, len(arena.widths))
     searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
-    found = np.full((n * m, k), -1.0, np.float32)
+    found: np.ndarray | None = None
     sizes = arena.widths.sum(axis=1).tolist()
     for cell in np.flatnonzero(searched).tolist():
         low, high = q_bounds[cell], q_bounds[cell + 1]
         widths = arena.widths[cell]
         start = arena.cell_start[cell]
-        cell_rows = arena.rows[start : start + sizes[cell]]
-        products = cell_rows.astype(np.float32) @ q[entry_rows[low:high]].T  # exact (see SCALE)
+        scores = score(arena.rows[start : start + sizes[cell]], q[entry_rows[low:high]])
+        if found is None:
+            found = np.full((n * m, k), -1, scores.dtype)
         present = int(widths[0])
-        nearest, at = products[:present], present
+        nearest, at = scores[:present], present
         for width in widths[1:].tolist():
             if width == 0:
                 break
-            np.maximum(nearest[:width], products[at : at + width], out=nearest[:width])
+            better(nearest[:width], scores[at : at + width], out=nearest[:width])
             at += width
         found[low:high, arena.by_count[:present, cell]] = nearest.T
-    # Each query row's best over its m cells.
+    if found is None:
+        return np.full((n, m, k), -1, np.float32)
     per_entry = np.empty_like(found)
     per_entry[by_cell] = found
-    return per_entry.reshape(n, m, k).max(axis=1)
+    return per_entry.reshape(n, m, k)
+
+
+def _products(cell_rows: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return cell_rows.astype(np.float32) @ q.T  # exact (see SCALE)
+
+
+def _largest_products(
+    q: np.ndarray, query_cells: np.ndarray, arena: _CellArena, k: int
+) -> np.ndarray:
+    """(N, K): each quantized query row's largest product with each image's rows in the row's
+    cells (-1: none there)."""
+    return best_in_cells(q, query_cells, arena, k, _products, np.maximum).max(axis=1)
 
 
 @dataclass(frozen=True)
