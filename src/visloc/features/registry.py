@@ -2,10 +2,12 @@
 (``FeatureSettings.extractor``).
 
 A local feature is one module that defines ``FEATURE`` (a :class:`LocalFeature`) and one line
-in :data:`_MODULES`. What the stages after extraction see of it is its *unit rows*: float32
-rows of norm one whose squared Euclidean distance orders pairs as the descriptor's own distance
-does (RootSIFT's Hellinger distance; a binary descriptor's Hamming distance). The vocabulary
-tree, place-level matching, verification and PnP work on those rows unchanged.
+in :data:`_MODULES`. It declares its *metric*, which the stages dispatch on: a float feature
+(``l2``) is matched on its *unit rows* — float32 rows of norm one whose squared Euclidean
+distance orders pairs as the descriptor's own distance does (RootSIFT's Hellinger distance) —
+and a binary one (``hamming``) on its packed bits by Hamming distance
+(:mod:`visloc.matching.hamming`), given on its unit rows' scale, so that a threshold means the
+same for both; its vocabulary is a tree of bits (:mod:`visloc.index.binary_tree`).
 """
 
 from __future__ import annotations
