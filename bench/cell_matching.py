@@ -29,7 +29,8 @@ import visloc.methods.placevote.search as search
 from common import machine, resident_mib
 from visloc.io.layouts import get_reader
 from visloc.io.layouts.csv_index import CsvOptions
-from visloc.matching.places import group_by_cell, nearest_in_images, quantize
+from visloc.matching.cells import group_by_cell
+from visloc.matching.places import nearest_in_images, quantize
 
 SCALE_DIR = Path(__file__).resolve().parents[1] / "out" / "bench" / "scale"
 

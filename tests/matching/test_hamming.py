@@ -9,11 +9,11 @@ import pytest
 from visloc.features.bits import hamming_distances
 from visloc.features.orb import binary_unit_rows
 from visloc.matching import hamming
+from visloc.matching.cells import group_by_cell
 from visloc.matching.nn import mutual_matches as float_mutual_matches
 from visloc.matching.options import MatchOptions
 from visloc.matching.places import (
     MAX_SQDIST,
-    group_by_cell,
     matchable_rows,
     nearest_in_images,
     nearest_in_images_by_cells,

@@ -3,11 +3,10 @@ import pytest
 
 import visloc.matching.places as places_module
 from visloc.features.sift import rootsift
+from visloc.matching.cells import SCALE, group_by_cell
 from visloc.matching.places import (
     MAX_SQDIST,
-    SCALE,
     competitors,
-    group_by_cell,
     matchable_rows,
     matchable_unit,
     nearest_in_images,

@@ -16,8 +16,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from visloc.features.bits import hamming_distances
+from visloc.matching.cells import CellRows, best_in_cells, cell_arena, image_blocks
 from visloc.matching.nn import Neighbours, mutual_mask
-from visloc.matching.places import MAX_SQDIST, CellRows, best_in_cells, cell_arena, image_blocks
+from visloc.matching.places import MAX_SQDIST
 
 #: At most this many distance entries (int32) at once.
 BLOCK_ENTRIES = 4_000_000

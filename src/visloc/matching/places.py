@@ -15,13 +15,21 @@ of a corridor, the next pose cluster of a room) do not compete: they show the sa
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from visloc.features.registry import UnitRows
+from visloc.matching.cells import (
+    SCALE,
+    CellArena,
+    CellRows,
+    best_in_cells,
+    cell_arena,
+    image_blocks,
+)
 
 if TYPE_CHECKING:
     from scipy import sparse
@@ -31,12 +39,6 @@ if TYPE_CHECKING:
 #: Also what an image with nothing to compare gives.
 MAX_SQDIST = 2.0
 
-#: Unit descriptors are matched as integers: ``rint(SCALE x d)``. A dot product of two such
-#: rows is at most about SCALE² < 2²⁴ in magnitude and every partial sum is an integer no
-#: larger, so float32 matrix products are exact whatever the summation order BLAS picks for a
-#: shape: the same image gives bit-identical distances in any block, any shard. The rounding
-#: moves a squared distance by less than 2e-3 (tests/matching/test_places.py).
-SCALE = 4000.0
 _SIMILARITY_PER_UNIT = np.float32(1.0 / SCALE**2)
 
 
@@ -87,124 +89,6 @@ def nearest_in_images(
     return _sqdist(best)
 
 
-def image_blocks(
-    images: Sequence[np.ndarray], block: int
-) -> Iterator[tuple[list[int], np.ndarray]]:
-    """The non-empty images in consecutive blocks of about ``block`` rows (an image larger
-    than a block alone): each block's image positions and where each image's rows start in
-    the block's rows stacked."""
-    sizes = np.array([len(i) for i in images], np.int64)
-    start, k = 0, len(images)
-    while start < k:
-        stop, columns = start, 0
-        while stop < k and (stop == start or columns + sizes[stop] <= block):
-            columns += sizes[stop]
-            stop += 1
-        present = [j for j in range(start, stop) if sizes[j]]
-        if present:
-            yield present, np.concatenate([[0], np.cumsum(sizes[present])[:-1]])
-        start = stop
-
-
-@dataclass(frozen=True)
-class CellRows:
-    """One image's quantized descriptors grouped by vocabulary cell: the rows of cell ``c`` are
-    ``rows[bounds[c]:bounds[c + 1]]``, and ``rows[i]`` is the image's descriptor ``order[i]``.
-
-    Grouped once when an image enters a cache, so that a query gathers a cell's rows from
-    every shortlisted image by slicing instead of sorting the shortlist's rows again."""
-
-    #: The integer rows of :func:`quantize` / :func:`matchable_rows` as int16 (every value is
-    #: at most SCALE): half the memory of float32, turned back into float32 cell by cell. A
-    #: binary feature's rows are its packed uint8 descriptors (:mod:`visloc.matching.hamming`).
-    rows: np.ndarray
-    bounds: np.ndarray
-    order: np.ndarray
-
-    @property
-    def nbytes(self) -> int:
-        """What it holds in memory."""
-        return self.rows.nbytes + self.bounds.nbytes + self.order.nbytes
-
-    def in_feature_order(self) -> np.ndarray:
-        """The unit descriptors (as quantized) in the image's own order (row i = feature i);
-        a binary feature's packed rows as they are."""
-        if self.rows.dtype == np.uint8:
-            packed = np.empty_like(self.rows)
-            packed[self.order] = self.rows
-            return packed
-        restored = np.empty(self.rows.shape, np.float32)
-        restored[self.order] = self.rows
-        return np.divide(restored, np.float32(SCALE), out=restored)
-
-
-def group_by_cell(rows: np.ndarray, cells: np.ndarray, n_cells: int) -> CellRows:
-    """Quantized descriptor ``rows`` (M, D), or a binary feature's packed uint8 rows, grouped
-    by their ``cells`` (M,) in ``0..n_cells-1``; the order within a cell is the features'
-    own."""
-    cells = np.asarray(cells, np.int64)
-    order = np.argsort(cells, kind="stable")
-    bounds = np.searchsorted(cells[order], np.arange(n_cells + 1))
-    kind = np.uint8 if rows.dtype == np.uint8 else np.int16  # int16: exact up to SCALE
-    as_int = np.ascontiguousarray(rows, kind)
-    grouped = _row_items(as_int)[order].view(kind).reshape(as_int.shape)
-    return CellRows(grouped, bounds.astype(np.int64), order.astype(np.int32))
-
-
-def _row_items(rows: np.ndarray) -> np.ndarray:
-    """A C-contiguous (M, D) array as M opaque items, one per row: fancy indexing copies a
-    256-byte item about twice as fast as a row of 128 columns."""
-    return rows.view(np.dtype((np.void, rows.shape[1] * rows.itemsize))).reshape(len(rows))
-
-
-@dataclass(frozen=True)
-class _CellArena:
-    """Shortlisted images' rows laid out for one query: cell by cell, and within a cell level
-    by level (each image's first row in the cell, then each image's second row, ...), the
-    images in the cell's order (most rows first). The images with more than l rows in cell c
-    are then the first ``widths[c, l]`` of that order, so a level is one contiguous block."""
-
-    #: (R, D): every image's rows once.
-    rows: np.ndarray
-    #: (C, L): how many images have more than l rows in cell c.
-    widths: np.ndarray
-    #: (C,): the cell's first row.
-    cell_start: np.ndarray
-    #: (K, C): the images of cell c in its order (column c).
-    by_count: np.ndarray
-
-
-def cell_arena(images: Sequence[CellRows]) -> _CellArena:
-    """:class:`_CellArena` of the images (one scatter of each image's rows, no sort of rows)."""
-    bounds = np.stack([image.bounds for image in images])  # (K, C + 1)
-    counts = np.diff(bounds, axis=1)
-    n_images, n_cells = counts.shape
-    by_count = np.argsort(-counts, axis=0, kind="stable")
-    rank = np.empty_like(by_count)
-    np.put_along_axis(rank, by_count, np.arange(n_images)[:, None], axis=0)
-    longest = int(counts.max())
-    histogram = np.bincount(
-        (np.arange(n_cells) * (longest + 2) + counts).ravel(), minlength=n_cells * (longest + 2)
-    ).reshape(n_cells, longest + 2)  # (cell, rows an image has in it)
-    widths = (n_images - np.cumsum(histogram, axis=1))[:, :longest]
-    level_start = np.cumsum(widths, axis=1) - widths
-    cell_start = np.concatenate([[0], np.cumsum(widths.sum(axis=1))[:-1]])
-    # Each image's rows are already by cell: row i of segment (image, cell) is its level i.
-    lengths = counts.ravel()
-    level = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    row_cell = np.repeat(np.tile(np.arange(n_cells), n_images), lengths)
-    position = (
-        cell_start[row_cell] + level_start[row_cell, level] + np.repeat(rank.ravel(), lengths)
-    )
-    rows = np.empty((len(position), images[0].rows.shape[1]), images[0].rows.dtype)
-    items = _row_items(rows)
-    image_rows = np.cumsum(bounds[:, -1])
-    for image, low, high in zip(images, image_rows - bounds[:, -1], image_rows, strict=True):
-        if high > low:
-            items[position[low:high]] = _row_items(np.ascontiguousarray(image.rows))
-    return _CellArena(rows, widths, cell_start, by_count)
-
-
 #: At most this many bytes of (query row, cell) tables at once: a longer query (or more cells
 #: per row, a longer shortlist) is searched in blocks of rows over the same arena.
 CELL_TABLE_BYTES = 64 * 2**20
@@ -218,7 +102,7 @@ def nearest_in_images_by_cells(
     top words of a vocabulary tree, whose partition keeps almost every true nearest neighbour
     in one of them. One small matrix product per cell instead of one over every row; an
     image's best row in the cell is a running maximum over the cell's levels
-    (:class:`_CellArena`), each a contiguous block."""
+    (:class:`CellArena`), each a contiguous block."""
     n, k = len(query), len(images)
     if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
@@ -233,64 +117,12 @@ def nearest_in_images_by_cells(
     return _sqdist(best)
 
 
-def entries_by_cell(
-    query_cells: np.ndarray, n_cells: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The (query row, cell) entries of ``query_cells`` (N, m) grouped by cell: their order,
-    each entry's query row, and each cell's first entry (cells past ``n_cells`` are left out:
-    the map has no rows there)."""
-    flat_cells = np.asarray(query_cells, np.int64).ravel()
-    by_cell = np.argsort(flat_cells, kind="stable")
-    entry_rows = by_cell // query_cells.shape[1]
-    q_bounds = np.searchsorted(flat_cells[by_cell], np.arange(n_cells + 1))
-    return by_cell, entry_rows, q_bounds
-
-
-def best_in_cells(
-    q: np.ndarray,
-    query_cells: np.ndarray,
-    arena: _CellArena,
-    k: int,
-    score: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    better: np.ufunc,
-) -> np.ndarray:
-    """(N, m, K): each query row's best ``score`` (``better``: ``np.maximum`` of products,
-    ``np.minimum`` of distances) with each image's rows in each of its m cells, -1 where the
-    image has no row there. ``score(cell_rows, query_rows)`` gives one cell's (R, E) table;
-    an image's best row in the cell is a running ``better`` over the cell's levels."""
-    n, m = len(q), query_cells.shape[1]
-    by_cell, entry_rows, q_bounds = entries_by_cell(query_cells, len(arena.widths))
-    searched = (np.diff(q_bounds) > 0) & (arena.widths[:, 0] > 0)
-    found: np.ndarray | None = None
-    sizes = arena.widths.sum(axis=1).tolist()
-    for cell in np.flatnonzero(searched).tolist():
-        low, high = q_bounds[cell], q_bounds[cell + 1]
-        widths = arena.widths[cell]
-        start = arena.cell_start[cell]
-        scores = score(arena.rows[start : start + sizes[cell]], q[entry_rows[low:high]])
-        if found is None:
-            found = np.full((n * m, k), -1, scores.dtype)
-        present = int(widths[0])
-        nearest, at = scores[:present], present
-        for width in widths[1:].tolist():
-            if width == 0:
-                break
-            better(nearest[:width], scores[at : at + width], out=nearest[:width])
-            at += width
-        found[low:high, arena.by_count[:present, cell]] = nearest.T
-    if found is None:
-        return np.full((n, m, k), -1, np.float32)
-    per_entry = np.empty_like(found)
-    per_entry[by_cell] = found
-    return per_entry.reshape(n, m, k)
-
-
 def _products(cell_rows: np.ndarray, q: np.ndarray) -> np.ndarray:
     return cell_rows.astype(np.float32) @ q.T  # exact (see SCALE)
 
 
 def _largest_products(
-    q: np.ndarray, query_cells: np.ndarray, arena: _CellArena, k: int
+    q: np.ndarray, query_cells: np.ndarray, arena: CellArena, k: int
 ) -> np.ndarray:
     """(N, K): each quantized query row's largest product with each image's rows in the row's
     cells (-1: none there)."""

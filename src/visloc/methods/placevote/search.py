@@ -32,13 +32,8 @@ from visloc.errors import IncompatibleMapError
 from visloc.features.registry import LocalFeature
 from visloc.index.inverted_file import InvertedFile
 from visloc.matching import hamming
-from visloc.matching.places import (
-    CellRows,
-    group_by_cell,
-    matchable_rows,
-    nearest_in_images,
-    nearest_in_images_by_cells,
-)
+from visloc.matching.cells import CellRows, group_by_cell
+from visloc.matching.places import matchable_rows, nearest_in_images, nearest_in_images_by_cells
 from visloc.matching.verify import Model, verified_matches
 from visloc.methods.placevote.index import RetrievalIndex
 from visloc.types import Features
