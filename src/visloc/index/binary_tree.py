@@ -123,7 +123,8 @@ def k_majority(data: np.ndarray, k: int, seed: int = 0, iterations: int = 10) ->
         labels = _nearest(words, data)[:, 0]
         order = np.argsort(labels, kind="stable")
         present, starts = np.unique(labels[order], return_index=True)
-        sums = np.add.reduceat(bits[order].astype(np.int32), starts, axis=0)
+        # Summed as int32 in place of a copy of the bits as int32 (4 bytes a bit, each pass).
+        sums = np.add.reduceat(bits[order], starts, axis=0, dtype=np.int32)
         counts = np.diff(np.append(starts, len(order)))
         majority = np.packbits((2 * sums > counts[:, None]).astype(np.uint8), axis=1)
         if np.array_equal(words[present], majority):
