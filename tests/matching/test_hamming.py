@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import visloc.matching.cells as cells_module
 from visloc.features.bits import hamming_distances
 from visloc.features.orb import binary_unit_rows
 from visloc.matching import hamming
@@ -87,6 +88,12 @@ def test_nearest_by_cells_compares_only_within_the_query_rows_cells():
         cells.append(image_cells)
         grouped.append(group_by_cell(image, image_cells, n_cells))
     found = hamming.nearest_in_images_by_cells(query, query_cells, grouped)
+    # A table budget of 3 query rows a block: the same distances, block by block.
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(cells_module, "CELL_TABLE_BYTES", 3 * 8 * 2 * len(grouped))
+        assert np.array_equal(
+            hamming.nearest_in_images_by_cells(query, query_cells, grouped), found
+        )
     for row in range(len(query)):
         for k, (image, image_cells) in enumerate(zip(images, cells, strict=True)):
             inside = np.isin(image_cells, query_cells[row])

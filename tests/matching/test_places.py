@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-import visloc.matching.places as places_module
+import visloc.matching.cells as cells_module
 from visloc.features.sift import rootsift
 from visloc.matching.cells import SCALE, group_by_cell
 from visloc.matching.places import (
@@ -204,7 +204,7 @@ def test_cell_search_equals_the_exact_search_of_each_rows_cells(monkeypatch):
     assert (found[:4, 2] < 1e-3).all()
     assert (found[:, [0, 3, 7]] == MAX_SQDIST).all()
     # A table budget of 7 query rows a block: the same distances, block by block.
-    monkeypatch.setattr(places_module, "CELL_TABLE_BYTES", 7 * 8 * 3 * len(images))
+    monkeypatch.setattr(cells_module, "CELL_TABLE_BYTES", 7 * 8 * 3 * len(images))
     assert np.array_equal(nearest_in_images_by_cells(query, query_cells, grouped), want)
 
 

@@ -148,6 +148,41 @@ def entries_by_cell(
     return by_cell, entry_rows, q_bounds
 
 
+#: At most this many bytes of (query row, cell) tables at once: a longer query (or more cells
+#: per row, a longer shortlist) is searched in blocks of rows over the same arena.
+CELL_TABLE_BYTES = 64 * 2**20
+
+
+def search_cells(
+    q: np.ndarray,
+    query_cells: np.ndarray,
+    arena: CellArena,
+    k: int,
+    score: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    better: np.ufunc,
+    best_of_cells: Callable[[np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """(N, K): :func:`best_in_cells` reduced over each row's m cells by ``best_of_cells``,
+    in blocks of query rows whose tables stay within :data:`CELL_TABLE_BYTES`."""
+    n, k_cells = len(q), max(query_cells.shape[1], 1)
+    # Two 4-byte tables of (rows x m, K) per block: the one filled by cell and its reordering.
+    rows_per_pass = max(1, CELL_TABLE_BYTES // (8 * k_cells * max(k, 1)))
+    blocks = [
+        best_of_cells(
+            best_in_cells(
+                q[start : start + rows_per_pass],
+                query_cells[start : start + rows_per_pass],
+                arena,
+                k,
+                score,
+                better,
+            )
+        )
+        for start in range(0, n, rows_per_pass)
+    ]
+    return np.concatenate(blocks) if blocks else np.full((0, k), -1, np.float32)
+
+
 def best_in_cells(
     q: np.ndarray,
     query_cells: np.ndarray,

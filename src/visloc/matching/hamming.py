@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from visloc.features.bits import hamming_distances
-from visloc.matching.cells import CellRows, best_in_cells, cell_arena, image_blocks
+from visloc.matching.cells import CellRows, cell_arena, image_blocks, search_cells
 from visloc.matching.nn import Neighbours, mutual_mask
 from visloc.matching.places import MAX_SQDIST
 
@@ -52,12 +52,18 @@ def nearest_in_images_by_cells(
     n, k = len(query), len(images)
     if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
-    arena = cell_arena(images)
-    per_entry = best_in_cells(query, query_cells, arena, k, hamming_distances, np.minimum)
-    # Each query row's best over its m cells (-1, nothing compared, counts as the worst).
+    best = search_cells(
+        query, query_cells, cell_arena(images), k, hamming_distances, np.minimum, _smallest
+    )
+    return _with_empty(best, query.shape[1])
+
+
+def _smallest(per_entry: np.ndarray) -> np.ndarray:
+    """Each query row's smallest distance over its m cells (-1, nothing compared, counts as
+    the worst; -1 where no cell compared anything)."""
     worst = np.iinfo(np.int32).max
     best = np.where(per_entry < 0, worst, per_entry).min(axis=1)
-    return _with_empty(np.where(best == worst, -1, best), query.shape[1])
+    return np.where(best == worst, -1, best)
 
 
 def _with_empty(best: np.ndarray, n_bytes: int) -> np.ndarray:

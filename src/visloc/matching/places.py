@@ -24,11 +24,10 @@ import numpy as np
 from visloc.features.registry import UnitRows
 from visloc.matching.cells import (
     SCALE,
-    CellArena,
     CellRows,
-    best_in_cells,
     cell_arena,
     image_blocks,
+    search_cells,
 )
 
 if TYPE_CHECKING:
@@ -89,11 +88,6 @@ def nearest_in_images(
     return _sqdist(best)
 
 
-#: At most this many bytes of (query row, cell) tables at once: a longer query (or more cells
-#: per row, a longer shortlist) is searched in blocks of rows over the same arena.
-CELL_TABLE_BYTES = 64 * 2**20
-
-
 def nearest_in_images_by_cells(
     query: np.ndarray, query_cells: np.ndarray, images: Sequence[CellRows]
 ) -> np.ndarray:
@@ -106,27 +100,19 @@ def nearest_in_images_by_cells(
     n, k = len(query), len(images)
     if n == 0 or k == 0 or not any(len(image.rows) for image in images):
         return np.full((n, k), MAX_SQDIST, np.float32)
-    arena = cell_arena(images)
-    q = quantize(query)
-    # Two float32 tables of (rows x m, K) per block: the one filled by cell and its reordering.
-    rows_per_pass = max(1, CELL_TABLE_BYTES // (8 * max(query_cells.shape[1], 1) * k))
-    best = np.empty((n, k), np.float32)
-    for start in range(0, n, rows_per_pass):
-        rows = slice(start, start + rows_per_pass)
-        best[rows] = _largest_products(q[rows], query_cells[rows], arena, k)
-    return _sqdist(best)
+    products = search_cells(
+        quantize(query), query_cells, cell_arena(images), k, _products, np.maximum, _largest
+    )
+    return _sqdist(products)
 
 
 def _products(cell_rows: np.ndarray, q: np.ndarray) -> np.ndarray:
     return cell_rows.astype(np.float32) @ q.T  # exact (see SCALE)
 
 
-def _largest_products(
-    q: np.ndarray, query_cells: np.ndarray, arena: CellArena, k: int
-) -> np.ndarray:
-    """(N, K): each quantized query row's largest product with each image's rows in the row's
-    cells (-1: none there)."""
-    return best_in_cells(q, query_cells, arena, k, _products, np.maximum).max(axis=1)
+def _largest(per_entry: np.ndarray) -> np.ndarray:
+    """Each query row's largest product over its m cells (-1: none there)."""
+    return per_entry.max(axis=1)
 
 
 @dataclass(frozen=True)
