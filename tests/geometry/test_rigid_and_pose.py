@@ -5,9 +5,10 @@ from scipy.spatial.transform import Rotation
 from visloc.geometry.pose import (
     estimate_pose_pnp,
     estimate_pose_unknown_focal,
+    refine_pose,
     triangulate_centre,
 )
-from visloc.geometry.rgbd import back_project, bearings, sample_depth, to_world
+from visloc.geometry.rgbd import back_project, bearings, project, sample_depth, to_world
 from visloc.geometry.rigid import kabsch, ransac_rigid
 
 K = np.array([[525.0, 0, 320], [0, 525.0, 240], [0, 0, 1]])
@@ -84,6 +85,31 @@ def test_pnp_recovers_the_pose_with_outliers():
     assert np.degrees(angle) < 0.3
     assert estimate.inliers[40:].mean() > 0.95 and estimate.inliers[:40].mean() < 0.1
     assert estimate_pose_pnp(world[:8], pixels[:8], K) is None  # too few: pose unknown
+
+
+def test_projection_is_back_projection_undone_and_nan_behind_the_camera():
+    pose = _pose([0.2, 0.1, -0.3], [1.0, -0.5, 0.3])
+    world, pixels = _scene(50, pose)
+    projected, in_front = project(world, pose, K)
+    assert in_front.all() and np.allclose(projected, pixels)
+    behind = to_world(np.array([[0.0, 0.0, -1.0]]), pose)
+    projected, in_front = project(behind, pose, K)
+    assert not in_front[0] and np.isnan(projected).all()
+
+
+def test_a_predicted_pose_is_refined_without_ransac_and_outliers_fall_out():
+    truth = _pose([0.1, -0.4, 0.05], [0.5, 0.2, -1.0])
+    world, pixels = _scene(200, truth, seed=4)
+    rng = np.random.default_rng(5)
+    noisy = pixels + rng.normal(0, 0.5, pixels.shape)
+    noisy[:30] += rng.uniform(20, 60, (30, 2))  # 15 % wrong matches, off by 20-60 px
+    # The prediction: 5 cm and 2 degrees off, as the previous frame's pose would be.
+    predicted = truth @ _pose([0.0, np.radians(2.0), 0.0], [0.05, 0.0, 0.0])
+    refined = refine_pose(world, noisy, K, predicted, reprojection_px=4.0)
+    assert np.linalg.norm(refined.centre - truth[:3, 3]) < 0.005
+    angle = Rotation.from_matrix(refined.camera_to_world[:3, :3].T @ truth[:3, :3]).magnitude()
+    assert np.degrees(angle) < 0.1
+    assert not refined.inliers[:30].any() and refined.inliers[30:].mean() > 0.95
 
 
 def test_triangulation_from_angular_relations():

@@ -13,7 +13,7 @@ from visloc.engine import LocalExecutor
 from visloc.errors import ImageError, OptionError
 from visloc.io.layouts import read_dataset
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
-from visloc.mapping.build import build_map
+from visloc.mapping.build import BuildOptions, ExtractorChoice, build_map
 from visloc.store import MapStore
 from visloc.tracking import TrackState
 
@@ -178,3 +178,44 @@ def test_a_frame_of_another_building_is_not_localized_on_the_belief_alone(corrid
                 assert photo.status == "localized" and photo.mass >= 0.6
             else:
                 assert photo.status == expected and photo.mass >= 0.6
+
+
+def test_a_stream_at_camera_rate_is_followed_by_projection(shared_data, tmp_path):
+    # An ORB + TEBLID map of every 40th of the kitchen's first 400 frames, and 60 frames in
+    # a row between two of its images: once posed, frames are matched by projection from the
+    # motion model (no two-view model, no RANSAC) and posed as well as the searched frames.
+    scene = shared_data / "7scenes-redkitchen"
+    db = str(tmp_path / "orb.db")
+    options = BuildOptions(features=ExtractorChoice("orb-teblid"))
+    with MapStore.open(db, create=True) as store, LocalExecutor(0) as executor:
+        dataset = read_dataset("7scenes", scene, SevenScenesOptions(stride=40, until=400))
+        build_map(dataset, store, executor, name="k", options=options)
+    frames = [scene / "frames" / f"frame-{k:06d}.color.jpg" for k in range(201, 261)]
+    truth = [np.loadtxt(str(f).replace("color.jpg", "pose.txt")) for f in frames]
+    with Map.open(db, "k") as m:
+        tracker = m.tracker()
+        answers, seen = [], []
+        for k, path in enumerate(frames):
+            plan = tracker.plan(timestamp=k / 30.0)
+            seen.append(tracker.observe(path, within=plan.within, predicted=plan.predicted))
+            answers.append(tracker.fold(seen[-1], plan))
+        assert tracker.state.pose is not None and tracker.state.motion is not None
+    by = [s.answer.details.get("matched_by") if s.followed else None for s in seen]
+    assert by.count("projection") >= 30
+    for matched_by, observed in zip(by, seen, strict=True):
+        if matched_by == "projection":  # nothing else was searched or verified
+            assert {"follow_ms", "matching_ms", "verification_ms"}.isdisjoint(
+                observed.answer.timings
+            )
+
+    def error(answer, pose) -> float:
+        position = np.asarray(answer.camera_pose.camera_to_world)[:3, 3]
+        return float(np.linalg.norm(position - pose[:3, 3]))
+
+    posed = [
+        (a, t, b) for a, t, b in zip(answers, truth, by, strict=True) if a.camera_pose is not None
+    ]
+    assert len(posed) >= 55
+    by_projection = [error(a, t) for a, t, b in posed if b == "projection"]
+    searched = [error(a, t) for a, t, b in posed if b != "projection"]
+    assert np.median(by_projection) <= max(0.05, 1.5 * np.median(searched))

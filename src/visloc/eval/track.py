@@ -139,7 +139,7 @@ def fold_stream(
         plan = tracker.plan(timestamp=float(k))
         if plan.within is not None and not isinstance(observed, str):
             try:
-                observed = tracker.observe(item.path, within=plan.within)
+                observed = tracker.observe(item.path, within=plan.within, predicted=plan.predicted)
             except VislocError as exc:
                 observed = str(exc)
         if isinstance(observed, str):

@@ -43,6 +43,20 @@ def to_world(points: np.ndarray, camera_to_world: np.ndarray) -> np.ndarray:
     return points @ camera_to_world[:3, :3].T + camera_to_world[:3, 3]
 
 
+def project(
+    points: np.ndarray, camera_to_world: np.ndarray, K: np.ndarray, *, min_depth_m: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N, 2) of world points (N, 3) in a pinhole camera (``camera_to_world`` 4x4, K),
+    and which lie in front of it (at least ``min_depth_m``); behind it the pixels are NaN."""
+    local = (points - camera_to_world[:3, 3]) @ camera_to_world[:3, :3]
+    z = local[:, 2]
+    in_front = z >= min_depth_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(in_front, K[0, 0] * local[:, 0] / z + K[0, 2], np.nan)
+        v = np.where(in_front, K[1, 1] * local[:, 1] / z + K[1, 2], np.nan)
+    return np.column_stack([u, v]), in_front
+
+
 def bearings(pixels: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Unit viewing rays (N, 3) in the camera frame through pixels (N, 2)."""
     rays = np.column_stack([pixels, np.ones(len(pixels))]) @ np.linalg.inv(K).T

@@ -81,26 +81,24 @@ def mutual_matches(
     ``ratio_squared`` a threshold on the unit rows' squared distances, as the float path's."""
     if len(a) < 2 or len(b) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    # Searched on the integers (16 bits: a fraction of the float matrix's time); only the two
-    # nearest distances of each row and column go to the unit rows' scale.
-    distances = hamming_distances(a, b).astype(np.int16)
+    # Each direction searched along the rows of its own distance matrix: numpy's argmin down
+    # the columns of one matrix costs more than a second popcount matrix (1.8x on 1000 x 3000).
     n_bytes = a.shape[1]
-    forward = _two_nearest(distances, 1, n_bytes)
-    reverse = _two_nearest(distances, 0, n_bytes)
+    forward = _two_nearest(hamming_distances(a, b), n_bytes)
+    reverse = _two_nearest(hamming_distances(b, a), n_bytes)
     rows = np.flatnonzero(mutual_mask(forward, reverse, ratio_squared))
     return rows, forward.index[rows]
 
 
-def _two_nearest(distances: np.ndarray, axis: int, n_bytes: int) -> Neighbours:
-    """Nearest and second-nearest entries along ``axis`` of an integer Hamming distance matrix
+def _two_nearest(distances: np.ndarray, n_bytes: int) -> Neighbours:
+    """Each row's nearest and second-nearest entries of an integer Hamming distance matrix
     (the first of equal ones, as :func:`visloc.matching.nn.two_nearest` takes it), their
     distances on the unit rows' scale."""
-    best = distances.argmin(axis=axis)
-    others = np.arange(distances.shape[1 - axis])
-    at = (others, best) if axis == 1 else (best, others)
-    best_distance = distances[at].copy()
-    distances[at] = np.iinfo(distances.dtype).max
-    second = distances.min(axis=axis)
-    distances[at] = best_distance
+    best = distances.argmin(axis=1)
+    rows = np.arange(len(distances))
+    best_distance = distances[rows, best].copy()
+    distances[rows, best] = np.iinfo(distances.dtype).max
+    second = distances.min(axis=1)
+    distances[rows, best] = best_distance
     pair = unit_sqdist(np.stack([best_distance, second], axis=1), n_bytes)
     return Neighbours(best.astype(np.int64), pair)

@@ -59,9 +59,14 @@ class Observer(Protocol):
     default's): ``within``, a tracker's expected map images, most likely first."""
 
     def observe(
-        self, rgb: np.ndarray, camera: Camera | None = None, within: np.ndarray | None = None
+        self,
+        rgb: np.ndarray,
+        camera: Camera | None = None,
+        within: np.ndarray | None = None,
+        predicted: np.ndarray | None = None,
     ) -> tuple[Localization, FrameEvidence | None]:
-        """The answer and its evidence (None: too few features to search)."""
+        """The answer and its evidence (None: too few features to search); ``predicted``,
+        where the tracker has one, the frame's expected camera-to-world pose."""
         ...
 
 

@@ -5,7 +5,7 @@ frame) and the tracked frame's answer."""
 from __future__ import annotations
 
 import base64
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -18,8 +18,8 @@ TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
 
 #: Version of a tracked frame's JSON.
 TRACK_SCHEMA = "visloc.track/1"
-#: The state's bytes besides the belief (its counters and times).
-STATE_OVERHEAD_BYTES = 64
+#: The state's bytes besides the belief (its counters and times, two 4x4 poses).
+STATE_OVERHEAD_BYTES = 64 + 2 * 128
 
 
 def state_bytes(n_images: int) -> int:
@@ -46,6 +46,26 @@ class TrackState:
     #: silence counts for less, never more).
     verified_frames: int = 0
     observed_frames: int = 0
+    #: The last frame's answered camera-to-world pose (None: it had none), and the motion
+    #: from the frame before it where both were posed: the next frame's prediction.
+    pose: np.ndarray | None = None
+    motion: np.ndarray | None = None
+
+    @property
+    def predicted(self) -> np.ndarray | None:
+        """The next frame's camera-to-world pose by constant velocity (ORB-SLAM's motion
+        model), or where the stream has one posed frame its pose; None without."""
+        if self.pose is None:
+            return None
+        return self.pose if self.motion is None else self.pose @ self.motion
+
+    def posed(self, camera_to_world: np.ndarray | None) -> TrackState:
+        """The state with a frame's answered pose (None: it had none) as the last one."""
+        pose = None if camera_to_world is None else np.asarray(camera_to_world, np.float64)
+        motion = None
+        if pose is not None and self.pose is not None:
+            motion = np.linalg.inv(self.pose) @ pose
+        return replace(self, pose=pose, motion=motion)
 
     @property
     def nbytes(self) -> int:
@@ -57,7 +77,8 @@ class TrackState:
         data = np.ascontiguousarray(self.belief, dtype="<f4")
         numbers = {name: getattr(self, name) for name in _STATE_NUMBERS}
         belief = base64.b64encode(data.tobytes()).decode("ascii")
-        return {"belief": belief, "shape": list(data.shape), **numbers}
+        poses = {name: _matrix_json(getattr(self, name)) for name in _STATE_POSES}
+        return {"belief": belief, "shape": list(data.shape), **numbers, **poses}
 
     @classmethod
     def from_json(cls, data: dict[str, Any], n_images: int) -> TrackState:
@@ -66,6 +87,8 @@ class TrackState:
             shape = tuple(int(v) for v in data["shape"])
             raw = base64.b64decode(data["belief"], validate=True)
             numbers = {name: _STATE_NUMBERS[name](data[name]) for name in _STATE_NUMBERS}
+            # Absent in the states of streams begun before the motion model: no prediction.
+            poses = {name: _matrix(data.get(name)) for name in _STATE_POSES}
         except (KeyError, TypeError, ValueError) as exc:
             raise OptionError(f"not a tracking state: {exc}") from None
         if shape != (len(SPEEDS), n_images) or len(raw) != 4 * len(SPEEDS) * n_images:
@@ -73,7 +96,25 @@ class TrackState:
                 f"a tracking state over {shape[-1:]} images does not fit a map of {n_images}"
             )
         belief = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
-        return cls(belief, **numbers)
+        return cls(belief, **numbers, pose=poses["pose"], motion=poses["motion"])
+
+
+def _matrix_json(matrix: np.ndarray | None) -> list[float] | None:
+    return None if matrix is None else [float(v) for v in np.asarray(matrix).ravel()]
+
+
+def _matrix(value: Any) -> np.ndarray | None:
+    """A 4x4 pose from its 16 numbers (row-major), checked finite."""
+    if value is None:
+        return None
+    matrix = np.array([float(v) for v in value], np.float64)
+    if matrix.shape != (16,) or not np.isfinite(matrix).all():
+        raise ValueError("a pose is 16 finite numbers")
+    return matrix.reshape(4, 4)
+
+
+#: The state's poses (4x4, as 16 numbers or null).
+_STATE_POSES = ("pose", "motion")
 
 
 def _seconds(value: Any) -> float | None:

@@ -105,6 +105,9 @@ class Plan:
     off_map: float
     within: np.ndarray | None
     elapsed_ms: float
+    #: The frame's camera-to-world pose by the motion model, where ``within`` is set and
+    #: the stream has a posed frame (matched by projection from it).
+    predicted: np.ndarray | None = None
 
 
 class TrackedMap(Protocol):
@@ -184,7 +187,8 @@ class Tracker:
         answer for it. Frames must come in time order; a frame that cannot be read, or bad
         odometry, raises its error and leaves the state as it was."""
         plan = self.plan(timestamp=timestamp, odometry=odometry)
-        return self.fold(self.observe(image, focal=focal, within=plan.within), plan)
+        seen = self.observe(image, focal=focal, within=plan.within, predicted=plan.predicted)
+        return self.fold(seen, plan)
 
     def plan(self, *, timestamp: float | None = None, odometry: float | None = None) -> Plan:
         """The next frame's prediction (moved by ``odometry``, metres, where given), and
@@ -196,21 +200,28 @@ class Tracker:
         state, options = self.state, self.options
         belief, off_map = predict(state.belief, state.off_map, options, pace)
         localized = state.fixed and state.below == 0 and state.frames > 0
-        within = None
+        within, predicted = None, None
         if options.local_images and localized and state.frames % options.global_every != 0:
             rows = most_likely(belief, options.local_images)
             within = np.array([self._images[int(k)].id for k in rows], np.int64)
+            predicted = state.predicted
         elapsed = (time.perf_counter() - started) * 1e3
-        return Plan(state, timestamp, belief, off_map, within, elapsed)
+        return Plan(state, timestamp, belief, off_map, within, elapsed, predicted)
 
     def observe(
-        self, image: Query, *, focal: float | None = None, within: np.ndarray | None = None
+        self,
+        image: Query,
+        *,
+        focal: float | None = None,
+        within: np.ndarray | None = None,
+        predicted: np.ndarray | None = None,
     ) -> Observed:
         """The frame's single-frame answer and evidence (the belief is not touched), searched
-        over the whole map, or first verified ``within`` these map images (followed)."""
+        over the whole map, or first verified ``within`` these map images (followed; by
+        projection from the ``predicted`` pose where the map has 3-D)."""
         started = time.perf_counter()
         rgb, camera = self._read(image, focal)
-        answer, evidence = self._localizer.observe(rgb, camera, within)
+        answer, evidence = self._localizer.observe(rgb, camera, within, predicted)
         elapsed = (time.perf_counter() - started) * 1000.0
         return Observed(answer, evidence, elapsed)
 
@@ -245,7 +256,12 @@ class Tracker:
         timings = dict(seen.answer.timings)
         timings["filter_ms"] = (time.perf_counter() - started) * 1000.0 + plan.elapsed_ms
         timings["frame_ms"] = seen.elapsed_ms + timings["filter_ms"]
-        return self._answer(found, judged[0], seen, plan.timestamp, timings)
+        tracked = self._answer(found, judged[0], seen, plan.timestamp, timings)
+        answered = tracked.camera_pose
+        self.state = self.state.posed(
+            None if answered is None else np.asarray(answered.camera_to_world)
+        )
+        return tracked
 
     def _check_time(self, timestamp: float | None) -> None:
         """Refuse a timestamp that is not a number or comes before the stream's last one."""

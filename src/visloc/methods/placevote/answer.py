@@ -232,8 +232,10 @@ def followed_outcome(
     view: Verified,
     verified: list[Verified],
     camera_pose: CameraPose | None,
+    matched_by: str = "verification",
 ) -> Outcome:
-    """A followed frame's outcome: localized at the view, scored by its inliers."""
+    """A followed frame's outcome: localized at the view, scored by its inliers; its details
+    say how the expected images were matched ("verification" or "projection")."""
     place = answer_place(prepared, int(ids[view.position]), camera_pose)
     score = float(counts[view.position])
     return Outcome(
@@ -248,6 +250,7 @@ def followed_outcome(
         camera_pose=camera_pose,
         details={
             "followed": len(ids),
+            "matched_by": matched_by,
             "shortlist": len(ids),
             "view_inliers": int(counts[view.position]),
             "evidence_inliers": int(counts[view.position]),

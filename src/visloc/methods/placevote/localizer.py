@@ -1,7 +1,7 @@
 """visloc's default pipeline: retrieval -> place-level matching -> verification -> pose.
 
 1. Query features of the map's own local feature (at most ``query.max_features``, strongest
-   first), as unit rows (RootSIFT; ORB + TEBLID's bits as ±1/16: :mod:`visloc.features.registry`).
+   first): RootSIFT unit rows, or ORB + TEBLID's packed bits (:mod:`visloc.features.registry`).
 2. Retrieval: the query's words in the vocabulary tree, tf-idf over the inverted file, the
    ``retrieval.shortlist`` best images (cost: the postings of the query's words, not the map).
 3. Place-level matching (``visloc.matching.places``): each query feature's nearest neighbour
@@ -16,10 +16,9 @@
    best view fewer than ``decision.min_inliers`` inliers; ``ambiguous`` when a competing place
    scores more than 1 / ``decision.place_ratio`` of the best; else ``localized``.
 
-A tracker that knows where the camera should be follows it instead (:meth:`follow`): only the
-images it expects are verified, and only where none verifies the floor is the frame searched
-as above.
-"""
+A tracker that knows where the camera should be follows it instead (:meth:`follow`): by
+projection from its predicted pose, or by verifying the images it expects; only where that
+fails is the frame searched as above."""
 
 from __future__ import annotations
 
@@ -41,6 +40,7 @@ from visloc.methods.placevote.answer import (
     searched_outcome,
 )
 from visloc.methods.placevote.decision import Evidence, Verdict, judge, shows_scene
+from visloc.methods.placevote.guided import guided_follow
 from visloc.methods.placevote.neighbourhood import Likeness
 from visloc.methods.placevote.options import VislocOptions
 from visloc.methods.placevote.pose import pose_from_matches
@@ -86,24 +86,27 @@ class VislocLocalizer(FeatureLocalizer):
         return self.observe(rgb, camera)[0]
 
     def observe(
-        self, rgb: np.ndarray, camera: Camera | None = None, within: np.ndarray | None = None
+        self,
+        rgb: np.ndarray,
+        camera: Camera | None = None,
+        within: np.ndarray | None = None,
+        predicted: np.ndarray | None = None,
     ) -> tuple[Localization, FrameEvidence | None]:
-        """The answer of :meth:`locate` and the per-image evidence behind it (None when the
-        image has too few features to search). ``within``: a tracker's expectation, map
-        images most likely first: they are verified first (:meth:`follow`), and only where
-        none verifies above the floor is the whole map searched."""
+        """The answer of :meth:`locate` and the per-image evidence behind it (None: too few
+        features to search). ``within`` and ``predicted`` (a camera-to-world pose): a
+        tracker's expectation, followed first (:meth:`follow`)."""
         features, timings = self.extract(rgb)
         features = features.subset(self.options.query.max_features)
         too_few = self.too_few_features(features, timings)
         if too_few is not None:
             return too_few, None
         # Matching takes a binary feature's packed bits as they are (Hamming distances), a
-        # float feature's unit rows; the vocabulary tree its own kind (a tree of bits: the
-        # packed bits, never unpacked).
+        # float feature's unit rows; the vocabulary tree its own kind.
         query = tree_rows(self.prepared.tree, features.descriptors, self.feature.unit_rows)
         matched = features.descriptors if self.feature.binary else query
         if within is not None:
-            followed = self.follow(matched, features, rgb.shape, camera, within, timings)
+            seen = (matched, features, rgb.shape, camera)
+            followed = self.follow(seen, within, timings, predicted)
             if followed is not None:
                 return followed
         return self._search(query, matched, features, rgb.shape, camera, timings)
@@ -142,23 +145,34 @@ class VislocLocalizer(FeatureLocalizer):
 
     def follow(
         self,
-        matched: np.ndarray,
-        features: Features,
-        shape: tuple[int, ...],
-        camera: Camera | None,
+        query: tuple[np.ndarray, Features, tuple[int, ...], Camera | None],
         within: np.ndarray,
         timings: dict[str, float],
+        predicted: np.ndarray | None = None,
     ) -> tuple[Localization, FrameEvidence] | None:
-        """A tracked frame's search: the map images a tracker expects (``within``, most
-        likely first) verified — no retrieval, no vote — the view the one with most inliers,
-        and the pose from their pooled matches. None (the frame is then searched over the
-        whole map) when none verifies ``decision.min_inliers``, the chance-level floor, or,
-        where the map has 3-D, when they give no pose or one farther from the view than a
-        near view may be (the expected scene seen from elsewhere): a frame answered here has
-        shown the expected view itself, not on the tracker's word."""
+        """A tracked frame's search (``query``: its matched rows, features, image shape and
+        camera) where the tracker expects it (``within``, map images most likely first): by
+        projection from its ``predicted`` pose where the map has 3-D, else (or where that
+        fails) those images verified and the pose from their pooled matches. None (then the
+        whole map is searched) when none verifies ``decision.min_inliers``, or on a map with
+        3-D when no pose near the expected view is found: a frame answered here has shown
+        the expected view itself, not on the tracker's word."""
+        matched, features, shape, camera = query
         stage = StageClock(timings)
+        ids = self._expected(within)
+        if len(ids) and predicted is not None and self._wants_guided():
+            projected = ids[: self.options.follow.images]
+            with stage("guided"):
+                guided = guided_follow(
+                    self.prepared, self.map_data, self.feature, self.options, query, projected,
+                    predicted,
+                )  # fmt: skip
+            if guided is not None:
+                view, verified, pose = guided.view, guided.verified, guided.camera_pose
+                return self._followed(
+                    projected, view, verified, pose, features, timings, "projection"
+                )
         with stage("follow"):
-            ids = self._expected(within)
             # Every expected image, not the first that passes: stopping there answered
             # look-alike stretches of the loop wrong (docs/results.md §12).
             verified = self._verify(matched, features, ids, list(range(len(ids))))
@@ -172,8 +186,25 @@ class VislocLocalizer(FeatureLocalizer):
                 camera_pose = self._followed_pose(features, shape, camera, ids, verified, view)
             if camera_pose is None:
                 return None  # no pose, or the expected scene seen from elsewhere
-        counts = np.array([inliers[k] for k in range(len(ids))], np.int64)
-        outcome = followed_outcome(self.prepared, ids, counts, view, verified, camera_pose)
+        return self._followed(ids, view, verified, camera_pose, features, timings, "verification")
+
+    def _followed(
+        self,
+        ids: np.ndarray,
+        view: Verified,
+        verified: list[Verified],
+        camera_pose: CameraPose | None,
+        features: Features,
+        timings: dict[str, float],
+        matched_by: str,
+    ) -> tuple[Localization, FrameEvidence]:
+        """A followed frame's answer (``matched_by`` "projection" or "verification", said in
+        its details) and the evidence a tracker weighs of it."""
+        inliers = {v.position: v.count for v in verified}
+        counts = np.array([inliers.get(k, 0) for k in range(len(ids))], np.int64)
+        outcome = followed_outcome(
+            self.prepared, ids, counts, view, verified, camera_pose, matched_by
+        )
         floor = self.options.decision.min_inliers
         return self._answer(outcome, features, timings), followed_evidence(ids, counts, floor)
 
@@ -312,6 +343,10 @@ class VislocLocalizer(FeatureLocalizer):
             top_k=self.options.decision.top_k,
             timings=timings,
         )
+
+    def _wants_guided(self) -> bool:
+        """Whether a followed frame is matched by projection first (on, the map has 3-D)."""
+        return self.options.follow.guided and self.options.pose.enabled and self.prepared.has_points
 
     def _wants_pose(self, evidence_inliers: int) -> bool:
         """Whether a pose is estimated: on, the map has 3-D, and the scene shows."""

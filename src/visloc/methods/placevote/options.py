@@ -90,6 +90,21 @@ class PoseOptions:
 
 
 @dataclass(frozen=True)
+class FollowOptions:
+    """A tracked frame followed where the tracker expects it (:meth:`VislocLocalizer.follow`)."""
+
+    #: Where the map has 3-D and the tracker a predicted pose: match by projection first
+    #: (:mod:`visloc.methods.placevote.guided`), the verified follow only where that fails.
+    guided: bool = True
+    #: The window around a projected point, as a share of the image's longer side (0.04:
+    #: 26 px at 640 px, a turn of ~3 degrees between frames at a 520 px focal length).
+    window: float = bounded(0.025, 0.001, 1.0)
+    #: The expected images whose points are projected, most likely first (consecutive map
+    #: images see mostly the same points: each more costs as much again).
+    images: int = bounded(1, 1, 100)
+
+
+@dataclass(frozen=True)
 class DecisionOptions:
     """When an answer is confident."""
 
@@ -138,4 +153,5 @@ class VislocOptions:
     voting: VotingOptions = field(default_factory=VotingOptions)
     verification: VerificationOptions = field(default_factory=VerificationOptions)
     pose: PoseOptions = field(default_factory=PoseOptions)
+    follow: FollowOptions = field(default_factory=FollowOptions)
     decision: DecisionOptions = field(default_factory=DecisionOptions)

@@ -1,0 +1,139 @@
+"""A followed frame matched by projection, as ORB-SLAM's tracking does it: the expected images'
+3-D points projected with the tracker's predicted pose, each compared with the query features
+in a window around its projection (:mod:`visloc.matching.guided`), then the pose refined from
+the prediction on those 2D-3D matches (:func:`visloc.geometry.pose.refine_pose`) — no
+retrieval, no vote, no two-view model, no RANSAC. Each expected image's inliers are its matches
+the pose explains; the pose's floor (``pose.min_inliers``), the scene's floor
+(``decision.min_inliers``) and the near-view rule of the verified follow then judge the frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from visloc.features.registry import LocalFeature
+from visloc.geometry.places import view_is_near
+from visloc.geometry.pose import refine_pose
+from visloc.geometry.rgbd import project
+from visloc.matching.guided import guided_matches
+from visloc.methods.placevote.answer import Verified
+from visloc.methods.placevote.decision import shows_scene
+from visloc.methods.placevote.options import VislocOptions
+from visloc.methods.placevote.prepared import PreparedMap
+from visloc.methods.placevote.search import ImageMatches
+from visloc.store import MapData
+from visloc.types import Camera, CameraPose, CameraSource, Features
+
+
+@dataclass(frozen=True)
+class Guided:
+    """A frame followed by projection: the expected images' matches (inliers: those the pose
+    explains), the view among them and the pose."""
+
+    verified: list[Verified]
+    view: Verified
+    camera_pose: CameraPose
+
+
+def guided_follow(
+    prepared: PreparedMap,
+    map_data: MapData,
+    feature: LocalFeature,
+    options: VislocOptions,
+    query: tuple[np.ndarray, Features, tuple[int, ...], Camera | None],
+    ids: np.ndarray,
+    predicted: np.ndarray,
+) -> Guided | None:
+    """The frame (its matched rows, features, image shape and camera) matched by projection
+    into the expected images ``ids`` from the ``predicted`` camera-to-world pose; None where
+    the camera is unknown, too few matches agree on a pose, none of the images shows the
+    scene above the floor, or the pose lies farther from the view than a near view may."""
+    matched, features, shape, camera = query
+    K, source = _camera(prepared, options, camera, int(ids[0]))
+    if K is None:
+        return None  # an estimated focal needs the searched path's pose
+    stored = map_data.features_of([int(i) for i in ids])
+    if any(stored[int(i)].points3d is None for i in ids):
+        return None
+    # Every expected image's points at once: a query feature goes to the nearest of them.
+    points = np.concatenate([np.asarray(stored[int(i)].points3d, np.float64) for i in ids])
+    image_of = np.repeat(np.arange(len(ids)), [len(stored[int(i)].keypoints) for i in ids])
+    rows = np.concatenate([_rows(feature, stored[int(i)].descriptors) for i in ids])
+    pixels, _ = project(points, predicted, K)
+    map_rows, query_rows = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # A window, then twice as wide where too few matched (ORB-SLAM's retry): a prediction
+    # that is off costs a second look, a good one keeps the candidates few.
+    for widening in (1.0, 2.0):
+        map_rows, query_rows = guided_matches(
+            pixels,
+            rows,
+            features.keypoints,
+            matched,
+            radius_px=widening * options.follow.window * max(shape[:2]),
+            ratio_squared=prepared.verification.ratio_squared,
+        )
+        if len(map_rows) >= options.pose.min_inliers:
+            break
+    else:
+        return None
+    found = refine_pose(
+        points[map_rows],
+        features.keypoints[query_rows, :2],
+        K,
+        predicted,
+        reprojection_px=options.pose.reprojection_px,
+    )
+    n_inliers = int(found.inliers.sum())
+    if n_inliers < options.pose.min_inliers:
+        return None
+    starts = np.r_[0, np.cumsum([len(stored[int(i)].keypoints) for i in ids])]
+    verified = []
+    for k in range(len(ids)):
+        mine = image_of[map_rows] == k
+        matches = ImageMatches(
+            int(ids[k]),
+            query_rows[mine],
+            map_rows[mine] - starts[k],
+            found.inliers[mine],
+            points[map_rows[mine]],
+        )
+        verified.append(Verified(k, matches))
+    # The view: of the images that show the scene from near the pose, the one with most
+    # inliers (ties: the most likely); none near, and the scene is seen from elsewhere.
+    near = [
+        v
+        for v in verified
+        if shows_scene(v.count, options.decision)
+        and view_is_near(found.camera_to_world, prepared.images[int(ids[v.position])].pose)
+    ]
+    if not near:
+        return None
+    view = max(near, key=lambda v: v.count)
+    pose = CameraPose.of(
+        found.camera_to_world,
+        estimator="pnp",
+        inliers=n_inliers,
+        K=K,
+        camera=source,
+        confidence=float(min(1.0, n_inliers / (3.0 * options.pose.min_inliers))),
+    )
+    return Guided(verified, view, pose)
+
+
+def _camera(
+    prepared: PreparedMap, options: VislocOptions, camera: Camera | None, first: int
+) -> tuple[np.ndarray | None, CameraSource]:
+    """The query's K and where it came from: given, else the map's (as the searched pose
+    takes it), else None."""
+    if camera is not None:
+        return camera.matrix(), camera.source
+    intrinsics = prepared.images[first].intrinsics
+    if options.pose.unknown_camera == "map" and intrinsics is not None:
+        return np.asarray(intrinsics, np.float64), "map"
+    return None, "estimated"
+
+
+def _rows(feature: LocalFeature, descriptors: np.ndarray) -> np.ndarray:
+    """Stored descriptors as the query's matched rows are: packed bits, or unit rows."""
+    return descriptors if feature.binary else feature.unit_rows(descriptors, 1.0)
