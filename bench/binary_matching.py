@@ -1,15 +1,19 @@
-"""ORB + TEBLID queries and tracked streams, stage by stage, against their own extraction: the
-corridor's second pass on a map of its first (111 queries, then the same frames as a stream)
-and every 10th kitchen frame of 405-795 on a stride-10 map of frames 0-399 (40 queries, then
-as a stream), both maps of ORB + TEBLID features with words of bits (the default). With
-``--compare SRC``, the same maps with words of floats (``index.binary_words=false``, as every
-ORB map was indexed before) run by this code and by another checkout's ``src`` (the code
-before, in a subprocess): their stage times, and whether every answer (its JSON, timings
-aside) is the same — Hamming matching against float products of the unit rows.
+"""SIFT and ORB + TEBLID side by side, stage by stage, against their own extraction: single
+queries and tracked streams on maps of each feature built from the same images.
+
+Maps: the corridor's first pass (111 images), the kitchen's every 10th frame of 0-399 (40
+images, 3-D). Queries: the corridor's second pass (111, then the same frames as a stream);
+every 10th kitchen frame of 405-795 (40, ``--focal 512.4``, then as a stream, a camera moving
+10 frames between two); and the kitchen's frames 405-794 as one stream at camera rate (390
+frames, timestamps at 30 frames/s). Each feature runs in a fresh process, so its resident
+memory (RSS, after every set) is its own. With ``--compare SRC``, the ORB map's queries run
+by another checkout's ``src`` as well (words of floats, ``index.binary_words=false``, as ORB
+maps were indexed before the tree of bits), and whether each answer (its JSON, timings aside)
+is the same.
 
     cd bench && python binary_matching.py [--compare /path/to/old/src]
 
-Builds the maps once under ../out/bench/ (SQLite). Prints a Markdown table (docs/benchmarks.md).
+Builds the maps once under ../out/bench/ (SQLite). Prints Markdown tables (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -28,19 +32,23 @@ import numpy as np
 from common import data_root, machine, resident_mib
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench"
-#: Words of bits (the default), and words of floats (as maps were indexed before).
+#: ORB + TEBLID with words of bits (the default for a binary feature), SIFT, and ORB with
+#: words of floats (as every ORB map was indexed before).
 DB = OUT / "orb-maps.db"
+SIFT_DB = OUT / "sift-maps.db"
 FLOAT_DB = OUT / "orb-maps-float-words.db"
 KITCHEN_FOCAL = 512.4
 STAGES = ("features_ms", "retrieval_ms", "matching_ms", "verification_ms", "pose_ms")
+FRAME_STAGES = ("features_ms", "guided_ms", "follow_ms", "pose_ms", "filter_ms")
 
 
 def build_maps(db: Path, *settings: str) -> None:
+    """The corridor and kitchen maps of ``db`` with these build settings, once."""
     if db.exists():
         return
     db.parent.mkdir(parents=True, exist_ok=True)
-    data, orb = data_root(), ["--set", "features.extractor=orb-teblid", *settings]
-    build = [sys.executable, "-m", "visloc", "map", "build", "--db", str(db), *orb]
+    data = data_root()
+    build = [sys.executable, "-m", "visloc", "map", "build", "--db", str(db), *settings]
     subprocess.run(
         [*build, str(data / "corridor" / "ref"), "--layout", "sequence", "--name", "corridor"],
         check=True,
@@ -58,57 +66,92 @@ def _without_timings(value: Any) -> Any:
     return round(value, 4) if isinstance(value, float) else value
 
 
+def _kitchen(frames: range) -> list[Path]:
+    scene = data_root() / "7scenes-redkitchen" / "frames"
+    return [scene / f"frame-{k:06d}.color.jpg" for k in frames]
+
+
+def _sets() -> dict[str, tuple[str, list[Path], float | None, float]]:
+    """Each set: its map, frames, focal length and seconds between two frames of its stream."""
+    corridor = sorted((data_root() / "corridor" / "query").glob("*.jpg"))
+    return {
+        "corridor": ("corridor", corridor, None, 1.0),
+        "kitchen": ("kitchen", _kitchen(range(405, 800, 10)), KITCHEN_FOCAL, 1.0 / 3),
+        "kitchen, camera rate": ("kitchen", _kitchen(range(405, 795)), KITCHEN_FOCAL, 1.0 / 30),
+    }
+
+
+def _stage_medians(timings: list[dict[str, float]], stages: tuple[str, ...]) -> dict[str, float]:
+    return {s: float(np.median([t.get(s, 0.0) for t in timings])) for s in stages}
+
+
 def run(db: Path) -> dict[str, Any]:
-    """Every answer and the stage medians of both maps of ``db``, in this process."""
+    """Every answer and the stage medians of each set, in this process (a stream at camera
+    rate is tracked only: its frames one by one are the same queries as its neighbours')."""
     import visloc.api as visloc
 
-    data = data_root()
-    sets = {
-        "corridor": (sorted((data / "corridor" / "query").glob("*.jpg")), None),
-        "kitchen": (
-            [
-                data / "7scenes-redkitchen" / "frames" / f"frame-{k:06d}.color.jpg"
-                for k in range(405, 800, 10)
-            ],
-            KITCHEN_FOCAL,
-        ),
-    }
     answers: dict[str, Any] = {}
     rows: dict[str, Any] = {}
-    for name, (frames, focal) in sets.items():
-        with visloc.Map.open(str(db), name) as stored:
-            single = [stored.locate(str(f), focal=focal) for f in frames]
+    for name, (map_name, frames, focal, step) in _sets().items():
+        with visloc.Map.open(str(db), map_name) as stored:
+            located = [stored.locate(str(f), focal=focal) for f in frames] if step >= 0.1 else []
             tracker = stored.tracker()
             tracked = [
-                tracker.update(str(f), timestamp=float(k), focal=focal)
+                tracker.update(str(f), timestamp=k * step, focal=focal)
                 for k, f in enumerate(frames)
             ]
-        answers[name] = [_without_timings(a.to_dict()) for a in single]
         answers[f"{name} tracked"] = [_without_timings(f.to_dict()) for f in tracked]
-        stage = {s: float(np.median([a.timings.get(s, 0.0) for a in single])) for s in STAGES}
-        total = float(np.median([sum(a.timings.values()) for a in single]))
         frame = np.array([f.timings["frame_ms"] for f in tracked])
         extraction = np.array([f.timings["features_ms"] for f in tracked])
-        rows[name] = {
-            **stage,
-            "query_ms": total,
-            "query_over_extraction": total / stage["features_ms"],
+        row: dict[str, Any] = {
+            "frame": _stage_medians([f.timings for f in tracked], FRAME_STAGES),
             "frame_ms": float(np.median(frame)),
             "frame_over_extraction": float(np.median(frame / extraction)),
             "stream_mean_over_extraction": float(frame.mean() / extraction.mean()),
             "followed": float(np.mean([f.followed for f in tracked])),
-        }
+            "projected": float(np.mean([f.followed and "guided_ms" in f.timings
+                                        and "follow_ms" not in f.timings for f in tracked])),
+            "posed": float(np.mean([f.camera_pose is not None for f in tracked])),
+        }  # fmt: skip
+        if located:
+            answers[name] = [_without_timings(a.to_dict()) for a in located]
+            total = np.array([sum(a.timings.values()) for a in located])
+            row["query"] = _stage_medians([a.timings for a in located], STAGES)
+            row["query_ms"] = float(np.median(total))
+            row["query_over_extraction"] = row["query_ms"] / row["query"]["features_ms"]
+        rows[name] = row
     return {"answers": answers, "rows": rows, "rss_mib": resident_mib()}
 
 
-def _print(label: str, result: dict[str, Any]) -> None:
+def in_process(db: Path, src: Path | None = None) -> dict[str, Any]:
+    """:func:`run` on ``db`` in a fresh process (with another checkout's ``src`` first on the
+    path where given)."""
+    with tempfile.TemporaryDirectory() as scratch:
+        out = Path(scratch) / "run.json"
+        path = [str(src)] if src is not None else []
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([*path, str(Path(__file__).parent)]))
+        command = [sys.executable, __file__, "--json", str(out), "--db", str(db)]
+        subprocess.run(command, env=env, check=True)
+        return json.loads(out.read_text())
+
+
+def _print_queries(label: str, result: dict[str, Any]) -> None:
     for name, row in result["rows"].items():
-        stages = " | ".join(f"{row[s]:.1f}" for s in STAGES)
+        if "query" in row:
+            stages = " | ".join(f"{row['query'][s]:.1f}" for s in STAGES)
+            print(
+                f"| {label} | {name} | {stages} | {row['query_ms']:.1f} "
+                f"| {row['query_over_extraction']:.2f} | {result['rss_mib']:.0f} |"
+            )
+
+
+def _print_frames(label: str, result: dict[str, Any]) -> None:
+    for name, row in result["rows"].items():
+        stages = " | ".join(f"{row['frame'][s]:.1f}" for s in FRAME_STAGES)
         print(
-            f"| {label} | {name} | {stages} | {row['query_ms']:.1f} "
-            f"| {row['query_over_extraction']:.2f} | {row['frame_ms']:.1f} "
+            f"| {label} | {name} | {stages} | {row['frame_ms']:.1f} "
             f"| {row['frame_over_extraction']:.2f} | {row['stream_mean_over_extraction']:.2f} "
-            f"| {row['followed']:.2f} | {result['rss_mib']:.0f} |"
+            f"| {row['followed']:.2f} | {row['projected']:.2f} | {row['posed']:.2f} |"
         )
 
 
@@ -121,26 +164,32 @@ def main() -> None:
     if args.json is not None:
         args.json.write_text(json.dumps(run(args.db)))
         return
-    build_maps(DB)
-    print(f"machine: {machine()}")
-    print(
-        "| code | set | extraction ms | retrieval ms | matching ms | verification ms | pose ms "
-        "| query ms | query / extraction | tracked frame ms | frame / extraction "
-        "| stream mean / extraction | followed | RSS MiB |"
-    )
-    print("|" + " --- |" * 14)
-    _print("this, words of bits", run(DB))
+    build_maps(DB, "--set", "features.extractor=orb-teblid")
+    build_maps(SIFT_DB)
+    runs = {"ORB + TEBLID": in_process(DB), "SIFT": in_process(SIFT_DB)}
     if args.compare is not None:
-        build_maps(FLOAT_DB, "--set", "index.binary_words=false")
-        this = run(FLOAT_DB)
-        _print("this, words of floats", this)
-        with tempfile.TemporaryDirectory() as scratch:
-            out = Path(scratch) / "compared.json"
-            env = dict(os.environ, PYTHONPATH=f"{args.compare}{os.pathsep}{Path(__file__).parent}")
-            command = [sys.executable, __file__, "--json", str(out), "--db", str(FLOAT_DB)]
-            subprocess.run(command, env=env, check=True)
-            other = json.loads(out.read_text())
-        _print("compared, words of floats", other)
+        build_maps(FLOAT_DB, "--set", "features.extractor=orb-teblid", "--set",
+                   "index.binary_words=false")  # fmt: skip
+        runs["ORB, words of floats"] = in_process(FLOAT_DB)
+        runs["ORB, words of floats, compared"] = in_process(FLOAT_DB, args.compare)
+    print(f"machine: {machine()}\n")
+    print(
+        "| feature | set | extraction ms | retrieval ms | matching ms | verification ms "
+        "| pose ms | query ms | query / extraction | RSS MiB |"
+    )
+    print("|" + " --- |" * 10)
+    for label, result in runs.items():
+        _print_queries(label, result)
+    print(
+        "\n| feature | set | extraction ms | by projection ms | verified follow ms | pose ms "
+        "| filter ms | tracked frame ms | frame / extraction | stream mean / extraction "
+        "| followed | by projection | posed |"
+    )
+    print("|" + " --- |" * 13)
+    for label, result in runs.items():
+        _print_frames(label, result)
+    if args.compare is not None:
+        this, other = runs["ORB, words of floats"], runs["ORB, words of floats, compared"]
         same = {
             k: sum(a == b for a, b in zip(v, other["answers"][k], strict=True))
             for k, v in this["answers"].items()

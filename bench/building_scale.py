@@ -3,7 +3,7 @@ queries against each — build throughput, query latency against its own feature
 accuracy, and the resident memory of a process holding the map.
 
     cd bench && python building_scale.py [--every 10] [--sizes 1k,3k,10k] [--reuse] [--cold]
-        [--passes 1] [--set K=V ...]
+        [--passes 1] [--set K=V ...] [--features sift,orb-teblid]
 
 Maps (CSV layout, absolute paths, default feature settings, SQLite under ../out/bench/scale):
 10k = the ie-tower gallery + every 7-Scenes frame + both corridor passes + the loop + the 6,000
@@ -13,6 +13,8 @@ located from a fresh process through the Python API (features read on demand thr
 default 256 MiB cache), so its RSS is what serving that map costs. With ``--passes N`` the
 queries are located N times in that process and the last pass is reported: with a cache as
 large as the map (``--set memory.matchable_cache_mb=...``), a query that misses nothing.
+With ``--features``, each map is built with each local feature in turn (its own file), one
+after the other in the same run; the map file's size is reported beside its RSS.
 """
 
 from __future__ import annotations
@@ -106,8 +108,8 @@ def write_index(path: Path, rows: list[tuple[str, str, str]]) -> None:
         writer.writerows(rows)
 
 
-def build_scale_map(db: Path, index: Path, size: str) -> tuple[float, int]:
-    """Build one map from its CSV; its seconds and kept images."""
+def build_scale_map(db: Path, index: Path, size: str, feature: str) -> tuple[float, int]:
+    """Build one map from its CSV with a local feature; its seconds and kept images."""
     started = time.perf_counter()
     build = subprocess.run(
         [
@@ -128,6 +130,8 @@ def build_scale_map(db: Path, index: Path, size: str) -> tuple[float, int]:
             "--replace",
             "--skip-bad",
             "--json",
+            "--set",
+            f"features.extractor={feature}",
         ],
         capture_output=True,
         text=True,
@@ -152,6 +156,9 @@ def main() -> None:
     parser.add_argument(
         "--set", dest="overrides", action="append", default=[], help="A query option, K=V."
     )
+    parser.add_argument(
+        "--features", default="sift", help="Local features to build each map with, in turn."
+    )
     args = parser.parse_args()
     rows = image_rows(data_root())
     maps = {
@@ -165,21 +172,23 @@ def main() -> None:
     }
     print(f"machine: {machine()}")
     columns = [
-        "map", "images", "build s", "images/s", "prepare s", "median query ms", "p95 ms",
-        "median extraction ms", "query / extraction", "top-1 level", "localized",
-        "confident wrong", "RSS MiB",
+        "map", "feature", "images", "build s", "images/s", "prepare s", "median query ms",
+        "p95 ms", "median extraction ms", "query / extraction", "top-1 level", "localized",
+        "confident wrong", "RSS MiB", "map file MiB",
     ]  # fmt: skip
     print("| " + " | ".join(columns) + " |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|" + "---|" * len(columns))
     stage_medians: dict[str, dict[str, float]] = {}
-    for size in args.sizes.split(","):
+    runs = [(s, f) for s in args.sizes.split(",") for f in args.features.split(",")]
+    for size, feature in runs:
         index = OUT / f"map-{size}.csv"
         write_index(index, maps[size] + rows["ie_query"])
-        db = OUT / f"map-{size}.db"
+        # The default feature's maps keep their old names (--reuse finds them).
+        db = OUT / (f"map-{size}.db" if feature == "sift" else f"map-{size}-{feature}.db")
         if args.reuse and db.is_file():
             seconds, images = float("nan"), None
         else:
-            seconds, images = build_scale_map(db, index, size)
+            seconds, images = build_scale_map(db, index, size, feature)
         if args.cold:
             drop_page_cache(db)
         arguments = [str(db), str(index), str(args.every), str(args.passes), *args.overrides]
@@ -193,13 +202,15 @@ def main() -> None:
         r = json.loads(run.stdout.strip().splitlines()[-1])
         images = images or r["images"]
         cells = [
-            size, images, f"{seconds:.0f}", f"{images / seconds:.1f}", f"{r['prepare_s']:.1f}",
+            size, feature, images, f"{seconds:.0f}", f"{images / seconds:.1f}",
+            f"{r['prepare_s']:.1f}",
             f"{r['median_ms']:.0f}", f"{r['p95_ms']:.0f}", f"{r['median_extraction_ms']:.0f}",
             f"{r['ratio']:.2f}", f"{r['top1']:.3f}", f"{r['localized']:.3f}",
             f"{r['confident_wrong']:.3f}", f"{r['rss_mib']:.0f}",
+            f"{db.stat().st_size / 2**20:.0f}",
         ]  # fmt: skip
         print("| " + " | ".join(str(c) for c in cells) + " |", flush=True)
-        stage_medians[size] = r["stage_medians_ms"]
+        stage_medians[f"{size} {feature}"] = r["stage_medians_ms"]
     for size, medians in stage_medians.items():
         shown = ", ".join(f"{k.removesuffix('_ms')} {v:.0f}" for k, v in medians.items())
         print(f"{size} stage medians, ms: {shown}")

@@ -105,7 +105,7 @@ def measure(name: str, frames: list[Path]) -> dict[str, tuple[float, float]]:
 
 
 def main() -> None:
-    build_maps(DB)
+    build_maps(DB, "--set", "features.extractor=orb-teblid")
     print(f"machine: {machine()}")
     print(
         "| set | level | matches under 100 bits kept | under 50 bits kept "

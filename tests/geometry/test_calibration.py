@@ -5,6 +5,7 @@ from visloc.geometry.calibration import (
     estimate_focal,
     intrinsics_with_focal,
     reprojection_errors,
+    scaled_intrinsics,
 )
 from visloc.geometry.rgbd import back_project, to_world
 
@@ -75,3 +76,13 @@ def test_colour_focal_is_recovered_when_depth_has_its_own_camera():
     focal, median_error = estimate_focal(pairs, K585)
     assert abs(focal - 525.0) < 1.0
     assert median_error < 0.5
+
+
+def test_intrinsics_follow_a_resize_and_refuse_another_aspect():
+    K = np.array([[518.2, 0, 320.0], [0, 519.0, 240.0], [0, 0, 1.0]])
+    half = scaled_intrinsics(K, (640, 480), (320, 240))
+    assert np.allclose(half, [[259.1, 0, 160.0], [0, 259.5, 120.0], [0, 0, 1.0]])
+    assert np.array_equal(scaled_intrinsics(K, (640, 480), (640, 480)), K)
+    assert scaled_intrinsics(K, (640, 480), (321, 240)) is not None  # rounding of a resize
+    for other in ((640, 360), (12000, 3000), (480, 640), (0, 0)):
+        assert scaled_intrinsics(K, (640, 480), other) is None

@@ -1,5 +1,6 @@
 """The default pipeline on generated scenes: places, views, refusals, metric poses."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -187,6 +188,36 @@ def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
     assert evidence.followed and answer.camera_pose is not None
     estimate = np.array(answer.camera_pose.camera_to_world)
     assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.02
+    assert answer.details["matched_by"] == "verification"
+    # Followed by projection from a predicted pose 3 cm and a degree off: the same pose.
+    predicted = truth @ look_pose((0.03, 0.0, 0.0), 1.0)
+    answer, evidence = localizer.observe(rgb, None, within=images[:3], predicted=predicted)
+    assert evidence.followed and answer.details["matched_by"] == "projection"
+    assert "follow_ms" not in answer.timings and answer.camera_pose.inliers >= 30
+    estimate = np.array(answer.camera_pose.camera_to_world)
+    assert np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) < 0.02
+    assert rotation_angle_deg(estimate, truth) < 0.5
+
+
+def test_a_query_of_another_size_is_posed_with_the_map_camera_scaled_or_not_at_all(tmp_path):
+    map_data = _wall_map(tmp_path)
+    truth = look_pose((0.05, 0.05, 0.2), -1.0)
+    rgb, _ = render_wall(wall_texture(), truth)
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    # Half the size: the map's intrinsics halved, the same pose.
+    half = cv2.resize(rgb, (320, 240), interpolation=cv2.INTER_AREA)
+    pose = localizer.locate(half).camera_pose
+    assert pose is not None and pose.camera == "map"
+    assert pose.focal_px == pytest.approx(RGBD_K[0, 0] / 2)
+    assert np.linalg.norm(np.array(pose.camera_to_world)[:3, 3] - truth[:3, 3]) < 0.03
+    # A crop of another aspect: nothing says what its camera is, so no metric pose...
+    cropped = localizer.locate(np.ascontiguousarray(rgb[60:420]))
+    assert cropped.status == "localized" and cropped.camera_pose is None
+    # ...unless the focal length is estimated with it, or the camera is given.
+    estimating = configure("visloc", ["pose.unknown_camera=estimate"]).create()
+    estimating.prepare(map_data)
+    assert estimating.locate(np.ascontiguousarray(rgb[60:420])).camera_pose is not None
 
 
 def test_a_neighbourhood_beyond_the_reach_cap_is_cut_to_it(tmp_path, monkeypatch, caplog):

@@ -41,6 +41,27 @@ class PairObservations:
         )
 
 
+#: How far a query's aspect ratio may differ from the map camera's (a share) for the map's
+#: intrinsics, scaled to the query's size, to stand for the query's camera: a resize keeps
+#: the aspect to rounding, a crop or another camera does not.
+ASPECT_TOLERANCE = 0.01
+
+
+def scaled_intrinsics(
+    K: np.ndarray, size: tuple[int, int], to_size: tuple[int, int]
+) -> np.ndarray | None:
+    """K of an image of ``size`` (width, height) for the same camera's image resized to
+    ``to_size``; None where the aspect ratios differ by more than :data:`ASPECT_TOLERANCE`
+    (a crop, a panorama or another camera: nothing says what its intrinsics are)."""
+    (width, height), (to_width, to_height) = size, to_size
+    if min(width, height, to_width, to_height) <= 0:
+        return None
+    sx, sy = to_width / width, to_height / height
+    if abs(sx - sy) > ASPECT_TOLERANCE * max(sx, sy):
+        return None
+    return np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)
+
+
 def intrinsics_with_focal(K: np.ndarray, focal: float) -> np.ndarray:
     """K with fx = fy = focal, principal point kept."""
     out = K.astype(np.float64).copy()

@@ -60,22 +60,17 @@ def _camera_to_world(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     return pose
 
 
-def _explained(
-    world: np.ndarray,
-    image: np.ndarray,
-    K: np.ndarray,
-    rvec: np.ndarray,
-    tvec: np.ndarray,
-    reprojection_px: float,
+def _errors(
+    world: np.ndarray, image: np.ndarray, K: np.ndarray, rvec: np.ndarray, tvec: np.ndarray
 ) -> np.ndarray:
-    """Which 2D-3D matches a world-to-camera pose (Rodrigues) reprojects within the error,
-    in front of the camera."""
+    """Reprojection errors (pixels) of 2D-3D matches under a world-to-camera pose
+    (Rodrigues), infinite behind the camera."""
     rotation, _ = cv2.Rodrigues(rvec)
     local = world @ rotation.T + tvec.ravel()
     with np.errstate(divide="ignore", invalid="ignore"):
         projected = (local @ K.T)[:, :2] / local[:, 2:]
     error = np.linalg.norm(projected - image, axis=1)
-    return (local[:, 2] > 0) & (np.nan_to_num(error, nan=np.inf) <= reprojection_px)
+    return np.where(local[:, 2] > 0, np.nan_to_num(error, nan=np.inf), np.inf)
 
 
 def refine_pose(
@@ -88,25 +83,29 @@ def refine_pose(
     rounds: int = 4,
 ) -> PoseEstimate:
     """A camera-to-world pose refined from ``initial`` on 2D-3D matches without RANSAC, as
-    ORB-SLAM's tracking optimises the pose of a frame matched by projection: Levenberg-
-    Marquardt on the matches the current pose explains, through ``rounds`` gates halving down
-    to ``reprojection_px`` (a match may fall out, or come back, each round) and a last fit on
-    the matches within it; then the matches the final pose explains."""
+    ORB-SLAM's tracking optimises the pose of a frame matched by projection: ``rounds`` of
+    Levenberg-Marquardt, each on the better half of the matches under the current pose (their
+    median error, or ``reprojection_px`` where that is larger: a least-squares fit on every
+    match is pulled by the wrong ones, which ORB-SLAM's Huber kernel holds back), then one on
+    the matches within ``reprojection_px``; the matches the final pose explains."""
     world = np.ascontiguousarray(points3d, np.float64)
     image = np.ascontiguousarray(pixels, np.float64)
     world_to_camera = np.linalg.inv(initial)
     rvec, _ = cv2.Rodrigues(world_to_camera[:3, :3])
     tvec = world_to_camera[:3, 3:].copy()
-    keep = np.ones(len(world), bool)
-    # The gate halves each round down to the reprojection error: a least-squares fit on
-    # every match is pulled by the wrong ones (ORB-SLAM's Huber kernel), so the first gates
-    # only take out the grossest, and the fit tightens as they go.
-    for gate in reprojection_px * 2.0 ** np.arange(rounds - 1, -2, -1).clip(0):
+    error = _errors(world, image, K, rvec, tvec)
+    for round_ in range(rounds + 1):
+        finite = error[np.isfinite(error)]
+        if len(finite) < 4:
+            break
+        last = round_ == rounds
+        gate = reprojection_px if last else max(reprojection_px, float(np.median(finite)))
+        keep = error <= gate
         if keep.sum() < 4:
             break
         rvec, tvec = cv2.solvePnPRefineLM(world[keep], image[keep], K, None, rvec, tvec)
-        keep = _explained(world, image, K, rvec, tvec, float(gate))
-    return PoseEstimate(_camera_to_world(rvec, tvec), keep)
+        error = _errors(world, image, K, rvec, tvec)
+    return PoseEstimate(_camera_to_world(rvec, tvec), error <= reprojection_px)
 
 
 def estimate_pose_pnp(

@@ -20,10 +20,11 @@ from visloc.matching.guided import guided_matches
 from visloc.methods.placevote.answer import Verified
 from visloc.methods.placevote.decision import shows_scene
 from visloc.methods.placevote.options import VislocOptions
+from visloc.methods.placevote.pose import query_camera
 from visloc.methods.placevote.prepared import PreparedMap
 from visloc.methods.placevote.search import ImageMatches
 from visloc.store import MapData
-from visloc.types import Camera, CameraPose, CameraSource, Features
+from visloc.types import Camera, CameraPose, Features
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,7 @@ def guided_follow(
     the camera is unknown, too few matches agree on a pose, none of the images shows the
     scene above the floor, or the pose lies farther from the view than a near view may."""
     matched, features, shape, camera = query
-    K, source = _camera(prepared, options, camera, int(ids[0]))
+    K, source = query_camera(camera, prepared.images[int(ids[0])], _size(shape), options.pose)
     if K is None:
         return None  # an estimated focal needs the searched path's pose
     stored = map_data.features_of([int(i) for i in ids])
@@ -61,9 +62,9 @@ def guided_follow(
     image_of = np.repeat(np.arange(len(ids)), [len(stored[int(i)].keypoints) for i in ids])
     rows = np.concatenate([_rows(feature, stored[int(i)].descriptors) for i in ids])
     pixels, _ = project(points, predicted, K)
-    map_rows, query_rows = np.zeros(0, np.int64), np.zeros(0, np.int64)
-    # A window, then twice as wide where too few matched (ORB-SLAM's retry): a prediction
-    # that is off costs a second look, a good one keeps the candidates few.
+    tracked = None
+    # A window, then twice as wide where its matches give no pose (ORB-SLAM's retry): a
+    # prediction that is off costs a second look, a good one keeps the candidates few.
     for widening in (1.0, 2.0):
         map_rows, query_rows = guided_matches(
             pixels,
@@ -73,20 +74,21 @@ def guided_follow(
             radius_px=widening * options.follow.window * max(shape[:2]),
             ratio_squared=prepared.verification.ratio_squared,
         )
-        if len(map_rows) >= options.pose.min_inliers:
+        if len(map_rows) < options.pose.min_inliers:
+            continue
+        found = refine_pose(
+            points[map_rows],
+            features.keypoints[query_rows, :2],
+            K,
+            predicted,
+            reprojection_px=options.pose.reprojection_px,
+        )
+        if int(found.inliers.sum()) >= options.pose.min_inliers:
+            tracked = found
             break
-    else:
+    if tracked is None:
         return None
-    found = refine_pose(
-        points[map_rows],
-        features.keypoints[query_rows, :2],
-        K,
-        predicted,
-        reprojection_px=options.pose.reprojection_px,
-    )
-    n_inliers = int(found.inliers.sum())
-    if n_inliers < options.pose.min_inliers:
-        return None
+    found, n_inliers = tracked, int(tracked.inliers.sum())
     starts = np.r_[0, np.cumsum([len(stored[int(i)].keypoints) for i in ids])]
     verified = []
     for k in range(len(ids)):
@@ -121,17 +123,8 @@ def guided_follow(
     return Guided(verified, view, pose)
 
 
-def _camera(
-    prepared: PreparedMap, options: VislocOptions, camera: Camera | None, first: int
-) -> tuple[np.ndarray | None, CameraSource]:
-    """The query's K and where it came from: given, else the map's (as the searched pose
-    takes it), else None."""
-    if camera is not None:
-        return camera.matrix(), camera.source
-    intrinsics = prepared.images[first].intrinsics
-    if options.pose.unknown_camera == "map" and intrinsics is not None:
-        return np.asarray(intrinsics, np.float64), "map"
-    return None, "estimated"
+def _size(shape: tuple[int, ...]) -> tuple[int, int]:
+    return int(shape[1]), int(shape[0])
 
 
 def _rows(feature: LocalFeature, descriptors: np.ndarray) -> np.ndarray:

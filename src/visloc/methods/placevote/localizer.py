@@ -279,9 +279,9 @@ class VislocLocalizer(FeatureLocalizer):
         pooled = region.verified
         if more:
             pooled = pooled + self._verify(matched, features, voted.ids, more)
-        view_intrinsics = self.prepared.images[int(voted.ids[region.view.position])].intrinsics
+        view = self.prepared.images[int(voted.ids[region.view.position])]
         return pose_from_matches(
-            features, shape, camera, [v.matches for v in pooled], view_intrinsics, self.options.pose
+            features, shape, camera, [v.matches for v in pooled], view, self.options.pose
         )
 
     def _judge(self, voted: Voted, region: Region) -> Verdict:
@@ -323,9 +323,7 @@ class VislocLocalizer(FeatureLocalizer):
         there is none or it lies farther from the view than a near view may."""
         view_image = self.prepared.images[int(ids[view.position])]
         matches = [v.matches for v in verified]
-        pose = pose_from_matches(
-            features, shape, camera, matches, view_image.intrinsics, self.options.pose
-        )
+        pose = pose_from_matches(features, shape, camera, matches, view_image, self.options.pose)
         if pose is None or not view_is_near(np.asarray(pose.camera_to_world), view_image.pose):
             return None
         return pose

@@ -5,10 +5,26 @@ from __future__ import annotations
 
 import numpy as np
 
+from visloc.geometry.calibration import scaled_intrinsics
 from visloc.geometry.pose import estimate_pose_colmap
 from visloc.methods.placevote.options import PoseOptions
 from visloc.methods.placevote.search import ImageMatches
+from visloc.store.records import StoredImage
 from visloc.types import Camera, CameraPose, CameraSource, Features
+
+
+def query_camera(
+    camera: Camera | None, view: StoredImage, size: tuple[int, int], options: PoseOptions
+) -> tuple[np.ndarray | None, CameraSource]:
+    """The query's K and where it comes from: its own (given, EXIF); else with
+    ``pose.unknown_camera = "map"`` the view's, scaled to the query's ``size`` (width,
+    height) — (None, "map") where the aspect differs (a crop, a panorama: unknown); else
+    (None, "estimated"), the focal length to be estimated with the pose."""
+    if camera is not None:
+        return camera.matrix(), camera.source
+    if options.unknown_camera == "map" and view.intrinsics is not None:
+        return scaled_intrinsics(view.intrinsics, (view.width, view.height), size), "map"
+    return None, "estimated"
 
 
 def pose_from_matches(
@@ -16,11 +32,13 @@ def pose_from_matches(
     shape: tuple[int, ...],
     camera: Camera | None,
     verified: list[ImageMatches],
-    view_intrinsics: np.ndarray | None,
+    view: StoredImage,
     options: PoseOptions,
 ) -> CameraPose | None:
     """The camera pose from the verified images' 2D-3D matches (one 3-D point per query
-    feature: its match in the image with most inliers); None below ``options.min_inliers``."""
+    feature: its match in the image with most inliers); None below ``options.min_inliers``,
+    or where the query's camera is unknown and the view's does not fit its size
+    (:func:`query_camera`)."""
     height, width = shape[:2]
     pooled_rows, pooled_points = [np.zeros(0, np.int64)], [np.zeros((0, 3))]
     for matches in sorted(verified, key=lambda m: -int(m.inliers.sum())):
@@ -40,13 +58,9 @@ def pose_from_matches(
         return None
     world = all_points[first]
     pixels = features.keypoints[rows, :2].astype(np.float64)
-    source: CameraSource
-    if camera is not None:
-        K, source = camera.matrix(), camera.source
-    elif options.unknown_camera == "map" and view_intrinsics is not None:
-        K, source = view_intrinsics, "map"
-    else:
-        K, source = None, "estimated"
+    K, source = query_camera(camera, view, (width, height), options)
+    if K is None and source == "map":
+        return None  # the map's camera, but not for an image of this size
     found = estimate_pose_colmap(
         world,
         pixels,
