@@ -114,7 +114,8 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- |")
     for name, frames in _queries().items():
         for level, (share, close, ms) in measure(name, frames).items():
-            print(f"| {name} | {level} | {share:.3f} | {close:.3f} | {ms:.1f} |")
+            shown = "— (not built)" if np.isnan(ms) else f"{ms:.1f}"
+            print(f"| {name} | {level} | {share:.3f} | {close:.3f} | {shown} |")
 
 
 if __name__ == "__main__":

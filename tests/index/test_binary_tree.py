@@ -8,6 +8,7 @@ import pytest
 
 from visloc.index.binary_tree import (
     BinaryVocabularyTree,
+    bit_sums,
     k_majority,
     stored_tree,
     train_binary_tree,
@@ -23,6 +24,18 @@ def _clusters(rng: np.random.Generator, centres: int, each: int, flip: float = 0
     bits = np.unpackbits(words[labels], axis=1)
     bits[rng.random(bits.shape) < flip] ^= 1
     return words, np.packbits(bits, axis=1), labels
+
+
+@pytest.mark.parametrize(("n", "k"), [(5000, 7), (100, 3), (300, 64), (4097, 64), (1, 1)])
+def test_bit_sums_count_each_clusters_set_bits_exactly(n, k):
+    # Both ways of counting (histograms of byte values for many rows, the bits themselves
+    # for few) against adding up the unpacked bits one row at a time.
+    rng = np.random.default_rng(n)
+    data = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+    labels = rng.integers(0, k, n)
+    expected = np.zeros((k, 256), np.int64)
+    np.add.at(expected, labels, np.unpackbits(data, axis=1))
+    assert np.array_equal(bit_sums(np.ascontiguousarray(data.T), labels, k), expected)
 
 
 def test_k_majority_finds_the_words_behind_noisy_copies():

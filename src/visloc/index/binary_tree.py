@@ -96,16 +96,50 @@ def _seed_words(unique: np.ndarray, k: int, rng: np.random.Generator) -> np.ndar
     pool = unique
     if len(pool) > SEEDING_ROWS:
         pool = pool[np.sort(rng.choice(len(pool), SEEDING_ROWS, replace=False))]
+    # Popcounts of whole 64-bit words where the rows are made of them (8x fewer items).
+    words = pool.view(np.uint64) if pool.shape[1] % 8 == 0 else pool
     chosen = [int(rng.integers(len(pool)))]
-    nearest = np.bitwise_count(pool ^ pool[chosen[0]]).sum(axis=1, dtype=np.int64)
+    nearest = np.bitwise_count(words ^ words[chosen[0]]).sum(axis=1, dtype=np.int64)
     for _ in range(1, k):
         weights = nearest.astype(np.float64) ** 2
         total = weights.sum()
         pick = int(rng.choice(len(pool), p=weights / total)) if total > 0 else len(chosen)
         chosen.append(pick)
-        distance = np.bitwise_count(pool ^ pool[pick]).sum(axis=1, dtype=np.int64)
+        distance = np.bitwise_count(words ^ words[pick]).sum(axis=1, dtype=np.int64)
         np.minimum(nearest, distance, out=nearest)
     return pool[chosen].copy()
+
+
+def bit_sums(columns: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
+    """(k, bits) how many rows of each cluster have each bit set, from the rows' byte
+    columns (B, N): per column, a histogram of (cluster, byte value) pairs read bit by bit —
+    32 counting passes over a large TEBLID sample instead of a copy of its every bit (a
+    small one's bits are summed as they are)."""
+    n_bytes, n_rows = columns.shape
+    if n_rows < 64 * k:  # fewer rows than the histograms have entries: count the bits
+        order = np.argsort(labels, kind="stable")
+        present, starts = np.unique(labels[order], return_index=True)
+        sums_present = np.add.reduceat(
+            np.unpackbits(columns.T[order], axis=1), starts, axis=0, dtype=np.int64
+        )
+        counted = np.zeros((k, 8 * n_bytes), np.int64)
+        counted[present] = sums_present
+        return counted
+    histograms = np.empty((n_bytes, k * 256), np.int64)
+    base = labels.astype(np.int64) * 256
+    key = np.empty_like(base)
+    for column in range(n_bytes):  # a loop over the 32 byte columns, not over the rows
+        np.add(base, columns[column], out=key)
+        histograms[column] = np.bincount(key, minlength=k * 256)
+    # Bit 7 of a byte value is set in the upper half of the 256 values; folding the halves
+    # together leaves the values of the lower 7 bits, whose upper half has bit 6, and so on.
+    folded = histograms.reshape(n_bytes, k, 256)
+    sums = np.empty((n_bytes, k, 8), np.int64)
+    for bit in range(8):  # most significant first, as np.unpackbits orders them
+        half = folded.shape[-1] // 2
+        sums[..., bit] = folded[..., half:].sum(axis=-1)
+        folded = folded[..., :half] + folded[..., half:]
+    return sums.transpose(1, 0, 2).reshape(k, 8 * n_bytes)
 
 
 def k_majority(data: np.ndarray, k: int, seed: int = 0, iterations: int = 10) -> np.ndarray:
@@ -118,15 +152,13 @@ def k_majority(data: np.ndarray, k: int, seed: int = 0, iterations: int = 10) ->
     unique = items.view(np.uint8).reshape(len(items), data.shape[1])
     k = min(k, len(unique))
     words = _seed_words(unique, k, np.random.default_rng(seed))
-    bits = np.unpackbits(data, axis=1)
+    columns = np.ascontiguousarray(data.T)
     for _ in range(iterations):
         labels = _nearest(words, data)[:, 0]
-        order = np.argsort(labels, kind="stable")
-        present, starts = np.unique(labels[order], return_index=True)
-        # Summed as int32 in place of a copy of the bits as int32 (4 bytes a bit, each pass).
-        sums = np.add.reduceat(bits[order], starts, axis=0, dtype=np.int32)
-        counts = np.diff(np.append(starts, len(order)))
-        majority = np.packbits((2 * sums > counts[:, None]).astype(np.uint8), axis=1)
+        counts = np.bincount(labels, minlength=k)
+        present = np.flatnonzero(counts)
+        sums = bit_sums(columns, labels, k)[present]
+        majority = np.packbits((2 * sums > counts[present, None]).astype(np.uint8), axis=1)
         if np.array_equal(words[present], majority):
             break
         words[present] = majority
