@@ -85,8 +85,10 @@ def stored_tree(arrays: dict[str, np.ndarray], prefix: str = "") -> WordTree:
     return VocabularyTree(top, leaves, starts)
 
 
-#: k-majority's seeding looks at most this many rows (a random sample of larger sets).
+#: k-majority's seeding looks at most this many rows (a random sample of larger sets)...
 SEEDING_ROWS = 20_000
+#: ...and up to this many, reads their distances from one table (int16: 32 MiB at most).
+SEEDING_TABLE = 4096
 
 
 def _seed_words(unique: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -96,17 +98,30 @@ def _seed_words(unique: np.ndarray, k: int, rng: np.random.Generator) -> np.ndar
     pool = unique
     if len(pool) > SEEDING_ROWS:
         pool = pool[np.sort(rng.choice(len(pool), SEEDING_ROWS, replace=False))]
+    # Small pools: every distance at once (one popcount matrix), each pick a row of it.
+    table = hamming_distances(pool, pool).astype(np.int16) if len(pool) <= SEEDING_TABLE else None
     # Popcounts of whole 64-bit words where the rows are made of them (8x fewer items).
     words = pool.view(np.uint64) if pool.shape[1] % 8 == 0 else pool
+
+    def distances(row: int) -> np.ndarray:
+        if table is not None:
+            return table[row].astype(np.int64)
+        return np.bitwise_count(words ^ words[row]).sum(axis=1, dtype=np.int64)
+
     chosen = [int(rng.integers(len(pool)))]
-    nearest = np.bitwise_count(words ^ words[chosen[0]]).sum(axis=1, dtype=np.int64)
+    nearest = distances(chosen[0])
     for _ in range(1, k):
         weights = nearest.astype(np.float64) ** 2
         total = weights.sum()
-        pick = int(rng.choice(len(pool), p=weights / total)) if total > 0 else len(chosen)
+        if total > 0:
+            # rng.choice(len(pool), p=weights / total), without its checks of p each time.
+            cdf = np.cumsum(weights / total)
+            cdf /= cdf[-1]
+            pick = int(cdf.searchsorted(rng.random(), side="right"))
+        else:
+            pick = len(chosen)
         chosen.append(pick)
-        distance = np.bitwise_count(words ^ words[pick]).sum(axis=1, dtype=np.int64)
-        np.minimum(nearest, distance, out=nearest)
+        np.minimum(nearest, distances(pick), out=nearest)
     return pool[chosen].copy()
 
 
@@ -120,7 +135,7 @@ def bit_sums(columns: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
         order = np.argsort(labels, kind="stable")
         present, starts = np.unique(labels[order], return_index=True)
         sums_present = np.add.reduceat(
-            np.unpackbits(columns.T[order], axis=1), starts, axis=0, dtype=np.int64
+            np.unpackbits(columns.T[order], axis=1), starts, axis=0, dtype=np.int32
         )
         counted = np.zeros((k, 8 * n_bytes), np.int64)
         counted[present] = sums_present
