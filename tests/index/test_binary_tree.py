@@ -6,8 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from visloc.features.bits import hamming_distances
 from visloc.index.binary_tree import (
     BinaryVocabularyTree,
+    _nearest,
     bit_sums,
     k_majority,
     stored_tree,
@@ -36,6 +38,17 @@ def test_bit_sums_count_each_clusters_set_bits_exactly(n, k):
     expected = np.zeros((k, 256), np.int64)
     np.add.at(expected, labels, np.unpackbits(data, axis=1))
     assert np.array_equal(bit_sums(np.ascontiguousarray(data.T), labels, k), expected)
+
+
+@pytest.mark.parametrize(("n_words", "count"), [(256, 8), (7, 7), (40, 1), (3, 2)])
+def test_the_nearest_words_come_in_order_of_distance_then_word(n_words, count):
+    rng = np.random.default_rng(n_words)
+    words = rng.integers(0, 256, (n_words, 32), dtype=np.uint8)
+    rows = rng.integers(0, 256, (300, 32), dtype=np.uint8)
+    rows[: min(10, n_words)] = words[: min(10, n_words)]  # exact hits
+    words[-1] = words[0]  # a tie: the first word wins
+    expected = np.argsort(hamming_distances(rows, words), axis=1, kind="stable")[:, :count]
+    assert np.array_equal(_nearest(words, rows, count), expected)
 
 
 def test_k_majority_finds_the_words_behind_noisy_copies():

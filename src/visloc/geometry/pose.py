@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from visloc.geometry.rgbd import bearings
+from visloc.geometry.rgbd import bearings, project
 from visloc.geometry.rigid import best_rotation
 
 
@@ -65,12 +65,9 @@ def _errors(
 ) -> np.ndarray:
     """Reprojection errors (pixels) of 2D-3D matches under a world-to-camera pose
     (Rodrigues), infinite behind the camera."""
-    rotation, _ = cv2.Rodrigues(rvec)
-    local = world @ rotation.T + tvec.ravel()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        projected = (local @ K.T)[:, :2] / local[:, 2:]
+    projected, in_front = project(world, _camera_to_world(rvec, tvec), K)
     error = np.linalg.norm(projected - image, axis=1)
-    return np.where(local[:, 2] > 0, np.nan_to_num(error, nan=np.inf), np.inf)
+    return np.where(in_front, error, np.inf)
 
 
 def refine_pose(

@@ -39,7 +39,13 @@ def _nearest(words: np.ndarray, rows: np.ndarray, count: int = 1) -> np.ndarray:
         if count == 1:
             found[start : start + step, 0] = distances.argmin(axis=1)
         else:
-            found[start : start + step] = np.argsort(distances, axis=1, kind="stable")[:, :count]
+            # Ordered by (distance, word) as a stable argsort would, without sorting every
+            # word: each entry one integer key, the count smallest partitioned out, then sorted.
+            n_words = len(words)
+            keys = distances.astype(np.int64) * n_words + np.arange(n_words)
+            smallest = np.partition(keys, count - 1, axis=1)[:, :count]
+            smallest.sort(axis=1)
+            found[start : start + step] = smallest % n_words
     return found
 
 
