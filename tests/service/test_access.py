@@ -128,9 +128,12 @@ def test_cors_is_off_but_for_the_allowed_origin(keyed):
 
 def test_each_key_has_its_own_rate_limit(keyed):
     headers = {"X-API-Key": OTHER}
-    statuses = [httpx.get(f"{keyed.url}/metrics", headers=headers).status_code for _ in range(12)]
+    answers = [httpx.get(f"{keyed.url}/metrics", headers=headers) for _ in range(12)]
+    statuses = [a.status_code for a in answers]
     assert statuses[:6] == [200] * 6 and statuses[-1] == 429
-    limited = httpx.get(f"{keyed.url}/metrics", headers=headers)
+    # The refused answer itself (a request after it may find the bucket refilled, on a slow
+    # machine, and get the metrics).
+    limited = answers[-1]
     assert limited.json()["error"] == "RateLimited" and int(limited.headers["retry-after"]) >= 1
     assert httpx.get(f"{keyed.url}/health").status_code == 200  # never limited
     # The other key's bucket is untouched by this one's.
