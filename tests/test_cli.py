@@ -78,6 +78,14 @@ def test_map_info(built):
     assert run.returncode == 0
     (info,) = json.loads(run.stdout)
     assert info["name"] == "rooms" and info["n_images"] == 9
+    # Into a pipe (no terminal, no COLUMNS) the table is as wide as its cells, none cut.
+    plain = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    table = subprocess.run(
+        [sys.executable, "-m", "visloc", "map", "info", "--db", str(db)],
+        capture_output=True, text=True, timeout=300, env=plain, check=True,
+    ).stdout  # fmt: skip
+    row = next(line for line in table.splitlines() if "rooms" in line)
+    assert info["created_at"] in row and "…" not in table
 
 
 def test_map_compact_after_a_delete_and_on_request(built, tmp_path):

@@ -51,11 +51,13 @@ def test_corrupt_image_stops_the_build_and_writes_nothing(tmp_path):
     dataset = read_dataset("folders", tmp_path / "data")
     db = str(tmp_path / "m.db")
     with MapStore.open(db, create=True) as store, LocalExecutor(2) as executor:
-        with pytest.raises(ImageError, match=r"broken\.jpg"):
+        # The error names the image and the way to build without it.
+        with pytest.raises(ImageError, match=r"broken\.jpg.*--skip-bad"):
             build_map(dataset, store, executor, name="rooms")
         assert store.list_maps() == []
         summary = build_map(dataset, store, executor, name="rooms", skip_bad_images=True)
     assert [s["image"] for s in summary.skipped] == ["room-0/broken.jpg"]
+    assert "broken.jpg" not in summary.skipped[0]["reason"]  # named once, beside it
     assert summary.images == 4
 
 

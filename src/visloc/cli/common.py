@@ -19,8 +19,20 @@ from rich.table import Table as RichTable
 from visloc.config import DB_ENVIRONMENT, read_config_file
 from visloc.results import Outcome
 
-console = Console()
-err_console = Console(stderr=True)
+
+def _console(stderr: bool = False) -> Console:
+    """A console as wide as the terminal, or, writing to a pipe or a file, as wide as its
+    lines and tables are (rich would cut them at 80 columns); ``COLUMNS`` decides if set."""
+    stream = sys.stderr if stderr else sys.stdout
+    terminal = stream.isatty() or bool(os.environ.get("COLUMNS"))
+    return Console(stderr=stderr, width=None if terminal else UNBOUNDED_COLUMNS)
+
+
+#: The width of output that goes to a pipe or a file: no line or table is cut.
+UNBOUNDED_COLUMNS = 100_000
+
+console = _console()
+err_console = _console(stderr=True)
 
 DbOption = Annotated[
     str,

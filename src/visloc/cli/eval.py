@@ -168,7 +168,7 @@ def track(
         bool,
         typer.Option(help="Each run of frames named alike but for a number is its own stream."),
     ] = False,
-    report: ReportOption = Path("out/track"),
+    report: ReportOption = Path("out/eval-track"),
     as_json: JsonOption = False,
 ) -> None:
     """A query sequence as a stream: tracked frame by frame beside single frames.

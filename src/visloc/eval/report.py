@@ -90,6 +90,8 @@ def _fmt(value: Any) -> str:
     if isinstance(value, list | tuple):
         if not value:
             return "none"
+        if len(value) <= LIST_ITEMS and all(isinstance(v, int | float) for v in value):
+            return ", ".join(_fmt(v) for v in value)  # numbers (a range, a pair): as they are
         shown = [
             " ".join(_fmt(v) for v in item.values()) if isinstance(item, dict) else _fmt(item)
             for item in value[:LIST_ITEMS]

@@ -53,8 +53,10 @@ def extract_image(
         rgb = decode_image(data, name=record.name, max_pixels=settings.image.max_pixels)
     except ImageError as exc:
         if not skip_bad_images:
-            raise
-        return ExtractedImage(record, None, skipped=str(exc))
+            raise ImageError(f"{exc}; --skip-bad leaves unreadable images out") from None
+        # The summary names the image beside its reason: the reason without the name.
+        reason = str(exc).removeprefix(f"{record.name}: ")
+        return ExtractedImage(record, None, skipped=reason)
     features = extract_features(rgb, settings)
     digest = hashlib.sha256(data).hexdigest()
     height, width = rgb.shape[:2]
