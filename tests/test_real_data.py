@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
+import numpy as np
 import pytest
 
 from tests.synthetic import textured_scene
 from visloc.engine import LocalExecutor
 from visloc.eval.queries import load_queries, run_queries
 from visloc.eval.studies import loo_study
+from visloc.io.images import load_image
 from visloc.io.layouts import read_dataset
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import IndexRequest, build_map
@@ -77,6 +80,29 @@ def test_kitchen_held_out_frames(kitchen, method, place_floor, near_floor):
     assert metrics["place_recall_at_1"] >= place_floor
     assert metrics["recall_at_1"] >= near_floor  # the returned view within 0.5 m and 30°
     assert metrics["median_position_error_m"] < 0.25
+
+
+def test_a_held_out_frame_of_another_size_is_posed_with_the_map_camera_scaled_or_not(kitchen):
+    # Held-out frames resized (the map's camera scaled: the same pose), cropped and tiled into
+    # a panorama (another aspect: no metric pose, and the answer says why) — never the map's
+    # focal length at another size.
+    _, map_data, queries = kitchen
+    localizer = configure("visloc").create()
+    localizer.prepare(map_data)
+    positions = []
+    for query in queries[:6]:
+        rgb = load_image(query.path)
+        full = localizer.locate(rgb).camera_pose
+        half = localizer.locate(cv2.resize(rgb, (320, 240), interpolation=cv2.INTER_AREA))
+        assert full is not None and half.camera_pose is not None
+        assert half.camera_pose.focal_px == pytest.approx(full.focal_px / 2)
+        positions.append(np.linalg.norm(np.subtract(half.camera_pose.position, full.position)))
+        for other in (rgb[60:420], np.concatenate([rgb] * 4, axis=1)):
+            answer = localizer.locate(np.ascontiguousarray(other))
+            assert answer.camera_pose is None
+            if answer.status == "localized":
+                assert answer.details["pose"].startswith("unknown camera")
+    assert np.median(positions) < 0.05
 
 
 def test_kitchen_leave_one_out(kitchen, tmp_path):

@@ -214,6 +214,7 @@ def test_a_query_of_another_size_is_posed_with_the_map_camera_scaled_or_not_at_a
     # A crop of another aspect: nothing says what its camera is, so no metric pose...
     cropped = localizer.locate(np.ascontiguousarray(rgb[60:420]))
     assert cropped.status == "localized" and cropped.camera_pose is None
+    assert cropped.details["pose"].startswith("unknown camera: the query is 640x360")
     # ...unless the focal length is estimated with it, or the camera is given.
     estimating = configure("visloc", ["pose.unknown_camera=estimate"]).create()
     estimating.prepare(map_data)

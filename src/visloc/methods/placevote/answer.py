@@ -195,9 +195,11 @@ def searched_outcome(
     similarity: np.ndarray,
     camera_pose: CameraPose | None,
     hops: int,
+    pose_note: str | None = None,
 ) -> Outcome:
     """A search's outcome: the verdict on the vote and the verified region, the five best
-    places by their neighbourhood's votes."""
+    places by their neighbourhood's votes; ``pose_note`` says why there is no pose where the
+    pose was wanted and could not be tried (details "pose")."""
     names = prepared.place_names
     return Outcome(
         verdict=verdict,
@@ -221,7 +223,8 @@ def searched_outcome(
             "verified": verified_details(prepared, voted, region.verified),
             "rival_score": voted.rival,
             "retrieval_top_similarity": float(similarity[0]) if len(similarity) else 0.0,
-        },
+        }
+        | ({"pose": pose_note} if pose_note else {}),
     )
 
 

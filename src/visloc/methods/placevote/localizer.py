@@ -43,7 +43,7 @@ from visloc.methods.placevote.decision import Evidence, Verdict, judge, shows_sc
 from visloc.methods.placevote.guided import guided_follow
 from visloc.methods.placevote.neighbourhood import Likeness
 from visloc.methods.placevote.options import VislocOptions
-from visloc.methods.placevote.pose import pose_from_matches
+from visloc.methods.placevote.pose import pose_from_matches, unknown_camera
 from visloc.methods.placevote.prepared import PreparedMap, prepare_map, reread
 from visloc.methods.placevote.voting import Voted, vote, votes_per_image
 from visloc.store import MapData
@@ -130,13 +130,13 @@ class VislocLocalizer(FeatureLocalizer):
             voted = self._vote(ids, best)
         with stage("verification"):
             region = self._verify_region(matched, features, voted)
-        camera_pose = None
+        camera_pose, pose_note = None, None
         if self._wants_pose(region.evidence):
             with stage("pose"):
-                camera_pose = self._pose(matched, features, shape, camera, voted, region)
+                camera_pose, pose_note = self._pose(matched, features, shape, camera, voted, region)
         verdict = self._judge(voted, region)
         outcome = searched_outcome(
-            self.prepared, voted, region, verdict, similarity, camera_pose, self.hops
+            self.prepared, voted, region, verdict, similarity, camera_pose, self.hops, pose_note
         )
         floor = self.options.decision.min_inliers
         return self._answer(outcome, features, timings), search_evidence(
@@ -271,18 +271,21 @@ class VislocLocalizer(FeatureLocalizer):
         camera: Camera | None,
         voted: Voted,
         region: Region,
-    ) -> CameraPose | None:
+    ) -> tuple[CameraPose | None, str | None]:
         """The metric pose from the verified images' matches and, verified for the pose
-        alone, more of the neighbourhood's best-voted images (``pose.images`` in all)."""
+        alone, more of the neighbourhood's best-voted images (``pose.images`` in all); or
+        why there is none before trying (an unknown camera)."""
+        view = self.prepared.images[int(voted.ids[region.view.position])]
+        note = unknown_camera(camera, view, (shape[1], shape[0]), self.options.pose)
+        if note is not None:
+            return None, note
         checked = {v.position for v in region.verified}
         more = [k for k in region.by_votes[: self.options.pose.images].tolist() if k not in checked]
         pooled = region.verified
         if more:
             pooled = pooled + self._verify(matched, features, voted.ids, more)
-        view = self.prepared.images[int(voted.ids[region.view.position])]
-        return pose_from_matches(
-            features, shape, camera, [v.matches for v in pooled], view, self.options.pose
-        )
+        matches = [v.matches for v in pooled]
+        return pose_from_matches(features, shape, camera, matches, view, self.options.pose), None
 
     def _judge(self, voted: Voted, region: Region) -> Verdict:
         """The decision on the vote and the verified images."""

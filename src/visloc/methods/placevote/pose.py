@@ -27,6 +27,20 @@ def query_camera(
     return None, "estimated"
 
 
+def unknown_camera(
+    camera: Camera | None, view: StoredImage, size: tuple[int, int], options: PoseOptions
+) -> str | None:
+    """Why no metric pose can be had for a query of ``size`` (width, height): its camera is
+    not known and the map's does not fit it (:func:`query_camera`); None where it can."""
+    K, source = query_camera(camera, view, size, options)
+    if K is not None or source != "map":
+        return None
+    return (
+        f"unknown camera: the query is {size[0]}x{size[1]}, the map's camera "
+        f"{view.width}x{view.height}, another aspect (give its focal length: --focal)"
+    )
+
+
 def pose_from_matches(
     features: Features,
     shape: tuple[int, ...],
