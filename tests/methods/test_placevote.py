@@ -168,12 +168,18 @@ def _wall_map(root):
         return store.load_map(features="lazy")
 
 
-def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
-    map_data = _wall_map(tmp_path)
+def _wall_view(root):
+    """The wall's map, a localizer prepared on it, a view of the wall and its true pose."""
+    map_data = _wall_map(root)
     truth = look_pose((0.05, 0.05, 0.2), -1.0)
     rgb, _ = render_wall(wall_texture(), truth)
     localizer = configure("visloc").create()
     localizer.prepare(map_data)
+    return map_data, localizer, rgb, truth
+
+
+def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
+    map_data, localizer, rgb, truth = _wall_view(tmp_path)
     for camera, source in ((centred_camera(RGBD_K[0, 0], 640, 480), "given"), (None, "map")):
         result = localizer.locate(rgb, camera)
         pose = result.camera_pose
@@ -200,11 +206,7 @@ def test_a_metric_pose_where_the_map_has_3d_points(tmp_path):
 
 
 def test_a_query_of_another_size_is_posed_with_the_map_camera_scaled_or_not_at_all(tmp_path):
-    map_data = _wall_map(tmp_path)
-    truth = look_pose((0.05, 0.05, 0.2), -1.0)
-    rgb, _ = render_wall(wall_texture(), truth)
-    localizer = configure("visloc").create()
-    localizer.prepare(map_data)
+    map_data, localizer, rgb, truth = _wall_view(tmp_path)
     # Half the size: the map's intrinsics halved, the same pose.
     half = cv2.resize(rgb, (320, 240), interpolation=cv2.INTER_AREA)
     pose = localizer.locate(half).camera_pose
