@@ -37,3 +37,9 @@ def test_pose_metrics_count_missing_poses_as_outside():
     assert metrics["pose_within_0.5m_5deg"] == 0.5
     assert metrics["pose_within_5m_10deg"] == 0.75
     assert metrics["pose_position_error_median_m"] == pytest.approx(0.4)
+    # evo's statistics of the posed queries' errors, the RMSE first.
+    assert metrics["pose_position_error_rmse_m"] == pytest.approx(((0.01 + 0.16 + 4) / 3) ** 0.5)
+    assert metrics["pose_position_error_max_m"] == pytest.approx(2.0)
+    assert metrics["pose_rotation_error_mean_deg"] == pytest.approx(13 / 3)
+    assert metrics["pose_rotation_error_rmse_deg"] == pytest.approx((81 / 3) ** 0.5)
+    assert metrics["pose_rotation_error_max_deg"] == pytest.approx(8.0)

@@ -284,6 +284,7 @@ def map3d(
         "pose_position_error_mean_m",
         "pose_position_error_std_m",
         "pose_position_error_median_m",
+        "pose_position_error_rmse_m",
         "pose_rotation_error_median_deg",
         "pose_within_0.25m_2deg",
     ]
@@ -318,6 +319,7 @@ TRACK_COLUMNS = [
     "frames_to_first_fix",
     "pose_share",
     "pose_position_error_median_m",
+    "pose_position_error_rmse_m",
     "median_latency_ms",
 ]
 

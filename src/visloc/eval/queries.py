@@ -223,20 +223,23 @@ def pose_metrics(outcomes: list[QueryOutcome]) -> dict[str, Any]:
 
 
 def pose_error_summary(errors: list[tuple[float, float]], n_queries: int) -> dict[str, Any]:
-    """Mean, std and medians of (metres, degrees) errors, and the share of the ``n_queries``
-    within each band: a query without a pose counts as outside every band, so the shares are
-    of all queries, not of the ones that got a pose."""
+    """RMSE, mean, std, median and max of (metres, degrees) errors (evo's statistics, its
+    RMSE the headline of an APE), and the share of the ``n_queries`` within each band: a
+    query without a pose counts as outside every band, so the shares are of all queries,
+    not of the ones that got a pose."""
     if not errors:
         return {}
     t = np.array([e[0] for e in errors])
     r = np.array([e[1] for e in errors])
-    metrics: dict[str, Any] = {
-        "pose_share": len(errors) / n_queries,
-        "pose_position_error_mean_m": float(t.mean()),
-        "pose_position_error_std_m": float(t.std()),
-        "pose_position_error_median_m": float(np.median(t)),
-        "pose_rotation_error_median_deg": float(np.median(r)),
-    }
+    metrics: dict[str, Any] = {"pose_share": len(errors) / n_queries}
+    for name, values, unit in (("position", t, "m"), ("rotation", r, "deg")):
+        metrics |= {
+            f"pose_{name}_error_rmse_{unit}": float(np.sqrt(np.mean(values**2))),
+            f"pose_{name}_error_mean_{unit}": float(values.mean()),
+            f"pose_{name}_error_std_{unit}": float(values.std()),
+            f"pose_{name}_error_median_{unit}": float(np.median(values)),
+            f"pose_{name}_error_max_{unit}": float(values.max()),
+        }
     for metres, degrees in POSE_BANDS:
         inside = int(((t <= metres) & (r <= degrees)).sum())
         metrics[f"pose_within_{metres:g}m_{degrees:g}deg"] = inside / n_queries
