@@ -284,7 +284,6 @@ def map3d(
         "pose_position_error_mean_m",
         "pose_position_error_std_m",
         "pose_position_error_median_m",
-        "pose_position_error_rmse_m",
         "pose_rotation_error_median_deg",
         "pose_within_0.25m_2deg",
     ]
