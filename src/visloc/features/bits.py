@@ -24,3 +24,11 @@ def hamming_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         else:  # faiss' kernels take whole 64-bit words
             out[:] = np.bitwise_count(a[:, None, :] ^ b[None, :, :]).sum(axis=2, dtype=np.int32)
     return out
+
+
+def as_words(rows: np.ndarray) -> np.ndarray:
+    """Packed rows as 64-bit words where their bytes make whole words (popcounts of 8x fewer
+    items, the same sums), else as they are."""
+    if rows.shape[1] % 8 != 0:
+        return rows
+    return np.ascontiguousarray(rows).view(np.uint64)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visloc.features.bits import hamming_distances
+from visloc.features.bits import as_words, hamming_distances
 from visloc.features.registry import UnitRows
 from visloc.index.vocabulary_tree import TwoLevelTree, VocabularyTree, two_level_words
 
@@ -106,8 +106,7 @@ def _seed_words(unique: np.ndarray, k: int, rng: np.random.Generator) -> np.ndar
         pool = pool[np.sort(rng.choice(len(pool), SEEDING_ROWS, replace=False))]
     # Small pools: every distance at once (one popcount matrix), each pick a row of it.
     table = hamming_distances(pool, pool).astype(np.int16) if len(pool) <= SEEDING_TABLE else None
-    # Popcounts of whole 64-bit words where the rows are made of them (8x fewer items).
-    words = pool.view(np.uint64) if pool.shape[1] % 8 == 0 else pool
+    words = as_words(pool)
 
     def distances(row: int) -> np.ndarray:
         if table is not None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from visloc.features.bits import as_words
 from visloc.matching.hamming import unit_sqdist
 from visloc.matching.places import MAX_SQDIST
 
@@ -73,18 +74,13 @@ def pair_sqdist(
     rows' scale: packed uint8 rows by popcount, float unit rows by squared distance."""
     if map_rows.dtype == np.uint8:
         n_bytes = map_rows.shape[1]
-        if n_bytes % 8 == 0:  # popcounts of whole 64-bit words, a contiguous column each
-            map_rows, query_rows = _words(map_rows), _words(query_rows)
+        map_rows, query_rows = as_words(map_rows), as_words(query_rows)
         bits = np.zeros(len(points), np.int32)
         for word in range(map_rows.shape[1]):  # 4 words of TEBLID-256, not the descriptors
             bits += np.bitwise_count(map_rows[points, word] ^ query_rows[columns, word])
         return unit_sqdist(bits, n_bytes)
     difference = map_rows[points].astype(np.float32) - query_rows[columns].astype(np.float32)
     return np.einsum("ij,ij->i", difference, difference)
-
-
-def _words(rows: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(rows).view(np.uint64)
 
 
 def guided_matches(

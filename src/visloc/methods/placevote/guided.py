@@ -20,7 +20,7 @@ from visloc.matching.guided import guided_matches
 from visloc.methods.placevote.answer import Verified
 from visloc.methods.placevote.decision import shows_scene
 from visloc.methods.placevote.options import VislocOptions
-from visloc.methods.placevote.pose import query_camera
+from visloc.methods.placevote.pose import pnp_pose, query_camera
 from visloc.methods.placevote.prepared import PreparedMap
 from visloc.methods.placevote.search import ImageMatches
 from visloc.store import MapData
@@ -59,10 +59,11 @@ def guided_follow(
         return None
     # Every expected image's points at once: a query feature goes to the nearest of them.
     points = np.concatenate([np.asarray(stored[int(i)].points3d, np.float64) for i in ids])
-    image_of = np.repeat(np.arange(len(ids)), [len(stored[int(i)].keypoints) for i in ids])
+    sizes = [len(stored[int(i)].keypoints) for i in ids]
+    image_of = np.repeat(np.arange(len(ids)), sizes)
+    starts = np.r_[0, np.cumsum(sizes)]
     rows = np.concatenate([_rows(feature, stored[int(i)].descriptors) for i in ids])
     pixels, _ = project(points, predicted, K)
-    tracked = None
     # A window, then twice as wide where its matches give no pose (ORB-SLAM's retry): a
     # prediction that is off costs a second look, a good one keeps the candidates few.
     for widening in (1.0, 2.0):
@@ -84,12 +85,9 @@ def guided_follow(
             reprojection_px=options.pose.reprojection_px,
         )
         if int(found.inliers.sum()) >= options.pose.min_inliers:
-            tracked = found
             break
-    if tracked is None:
+    else:
         return None
-    found, n_inliers = tracked, int(tracked.inliers.sum())
-    starts = np.r_[0, np.cumsum([len(stored[int(i)].keypoints) for i in ids])]
     verified = []
     for k in range(len(ids)):
         mine = image_of[map_rows] == k
@@ -112,14 +110,7 @@ def guided_follow(
     if not near:
         return None
     view = max(near, key=lambda v: v.count)
-    pose = CameraPose.of(
-        found.camera_to_world,
-        estimator="pnp",
-        inliers=n_inliers,
-        K=K,
-        camera=source,
-        confidence=float(min(1.0, n_inliers / (3.0 * options.pose.min_inliers))),
-    )
+    pose = pnp_pose(found.camera_to_world, int(found.inliers.sum()), K, source, options.pose)
     return Guided(verified, view, pose)
 
 

@@ -87,12 +87,23 @@ def pose_from_matches(
     if found is None:
         return None
     estimate, used = found
-    inliers = int(estimate.inliers.sum())
+    return pnp_pose(estimate.camera_to_world, int(estimate.inliers.sum()), used, source, options)
+
+
+def pnp_pose(
+    camera_to_world: np.ndarray,
+    inliers: int,
+    K: np.ndarray,
+    source: CameraSource,
+    options: PoseOptions,
+) -> CameraPose:
+    """A metric pose from 2D-3D matches as answered: its confidence how far its inliers are
+    above the chance level (``pose.min_inliers``, measured on other buildings), up to 3x."""
     return CameraPose.of(
-        estimate.camera_to_world,
+        camera_to_world,
         estimator="pnp",
         inliers=inliers,
-        K=used,
+        K=K,
         camera=source,
         confidence=float(min(1.0, inliers / (3.0 * options.min_inliers))),
     )
