@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import visloc.matching.guided as guided
 from visloc.features.orb import binary_unit_rows
 from visloc.matching.guided import GUIDED_MAX_SQDIST, guided_matches, pair_sqdist, window_pairs
 
@@ -30,6 +31,14 @@ def test_window_pairs_are_every_pair_within_the_radius(seed):
     )
     assert len(set(zip(points.tolist(), columns.tolist(), strict=True))) == len(points)
     assert np.all(np.diff(points) >= 0)  # grouped by point
+
+
+def test_a_window_search_crowded_past_its_bound_pairs_nothing(monkeypatch):
+    keypoints = np.full((40, 2), 100.0)
+    projected = np.full((30, 2), 101.0)  # every point over every keypoint: 1,200 pairs
+    assert len(window_pairs(projected, keypoints, 5.0)[0]) == 1200
+    monkeypatch.setattr(guided, "MAX_WINDOW_CANDIDATES", 1199)
+    assert len(window_pairs(projected, keypoints, 5.0)[0]) == 0
 
 
 def test_window_pairs_of_nothing():

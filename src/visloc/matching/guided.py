@@ -19,6 +19,10 @@ from visloc.matching.places import MAX_SQDIST
 #: The ceiling on a guided match's distance: ORB-SLAM's TH_HIGH, 100 of 256 bits, over the
 #: chance level of 128 bits — 0.78 of :data:`MAX_SQDIST` on the unit rows' scale.
 GUIDED_MAX_SQDIST = MAX_SQDIST * 100.0 / 128.0
+#: At most this many candidate pairs a window search (~20 bytes each while it runs): a real
+#: frame's are ~150,000; a query whose features crowd where every map point falls gets none,
+#: and its frame is searched the bounded ways instead.
+MAX_WINDOW_CANDIDATES = 2_000_000
 
 
 def window_pairs(
@@ -29,7 +33,8 @@ def window_pairs(
     outside the keypoints' box, pair with nothing).
 
     The keypoints are binned on a grid of ``radius_px`` cells; a point's candidates are the
-    keypoints of the 3 x 3 cells around its own, then the distance decides."""
+    keypoints of the 3 x 3 cells around its own, then the distance decides. More candidates
+    than :data:`MAX_WINDOW_CANDIDATES`: no pairs (the cost stays bounded)."""
     if len(keypoints) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     low, high = keypoints.min(axis=0) - radius_px, keypoints.max(axis=0) + radius_px
@@ -53,7 +58,7 @@ def window_pairs(
     start = bounds[neighbour].ravel()
     count = bounds[neighbour + 1].ravel() - start
     total = int(count.sum())
-    if total == 0:
+    if total == 0 or total > MAX_WINDOW_CANDIDATES:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     # Each (point, cell) range of the sorted keypoints, expanded in place.
     offsets = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
