@@ -554,6 +554,22 @@ def test_export_needs_poses(built, tmp_path):
     assert_clean_failure(run, 7, "no poses to export")
 
 
+def test_the_place_graph_is_shown_and_exported(built, tmp_path):
+    _, db = built
+    run = visloc("map", "export", "--db", str(db), "--graph", str(tmp_path / "g" / "places.json"))
+    assert run.returncode == 0, run.stderr
+    graph = json.loads((tmp_path / "g" / "places.json").read_text())
+    assert graph["schema"] == "visloc.places/1" and graph["map"] == "rooms"
+    assert [(p["name"], p["images"]) for p in graph["places"]] == [
+        ("room-0", 3), ("room-1", 3), ("room-2", 3),
+    ]  # fmt: skip
+    # Each room numbers its own views from 0: no order of capture joins them.
+    assert graph["edges"] == [] and graph["edges_by"]["capture_order"] == 0
+    shown = visloc("map", "info", "--db", str(db), "--map", "rooms")
+    assert shown.returncode == 0 and "from" in shown.stdout and "neighbour" in shown.stdout
+    assert_clean_failure(visloc("map", "export", "--db", str(db)), 2, "say what to export")
+
+
 def test_a_csv_index_names_the_map_images(built, tmp_path):
     root, _ = built
     rows = ["image,place,split"]

@@ -6,6 +6,37 @@ message on one line and exits with its ``exit_code``, and the HTTP service maps 
 
 from __future__ import annotations
 
+import signal
+from typing import Any
+
+
+class Interrupted(BaseException):
+    """Work stopped by Ctrl-C (SIGINT) or SIGTERM. On its way out, a loop that keeps what it
+    did hands it on (``partial``) to the caller that writes it, which says what was kept
+    (``kept``); the CLI prints that line and exits 128 + the signal's number. Not a
+    KeyboardInterrupt: the command line's framework would turn that into a bare abort."""
+
+    def __init__(self, signal_number: int = signal.SIGINT, kept: str = "", partial: Any = None):
+        super().__init__(kept)
+        self.signal_number = signal_number
+        self.kept = kept
+        self.partial = partial
+
+    @classmethod
+    def of(cls, stop: BaseException, *, kept: str = "", partial: Any = None) -> Interrupted:
+        """The interruption ``stop`` (a plain Ctrl-C or one of these) with what was done."""
+        number = stop.signal_number if isinstance(stop, Interrupted) else signal.SIGINT
+        return cls(number, kept or (stop.kept if isinstance(stop, Interrupted) else ""), partial)
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal's number, as shells report it (130: SIGINT, 143: SIGTERM)."""
+        return 128 + self.signal_number
+
+
+#: What stops a long loop that keeps its work: Ctrl-C as Python raises it, or SIGTERM.
+STOPS = (KeyboardInterrupt, Interrupted)
+
 
 class VislocError(Exception):
     """Base class: a problem with the user's input or environment, not a bug."""

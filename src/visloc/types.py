@@ -25,6 +25,9 @@ Status = Literal["localized", "ambiguous", "uncertain", "not_found", "insufficie
 
 #: Every status that is not a confident answer.
 NOT_CONFIDENT: tuple[Status, ...] = ("ambiguous", "uncertain", "not_found", "insufficient_features")
+#: The statuses that name a place with confidence: a single frame's ``localized``, and a
+#: tracked frame's ``localized_place_only`` (a map with 3-D, and the frame has no pose).
+LOCALIZED_STATUSES = ("localized", "localized_place_only")
 
 
 @dataclass(frozen=True)
@@ -254,6 +257,10 @@ class FrameEvidence:
     #: Only the images a tracker expected were verified (no retrieval, no vote): the
     #: shortlist holds no background.
     followed: bool = False
+    #: The frame's best match whatever the answer's status (an ambiguous answer names no
+    #: view): its map image id and the pose estimated from it, None where there is none.
+    view_id: int | None = None
+    camera_pose: CameraPose | None = None
 
     @property
     def verified(self) -> np.ndarray:

@@ -58,7 +58,8 @@ def rooms(tmp_path_factory):
 
 def test_the_index_is_built_with_the_map(rooms):
     summary, map_data = rooms
-    assert summary.steps[-1] == "index:visloc" and summary.artefacts == 1
+    # Then the folders' neighbours, by the order of capture (none: each numbers its own).
+    assert summary.steps[-2:] == ["index:visloc", "overlap"] and summary.artefacts == 1
     assert ("visloc", "index") in map_data.artefacts
 
 
@@ -235,7 +236,9 @@ def test_a_neighbourhood_beyond_the_reach_cap_is_cut_to_it(tmp_path, monkeypatch
     localizer.prepare(map_data)
     assert localizer.hops == 0
     assert "voting.hops=20 reaches more than" in caplog.text
-    assert localizer.locate(render_wall(wall_texture(), look_pose((0, 0, 0.2), 0))[0]).place
+    # The query is still searched and decided (its neighbours now compete with it).
+    answer = localizer.locate(render_wall(wall_texture(), look_pose((0, 0, 0.2), 0))[0])
+    assert answer.status in ("localized", "ambiguous") and answer.candidates
 
 
 def test_a_map_without_the_index_is_refused(tmp_path):

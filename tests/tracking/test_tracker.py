@@ -11,6 +11,7 @@ import pytest
 from visloc.api import Map
 from visloc.engine import LocalExecutor
 from visloc.errors import ImageError, OptionError
+from visloc.io.images import load_image
 from visloc.io.layouts import read_dataset
 from visloc.io.layouts.sevenscenes import SevenScenesOptions
 from visloc.mapping.build import BuildOptions, ExtractorChoice, build_map
@@ -219,3 +220,39 @@ def test_a_stream_at_camera_rate_is_followed_by_projection(shared_data, tmp_path
     by_projection = [error(a, t) for a, t, b in posed if b == "projection"]
     searched = [error(a, t) for a, t, b in posed if b != "projection"]
     assert np.median(by_projection) <= max(0.05, 1.5 * np.median(searched))
+
+
+def test_every_localized_frame_of_a_3d_map_has_a_pose_or_says_why(kitchen):
+    db, frames = kitchen
+    with Map.open(db, "k") as m:
+        # The stream starts at the first frame the single-frame path localizes.
+        singles = (m.locate(str(p)) for p in frames)
+        start, single = next((k, a) for k, a in enumerate(singles) if a.status == "localized")
+        frames = frames[start:]
+        tracker = m.tracker()
+        answers = [tracker.update(p, timestamp=float(k)) for k, p in enumerate(frames)]
+        # Its first frame is answered as the single-frame path answers it, not "initializing"
+        # (by place only where that answer has no pose, saying why).
+        first = answers[0]
+        posed = single.camera_pose is not None
+        assert (first.status, first.place, first.view) == (
+            "localized" if posed else "localized_place_only", single.place, single.view.image,
+        )  # fmt: skip
+        assert (first.camera_pose is not None) == posed
+        assert posed or "no pose" in first.reason
+        for answer in answers:
+            assert (answer.status == "localized") <= (answer.camera_pose is not None)
+            if answer.status == "localized_place_only":
+                assert answer.camera_pose is None and answer.reason
+        posed = [a.camera_pose is not None for a in answers if a.localized]
+        # Measured 15 of 17 on this sparse map (every 40th frame): the other two are frames
+        # whose own matches give fewer than pose.min_inliers 2D-3D inliers.
+        assert len(posed) >= 0.8 * len(frames) and np.mean(posed) >= 0.85
+        # Frames cropped to another aspect have no camera to pose them with: each localized
+        # one is reported as localized by place only, and says why.
+        tracker.reset()
+        cropped = [np.ascontiguousarray(load_image(p)[60:420]) for p in frames[:6]]
+        tracked = [tracker.update(rgb, timestamp=float(k)) for k, rgb in enumerate(cropped)]
+        placed = [a for a in tracked if a.localized]
+        assert placed and all(a.status == "localized_place_only" for a in placed)
+        assert all("unknown camera" in a.reason for a in placed)

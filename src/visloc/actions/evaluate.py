@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 from visloc.config import apply_overrides, config_assignments
 from visloc.engine import LocalExecutor
-from visloc.errors import DatasetError, OptionError
+from visloc.errors import DatasetError, Interrupted, OptionError
 from visloc.eval.report import Section, write_report
 from visloc.io.layouts import get_reader
 from visloc.methods import ConfiguredMethod, configure
@@ -118,16 +118,6 @@ def mapsize(
     )
 
 
-QUERY_COLUMNS = [
-    "recall_at_1",
-    "recall_at_5",
-    "uncertain_share",
-    "precision_when_localized",
-    "false_positive_rate",
-    "median_latency_ms",
-]
-
-
 def queries(
     db: str,
     map_name: str | None,
@@ -143,21 +133,35 @@ def queries(
     progress: ProgressFactory,
 ) -> Outcome:
     """Locate a query set with ground truth: recall@k, precision/recall, latency, map bytes."""
-    from visloc.eval.queries import load_queries
+    from visloc.eval.queries import QUERY_COLUMNS, load_queries
     from visloc.eval.studies import run_methods
     from visloc.session import MapSession
 
     configured = [configure(name, overrides, config) for name in methods]
+    stopped: Interrupted | None = None
     with MapSession(db, map_name) as session:
         map_data = session.data
         stored = session.store.stored_bytes(map_data.info.name)
         query_list = load_queries(layout, root, layout_options, truth, map_data)
-        reports = run_methods(session, query_list, configured, progress)
-    for run, method in zip(reports, configured, strict=True):
+        try:
+            reports = run_methods(session, query_list, configured, progress)
+        except Interrupted as stop:
+            stopped, reports = stop, stop.partial
+            if not reports:
+                raise Interrupted.of(
+                    stop, kept="stopped before the first answer: nothing written"
+                ) from None
+    for run, method in zip(reports, configured, strict=False):
         run.metrics["map_bytes"] = method.spec.map_bytes(stored)
-    return _query_reports(
-        reports, map_data, root, report, ("method", QUERY_COLUMNS), "visloc query evaluation"
-    )
+    columns = ("method", QUERY_COLUMNS)
+    done = _query_reports(reports, map_data, root, report, columns, "visloc query evaluation")
+    if stopped is not None:
+        answered = ", ".join(f"{r.method} {len(r.outcomes)}" for r in reports) or "none"
+        raise Interrupted.of(
+            stopped, kept=f"queries answered before the stop ({answered} of {len(query_list)}), "
+            f"with their metrics, in {report}",
+        )  # fmt: skip
+    return done
 
 
 def _query_reports(
@@ -310,19 +314,6 @@ def focal(data: Path, stride: int, gap: int, until: int | None = None) -> Outcom
     )
 
 
-TRACK_COLUMNS = [
-    "recall_at_1",
-    "localized_share",
-    "precision_when_localized",
-    "false_positive_rate",
-    "frames_to_first_fix",
-    "pose_share",
-    "pose_position_error_median_m",
-    "pose_position_error_rmse_m",
-    "median_latency_ms",
-]
-
-
 def track(
     db: str,
     map_name: str | None,
@@ -342,17 +333,11 @@ def track(
     kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``);
     ``per_sequence``: each run of frames whose names differ only in their last number is a
     stream of its own (ie-tower's clips), without the splice and the insertion."""
+    from visloc.eval.protocol import evaluate_stream
     from visloc.eval.queries import load_queries
     from visloc.eval.track import (
-        fold_stream,
-        fold_streams,
-        kidnap_metrics,
-        observe_other_buildings,
-        observe_stream,
-        off_map_metrics,
+        TRACK_COLUMNS,
         other_building_frames,
-        sequences,
-        stream_metrics,
         stream_reports,
         trail_figure,
     )
@@ -367,29 +352,16 @@ def track(
         paths = [] if distractors is None else other_building_frames(distractors)
         if distractors is not None and not paths:
             raise DatasetError(f"no images in {distractors}")
-        with progress(f"{len(query_list)} frames") as bar:
-            stream, single = observe_stream(tracker, query_list, poses, bar)
-        others = []
-        if paths:
-            with progress(f"{len(paths)} frames of other buildings") as bar:
-                others = observe_other_buildings(tracker, paths, bar)
-        with progress("the stream, tracked") as bar:
-            if per_sequence:
-                run = fold_streams(tracker, sequences(stream), poses)
-            else:
-                run = fold_stream(tracker, stream, poses)
-            bar(1, 1)
-        tracked = stream_metrics(run)
-        if kidnap and not per_sequence:
-            tracked |= kidnap_metrics(tracker, stream, poses)
-        if others and not per_sequence:
-            tracked |= off_map_metrics(tracker, stream, others, poses)
+        found = evaluate_stream(
+            tracker, query_list, poses, paths, progress, kidnap=kidnap, per_sequence=per_sequence
+        )
+        single, run = found.single, found.run
         state_bytes = tracker.state.nbytes
         runs = {"tracked": run.outcomes, "single frames": single}
         title = f"{root.name} on map {map_data.info.name}"
         trail = trail_figure(runs, query_list, map_data, report / "trail.png", title)
-    return _query_reports(
-        stream_reports("visloc", single, run, tracked),
+    done = _query_reports(
+        stream_reports("visloc", single, run, found.tracked),
         map_data,
         root,
         report,
@@ -398,3 +370,9 @@ def track(
         {"state_bytes": state_bytes},
         [trail],
     )
+    if found.stopped is not None:
+        raise Interrupted.of(
+            found.stopped, kept=f"{len(found.stream)} of {len(query_list)} frames observed before "
+            f"the stop, tracked and scored in {report}",
+        )  # fmt: skip
+    return done

@@ -23,7 +23,7 @@ from visloc.mapping.index import index_map
 from visloc.methods import DEFAULT_METHOD, get_method
 from visloc.methods.indexing import ProgressCallback
 from visloc.results import Outcome, Table
-from visloc.store import MapStore
+from visloc.store import MapData, MapStore
 
 BUILD_SECTIONS = tuple(f.name for f in dataclasses.fields(BuildOptions))
 
@@ -194,13 +194,21 @@ def index(
     request = index_request(method, [*config_assignments(table), *(overrides or [])])
     with MapStore.open(db) as store:
         done = index_map(store, map_name, request, replace=replace, progress=progress)
-    return Outcome(
-        done,
-        lines=[
-            f"map {done['map']}: {done['index']} index for {method} over "
-            f"{done['images']} images, {done['bytes'] / 2**20:.1f} MiB, {done['seconds']:.1f} s"
-        ],
-    )
+    lines = [
+        f"map {done['map']}: {done['index']} index for {method} over "
+        f"{done['images']} images, {done['bytes'] / 2**20:.1f} MiB, {done['seconds']:.1f} s"
+    ]
+    if "edges_by" in done:
+        lines.append("neighbouring places found: " + edges_found(done["edges_by"]))
+    return Outcome(done, lines=lines)
+
+
+def edges_found(edges_by: dict[str, int]) -> str:
+    """How a map's edges were found, in words ("3 by visual overlap, 2 by capture order")."""
+    words = {"layout": "from the layout", "overlap": "by visual overlap",
+             "capture_order": "by the order of capture"}  # fmt: skip
+    found = [f"{edges_by[k]} {w}" for k, w in words.items() if edges_by.get(k)]
+    return ", ".join(found) or "none"
 
 
 def add(
@@ -261,17 +269,16 @@ def info(db: str, map_name: str | None) -> Outcome:
     """The maps in a database."""
     with MapStore.open(db) as store:
         infos = [store.map_info(map_name)] if map_name else store.list_maps()
-    return Outcome(
-        [vars(i) for i in infos],
-        tables=[
+        tables = [
             Table(
-                ["map", "layout", "places", "edges", "images", "features", "created"],
+                ["map", "layout", "places", "edges", "edges from", "images", "features", "created"],
                 [
                     [
                         i.name,
                         i.layout,
                         i.n_places,
                         i.n_edges,
+                        edges_found(i.summary.get("edges_by") or {"layout": i.n_edges}),
                         i.n_images,
                         i.n_features,
                         i.created_at,
@@ -279,8 +286,24 @@ def info(db: str, map_name: str | None) -> Outcome:
                     for i in infos
                 ],
             )
-        ],
-    )
+        ]
+        if map_name:
+            tables.append(
+                neighbours_table(store.load_map(map_name, features="none", artefacts=False))
+            )
+    return Outcome([vars(i) for i in infos], tables=tables)
+
+
+#: At most this many of a map's edges are listed by ``map info --map``.
+MAX_LISTED_EDGES = 200
+
+
+def neighbours_table(map_data: MapData) -> Table:
+    """A map's neighbouring places, by weight (at most :data:`MAX_LISTED_EDGES` rows)."""
+    name = {p.id: p.name for p in map_data.places}
+    edges = sorted(map_data.edges, key=lambda e: (-e[2], name[e[0]], name[e[1]]))
+    rows = [[name[a], name[b], weight] for a, b, weight in edges[:MAX_LISTED_EDGES]]
+    return Table(["place", "neighbour", "weight"], rows)
 
 
 def delete(db: str, map_name: str) -> Outcome:
@@ -306,18 +329,31 @@ def compact(db: str) -> Outcome:
     )
 
 
-def export_colmap(db: str, map_name: str | None, folder: Path) -> Outcome:
-    """Write a map's poses, cameras and 3-D points as a COLMAP text model."""
-    from visloc.mapping.export import export_model
+def export(db: str, map_name: str | None, colmap: Path | None, graph: Path | None) -> Outcome:
+    """Write a map's poses, cameras and 3-D points as a COLMAP text model (``colmap``), and
+    its places and edges as JSON (``graph``)."""
+    from visloc.mapping.export import export_model, place_graph
 
+    if colmap is None and graph is None:
+        raise OptionError("say what to export: --colmap FOLDER and/or --graph FILE.json")
     with MapStore.open(db) as store:
-        map_data = store.load_map(map_name, features="lazy")
-        written = export_model(map_data, folder)
-    done = {"map": map_data.info.name, "folder": str(folder), **written}
-    return Outcome(
-        done,
-        lines=[
+        map_data = store.load_map(map_name, features="lazy" if colmap else "none")
+        written = export_model(map_data, colmap) if colmap is not None else {}
+    done: dict[str, Any] = {"map": map_data.info.name}
+    lines = []
+    if colmap is not None:
+        done |= {"folder": str(colmap), **written}
+        lines.append(
             f"map {done['map']}: {written['images']} images, {written['cameras']} cameras, "
-            f"{written['points3D']} 3-D points as a COLMAP model in {folder}"
-        ],
-    )
+            f"{written['points3D']} 3-D points as a COLMAP model in {colmap}"
+        )
+    if graph is not None:
+        places = place_graph(map_data)
+        graph.parent.mkdir(parents=True, exist_ok=True)
+        graph.write_text(json.dumps(places, indent=1) + "\n")
+        counted = {"places": len(places["places"]), "edges": len(places["edges"])}
+        done |= {"graph": str(graph), **counted}
+        lines.append(
+            f"map {done['map']}: {done['places']} places and {done['edges']} edges in {graph}"
+        )
+    return Outcome(done, lines=lines)

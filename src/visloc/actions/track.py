@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from visloc.errors import DatasetError, OptionError, VislocError
+from visloc.errors import STOPS, DatasetError, Interrupted, OptionError, VislocError
 from visloc.io.layouts import Query, get_reader
 from visloc.io.layouts.base import image_files, require_folder
 from visloc.io.video import Video
@@ -69,23 +69,34 @@ def track(
 
     answers: list[dict[str, Any]] = []
     outcomes = []
+    stopped: BaseException | None = None
     with MapSession(db, map_name) as session:
         tracker = open_tracker(session, overrides)
         frames, expected = stream_frames(source, layout, layout_options, fps)
         out.mkdir(parents=True, exist_ok=True)
         with progress(f"{expected or '?'} frames") as bar, (out / "frames.jsonl").open("w") as log:
-            for k, (name, image, stamp) in enumerate(frames):
-                try:
-                    frame = tracker.update(image, timestamp=stamp)
-                except VislocError as exc:
-                    frame = TrackedFrame(None, stamp, "error", error=str(exc))
-                answer = frame.to_dict()
-                log.write(json.dumps(answer, default=str) + "\n")  # as it goes: a long stream
-                answers.append(answer)
-                outcomes.append(tracked_outcome(name, frame, None, {}))
-                bar(k + 1, max(expected, k + 1))
+            try:
+                for k, (name, image, stamp) in enumerate(frames):
+                    try:
+                        frame = tracker.update(image, timestamp=stamp)
+                    except VislocError as exc:
+                        frame = TrackedFrame(None, stamp, "error", error=str(exc))
+                    answer = frame.to_dict()
+                    log.write(json.dumps(answer, default=str) + "\n")  # as it goes
+                    log.flush()
+                    answers.append(answer)
+                    outcomes.append(tracked_outcome(name, frame, None, {}))
+                    bar(k + 1, max(expected, k + 1))
+            except STOPS as stop:  # Ctrl-C or SIGTERM: keep the frames done
+                stopped = stop
         state_bytes = tracker.state.nbytes
     write_poses(outcomes, out)
+    if stopped is not None:
+        raise Interrupted.of(
+            stopped,
+            kept=f"{len(answers)} frames tracked before the stop, in {out}: frames.jsonl, "
+            "queries.csv, queries.jsonl, poses.tum",
+        ) from None
     counts = Counter(a["status"] for a in answers)
     data = {
         "frames": len(answers),

@@ -4,19 +4,22 @@ group).
 Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
 4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
 7 unusable dataset; 8 query with too few features; 9 the service cannot start; 130
-interrupted (Ctrl-C: a build's transaction is rolled back).
+interrupted by Ctrl-C, 143 by SIGTERM (a build's transaction is rolled back; ``track``, ``eval
+queries`` and ``eval track`` write the frames done and say where).
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import sys
+from types import FrameType
 
 import typer
 
 from visloc.cli import cluster, demo, eval, locate, map, serve, track
 from visloc.cli.common import err_console
-from visloc.errors import VislocError
+from visloc.errors import Interrupted, VislocError
 
 app = typer.Typer(
     help="visloc: indoor visual localization. Build a map from images, then locate photos in it.",
@@ -61,8 +64,14 @@ def _interrupted() -> None:
     )
 
 
+def _terminate(signal_number: int, _frame: FrameType | None) -> None:
+    """SIGTERM stops a command as Ctrl-C does: what it did is written on the way out."""
+    raise Interrupted(signal_number)
+
+
 def main() -> None:
     """Console entry point: user errors become one line on stderr and a documented exit code."""
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         code = app(standalone_mode=False)
     except VislocError as exc:
@@ -72,6 +81,14 @@ def main() -> None:
         if exc.exit_code == INTERRUPTED:
             _interrupted()
         sys.exit(exc.exit_code)
+    except Interrupted as stop:
+        if stop.kept:
+            err_console.print(
+                f"interrupted: {stop.kept}", highlight=False, soft_wrap=True, markup=False
+            )
+        else:
+            _interrupted()
+        sys.exit(stop.exit_code)
     except (typer.Abort, KeyboardInterrupt):
         _interrupted()
         sys.exit(INTERRUPTED)

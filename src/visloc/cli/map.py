@@ -281,10 +281,16 @@ def compact(db: DbOption = "visloc.db", as_json: JsonOption = False) -> None:
 
 @app.command("export")
 def export(
-    colmap: Annotated[Path, typer.Option(help="Folder for the COLMAP text model.")],
+    colmap: Annotated[
+        Path | None, typer.Option(help="Folder for the COLMAP text model (a map with poses).")
+    ] = None,
+    graph: Annotated[
+        Path | None, typer.Option(help="JSON file for the places and their edges.")
+    ] = None,
     db: DbOption = "visloc.db",
     map_name: MapOption = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Export a map with poses as a COLMAP model (cameras, images, points3D)."""
-    emit(maps.export_colmap(db, map_name, colmap), as_json)
+    """Export a map: its poses as a COLMAP model (cameras, images, points3D), its place graph
+    as JSON."""
+    emit(maps.export(db, map_name, colmap, graph), as_json)

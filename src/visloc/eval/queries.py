@@ -11,13 +11,14 @@ from typing import Any
 
 import numpy as np
 
-from visloc.errors import DatasetError, VislocError
+from visloc.errors import STOPS, DatasetError, Interrupted, VislocError
+from visloc.eval.adjacency import PlaceGraph
 from visloc.geometry.places import assign_to_places, rotation_angle_deg, view_is_near
 from visloc.io.images import load_image
 from visloc.io.layouts import Query, get_reader
 from visloc.methods import Localizer
 from visloc.store import MapData
-from visloc.types import NOT_CONFIDENT, Candidate, Localization
+from visloc.types import LOCALIZED_STATUSES, NOT_CONFIDENT, Candidate, Localization
 
 
 def load_queries(
@@ -52,6 +53,19 @@ def load_queries(
     if not queries:
         raise DatasetError(f"no queries found in {root}")
     return queries
+
+
+#: The columns of a query run's table: recall and how wrong the wrong answers are.
+QUERY_COLUMNS = [
+    "recall_at_1",
+    "right_or_adjacent_at_1",
+    "recall_at_5",
+    "uncertain_share",
+    "precision_when_localized",
+    "false_positive_rate",
+    "false_positive_adjacent_rate",
+    "median_latency_ms",
+]
 
 
 #: The answer details a decision rests on (the default method reports them).
@@ -112,6 +126,9 @@ class QueryOutcome:
     evidence: dict[str, float] = field(default_factory=dict)
     #: Why the answer is not ``localized`` (an ``ambiguous`` answer names its places).
     reason: str | None = None
+    #: Whether the first candidate is right or its place one edge from a true place (None:
+    #: not scored; :mod:`visloc.eval.adjacency`).
+    right_or_adjacent: bool | None = None
 
     @property
     def right_at_1(self) -> bool:
@@ -137,29 +154,44 @@ def run_queries(
 ) -> QueryReport:
     """Locate every query through the real path (decode -> features -> match) and score it."""
     poses = {i.name: i.pose for i in map_data.images}
+    graph = PlaceGraph.of(map_data)
     outcomes: list[QueryOutcome] = []
-    for done, query in enumerate(queries, start=1):
-        started = time.perf_counter()
-        try:
-            result: Localization = localizer.locate(load_image(query.path))
-        except VislocError as exc:
-            outcomes.append(
-                QueryOutcome(query.name, "error", 0.0, [], None, None, 0.0, error=str(exc))
-            )
-            continue
-        latency = (time.perf_counter() - started) * 1000.0
-        outcomes.append(answer_outcome(query, result, latency, poses))
-        if progress is not None:
-            progress(done, len(queries))
-    report = QueryReport(localizer.name, outcomes)
+    try:
+        for done, query in enumerate(queries, start=1):
+            started = time.perf_counter()
+            try:
+                result: Localization = localizer.locate(load_image(query.path))
+            except VislocError as exc:
+                outcomes.append(
+                    QueryOutcome(query.name, "error", 0.0, [], None, None, 0.0, error=str(exc))
+                )
+                continue
+            latency = (time.perf_counter() - started) * 1000.0
+            outcomes.append(answer_outcome(query, result, latency, poses, graph))
+            if progress is not None:
+                progress(done, len(queries))
+    except STOPS as stop:  # the queries answered so far, for the caller to write
+        done_so_far = query_report(localizer.name, outcomes) if outcomes else None
+        raise Interrupted.of(stop, partial=done_so_far) from None
+    return query_report(localizer.name, outcomes)
+
+
+def query_report(method: str, outcomes: list[QueryOutcome]) -> QueryReport:
+    """A run's report: its outcomes and their metrics (:func:`summarise`)."""
+    report = QueryReport(method, outcomes)
     report.metrics, report.pr_curve = summarise(outcomes)
     return report
 
 
 def answer_outcome(
-    query: Query, result: Localization, latency: float, poses: dict[str, np.ndarray | None]
+    query: Query,
+    result: Localization,
+    latency: float,
+    poses: dict[str, np.ndarray | None],
+    graph: PlaceGraph | None = None,
 ) -> QueryOutcome:
-    """One answer scored against the query's truth."""
+    """One answer scored against the query's truth (and, given the map's place graph, whether
+    its first candidate is right or adjacent)."""
     outcome = QueryOutcome(
         query=query.name,
         status=result.status,
@@ -176,6 +208,9 @@ def answer_outcome(
         evidence=decision_evidence(result),
         reason=result.reason,
     )
+    if graph is not None:
+        first = result.candidates[0].place if result.candidates else None
+        outcome.right_or_adjacent = outcome.right_at_1 or graph.is_adjacent(first, query)
     return score_errors(outcome, query, poses)
 
 
@@ -246,6 +281,19 @@ def pose_error_summary(errors: list[tuple[float, float]], n_queries: int) -> dic
     return metrics
 
 
+def adjacency_metrics(outcomes: list[QueryOutcome], wrong: np.ndarray) -> dict[str, float]:
+    """Right-or-adjacent at 1 beside recall@1, and the confident wrong answers (``wrong``)
+    split into those naming a place next to a true one and those elsewhere (where scored)."""
+    if any(o.right_or_adjacent is None for o in outcomes):
+        return {}
+    near = np.array([bool(o.right_or_adjacent) for o in outcomes])
+    return {
+        "right_or_adjacent_at_1": float(near.mean()),
+        "false_positive_adjacent_rate": float(np.mean(wrong & near)),
+        "false_positive_elsewhere_rate": float(np.mean(wrong & ~near)),
+    }
+
+
 def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, list[float]]]:
     """recall@1/@5, uncertain share, latency, and the precision/recall curve over the score."""
     n = len(outcomes)
@@ -255,7 +303,7 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
     top5 = np.array([any(o.correct_at[:5]) for o in outcomes])
     scores = np.array([o.score for o in outcomes])
     status = [o.status for o in outcomes]
-    localized = np.array([s == "localized" for s in status])
+    localized = np.array([s in LOCALIZED_STATUSES for s in status])
     latencies = [o.latency_ms for o in outcomes if o.status != "error"]
     metrics: dict[str, Any] = {
         "queries": n,
@@ -271,6 +319,7 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
         "precision_when_localized": float(top1[localized].mean()) if localized.any() else None,
         # A confident wrong answer: localized, and the answer is not correct.
         "false_positive_rate": float(np.mean(localized & ~top1)),
+        **adjacency_metrics(outcomes, localized & ~top1),
         "median_latency_ms": float(np.median(latencies)) if latencies else None,
     }
     metrics.update(pose_metrics(outcomes))

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from visloc.engine import Executor
-from visloc.errors import OptionError
+from visloc.errors import Interrupted, OptionError
 from visloc.eval import plots
 from visloc.eval.loo import LOO_SCORES, evaluate_loo, pairwise_counts, per_place_table
 from visloc.eval.queries import QueryReport, run_queries
@@ -197,6 +197,9 @@ def run_methods(
         try:
             with progress(f"{config.name}: {len(queries)} queries") as bar:
                 reports.append(run_queries(localizer, session.data, queries, bar))
+        except Interrupted as stop:  # the runs done, and the one stopped, for the caller
+            done = [*reports, *([stop.partial] if stop.partial is not None else [])]
+            raise Interrupted.of(stop, partial=done) from None
         finally:
             session.release(localizer)
     return reports
@@ -235,7 +238,13 @@ def queries_section(
     rows = [{"method": r.method, **dict(r.metrics)} for r in reports]
     return Section(
         title=f"Query set: {label}",
-        text="recall@k counts a query when a correct map image is among the top k answers.",
+        text=(
+            "recall@k counts a query when a correct map image is among the top k answers; "
+            "right_or_adjacent_at_1 also when the first answer's place is one edge of the "
+            "map's place graph from a true place. A confident wrong answer "
+            "(false_positive_rate) is split into one naming a place next to a true one "
+            "(false_positive_adjacent_rate) and one elsewhere (false_positive_elsewhere_rate)."
+        ),
         tables=[("metrics", rows)],
         figures=figures,
     )

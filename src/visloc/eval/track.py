@@ -17,7 +17,6 @@ those observations:
 from __future__ import annotations
 
 import itertools
-import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from visloc.errors import VislocError
+from visloc.errors import STOPS, Interrupted, VislocError
+from visloc.eval.adjacency import PlaceGraph
 from visloc.eval.queries import (
     QueryOutcome,
     QueryReport,
@@ -36,12 +36,27 @@ from visloc.eval.queries import (
 )
 from visloc.io.layouts import Query
 from visloc.io.layouts.base import image_files, require_folder
+from visloc.mapping.overlap import recording_key
 from visloc.store import MapData
 from visloc.tracking import Observed, TrackedFrame, Tracker
-from visloc.types import Candidate
+from visloc.types import LOCALIZED_STATUSES, Candidate
 
 #: Name of the tracked run beside the single-frame one (the method's own name).
 TRACKED_SUFFIX = "-track"
+#: The columns of a tracked run's table.
+TRACK_COLUMNS = [
+    "recall_at_1",
+    "right_or_adjacent_at_1",
+    "localized_share",
+    "precision_when_localized",
+    "false_positive_rate",
+    "false_positive_adjacent_rate",
+    "frames_to_first_fix",
+    "pose_share",
+    "pose_position_error_median_m",
+    "pose_position_error_rmse_m",
+    "median_latency_ms",
+]
 #: Frames of other buildings the off-map protocol inserts.
 OFF_MAP_FRAMES = 30
 #: A frame-to-frame jump of the tracked pose larger than this counts as a jump.
@@ -68,13 +83,16 @@ def observe_all(
 ) -> list[Observed | str]:
     """Each frame's observation, or its error's message (the frame answers its error)."""
     seen: list[Observed | str] = []
-    for done, path in enumerate(paths, start=1):
-        try:
-            seen.append(tracker.observe(path))
-        except VislocError as exc:
-            seen.append(str(exc))
-        if progress is not None:
-            progress(done, len(paths))
+    try:
+        for done, path in enumerate(paths, start=1):
+            try:
+                seen.append(tracker.observe(path))
+            except VislocError as exc:
+                seen.append(str(exc))
+            if progress is not None:
+                progress(done, len(paths))
+    except STOPS as stop:  # the frames observed so far, for the caller
+        raise Interrupted.of(stop, partial=seen) from None
     return seen
 
 
@@ -95,14 +113,22 @@ def observe_stream(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[StreamFrame], list[QueryOutcome]]:
     """Each query frame observed once over the whole map: the stream to fold, and the same
-    frames judged one by one (a frame that cannot be read is in the stream as its error)."""
-    seen = observe_all(tracker, [q.path for q in queries], progress)
-    stream = [StreamFrame(q, q.path, s) for q, s in zip(queries, seen, strict=True)]
+    frames judged one by one (a frame that cannot be read is in the stream as its error);
+    stopped (Ctrl-C, SIGTERM), the frames observed so far, as its ``partial``."""
+    stopped: Interrupted | None = None
+    try:
+        seen = observe_all(tracker, [q.path for q in queries], progress)
+    except Interrupted as stop:
+        stopped, seen = stop, stop.partial
+    stream = [StreamFrame(q, q.path, s) for q, s in zip(queries, seen, strict=False)]
+    graph = PlaceGraph.of(tracker.data)
     single = [
-        answer_outcome(q, s.answer, s.elapsed_ms, poses)
-        for q, s in zip(queries, seen, strict=True)
+        answer_outcome(q, s.answer, s.elapsed_ms, poses, graph)
+        for q, s in zip(queries, seen, strict=False)
         if isinstance(s, Observed)
     ]
+    if stopped is not None:  # the frames observed, as a shorter stream, for the caller
+        raise Interrupted.of(stopped, partial=(stream, single))
     return stream, single
 
 
@@ -132,6 +158,7 @@ def fold_stream(
     its belief is (``tracking.local_images``) is observed afresh, the others reuse their
     observation over the whole map."""
     tracker.reset()
+    graph = PlaceGraph.of(tracker.data)
     frames, outcomes = [], []
     for k, item in enumerate(stream):
         name = item.query.name if item.query is not None else f"off-map-{k}"
@@ -147,14 +174,19 @@ def fold_stream(
         else:
             frame = tracker.fold(observed, plan)
         frames.append(frame)
-        outcomes.append(tracked_outcome(name, frame, item.query, poses))
+        outcomes.append(tracked_outcome(name, frame, item.query, poses, graph))
     return TrackRun(frames, outcomes)
 
 
 def tracked_outcome(
-    name: str, frame: TrackedFrame, query: Query | None, poses: dict[str, np.ndarray | None]
+    name: str,
+    frame: TrackedFrame,
+    query: Query | None,
+    poses: dict[str, np.ndarray | None],
+    graph: PlaceGraph | None = None,
 ) -> QueryOutcome:
-    """A tracked frame scored as a query: the tracked view is its one candidate."""
+    """A tracked frame scored as a query: the tracked view is its one candidate (and, given
+    the map's place graph, whether it is right or adjacent)."""
     correct = []
     if frame.view is not None and query is not None:
         candidate = Candidate(0, frame.view, frame.place or "", frame.mass)
@@ -174,19 +206,23 @@ def tracked_outcome(
         inliers=None if pose is None else pose.inliers,
         error=frame.error,
     )
-    return outcome if query is None else score_errors(outcome, query, poses)
+    if query is None:
+        return outcome
+    if graph is not None:
+        outcome.right_or_adjacent = outcome.right_at_1 or graph.is_adjacent(frame.place, query)
+    return score_errors(outcome, query, poses)
 
 
 def stream_metrics(run: TrackRun) -> dict[str, Any]:
     """The query metrics of a tracked stream and its own: frames to the first fix, pose
     share after it, frame-to-frame pose jumps, latency against extraction."""
     metrics, _ = summarise(run.outcomes)
-    statuses = [f.status for f in run.frames]
-    for status in ("localized", "ambiguous", "lost", "initializing", "error"):
+    statuses: list[str] = [f.status for f in run.frames]
+    for status in (*LOCALIZED_STATUSES, "ambiguous", "lost", "initializing", "error"):
         metrics[f"{status}_frames"] = statuses.count(status)
     fixes, after, steps = [], [], []
     for frames in run.streams():
-        first = next((k for k in frames if statuses[k] == "localized"), None)
+        first = next((k for k in frames if run.frames[k].localized), None)
         fixes.append(None if first is None else first - frames.start + 1)
         after += (
             []
@@ -238,7 +274,8 @@ def sequences(stream: list[StreamFrame]) -> list[list[StreamFrame]]:
     runs: list[list[StreamFrame]] = []
     last = None
     for item in stream:
-        key = re.sub(r"\d+(?=\D*$)", "#", Path(item.path).name)
+        recording = recording_key(Path(item.path).name)
+        key = Path(item.path).name if recording is None else recording[0]
         if key != last:
             runs.append([])
             last = key
@@ -269,11 +306,12 @@ def kidnap_metrics(
         return {}
     run = fold_stream(tracker, [*stream[:third], *stream[len(stream) - third :]], poses)
     after = run.outcomes[third:]
-    fix = next((k for k, o in enumerate(after) if o.status == "localized" and o.right_at_1), None)
+    fixed = [o.status in LOCALIZED_STATUSES and o.right_at_1 for o in after]
+    fix = fixed.index(True) if True in fixed else None
     before = after if fix is None else after[:fix]
     return {
         "kidnap_recovery_frames": None if fix is None else fix + 1,
-        "kidnap_wrong_localized": sum(o.status == "localized" for o in before),
+        "kidnap_wrong_localized": sum(o.status in LOCALIZED_STATUSES for o in before),
         "kidnap_lost_frames": sum(f.status == "lost" for f in run.frames[third:]),
     }
 
@@ -292,7 +330,7 @@ def off_map_metrics(
     rest = run.outcomes[:middle] + run.outcomes[middle + len(others) :]
     return {
         "off_map_frames": len(others),
-        "off_map_localized": sum(f.status == "localized" for f in inserted),
+        "off_map_localized": sum(f.localized for f in inserted),
         "off_map_stream_recall_at_1": float(np.mean([o.right_at_1 for o in rest])),
     }
 

@@ -103,6 +103,11 @@ class InvertedFile:
         dots = np.asarray(rows_a.multiply(rows_b).sum(axis=1)).ravel()
         return (dots * self._inverse_norm[a] * self._inverse_norm[b]).astype(np.float32)
 
+    def unit_vectors(self) -> sparse.csr_matrix:
+        """Every image's tf-idf vector at unit length (rows as ``image_ids``): the dot product
+        of two rows is their :meth:`pair_similarity`."""
+        return self._weighted(self.counts).multiply(self._inverse_norm[:, None]).tocsr()
+
     def _weighted(self, counts: sparse.csr_matrix) -> sparse.csr_matrix:
         """Rows of word counts as unnormalised tf-idf vectors: sqrt(count) x idf."""
         vectors = counts.astype(np.float32)

@@ -23,11 +23,13 @@ from visloc.features.registry import local_feature
 from visloc.io.images import ImageOptions
 from visloc.io.layouts import Dataset
 from visloc.mapping.extract import ExtractedImage, extract_image, in_world
+from visloc.mapping.overlap import OverlapOptions, index_edges, wants_edges
 from visloc.mapping.places import PlaceOptions, assign_places, labelled_places
 from visloc.mapping.register import RegistrationOptions, register_images
 from visloc.mapping.sfm import SfmOptions, reconstruct
 from visloc.methods.base import check_extractor
 from visloc.methods.indexing import ARTEFACT_NAME, Indexer, IndexImage, IndexInput
+from visloc.methods.placevote.index import RetrievalIndex
 from visloc.methods.registry import DEFAULT_METHOD, get_method
 from visloc.store import MapStore
 from visloc.store.writer import MapWriter
@@ -54,6 +56,7 @@ class BuildOptions:
     places: PlaceOptions = field(default_factory=PlaceOptions)
     registration: RegistrationOptions = field(default_factory=RegistrationOptions)
     sfm: SfmOptions = field(default_factory=SfmOptions)
+    overlap: OverlapOptions = field(default_factory=OverlapOptions)
 
     @property
     def feature_settings(self) -> FeatureSettings:
@@ -91,6 +94,9 @@ class BuildSummary:
     steps: list[str] = field(default_factory=list)
     #: What structure from motion registered (``--sfm`` builds).
     sfm: dict[str, Any] | None = None
+    #: How the edges were found: the layout's or place policy's, by visual overlap, by the
+    #: order of capture (and how many image pairs were verified for the overlap).
+    edges_by: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -239,14 +245,16 @@ def build_map(
         replace=replace,
     ) as writer:
         steps.append("write")
-        n_features = _write(writer, name, dataset, kept, settings, indexes, steps, index_progress)
+        n_features, edges_by = _write(
+            writer, name, dataset, kept, options, indexes, steps, index_progress
+        )
         used = {e.record.place for e in kept}
         summary = BuildSummary(
             map_name=name,
             places=len(dataset.places),
             images=len(kept),
             features=n_features,
-            edges=len(dataset.edges),
+            edges=sum(v for k, v in edges_by.items() if k != "pairs_verified"),
             skipped=skipped,
             empty_places=[p.name for p in dataset.places if p.name not in used],
             seconds=round(time.perf_counter() - started, 3),
@@ -255,6 +263,7 @@ def build_map(
             registration=registration,
             steps=steps,
             sfm=sfm,
+            edges_by=edges_by,
         )
         writer.set_summary(summary.to_dict())
     return summary
@@ -302,13 +311,15 @@ def _write(
     name: str,
     dataset: Dataset,
     kept: list[ExtractedImage],
-    settings: FeatureSettings,
+    options: BuildOptions,
     indexes: list[IndexRequest],
     steps: list[str],
     index_progress: ProgressCallback | None,
-) -> int:
-    """Places, edges, images and features, then each index's artefact, into the open
-    transaction; how many features were written."""
+) -> tuple[int, dict[str, int]]:
+    """Places, edges, images and features, then each index's artefact, then the edges found
+    by overlap and capture order, into the open transaction; how many features were written
+    and how the edges were found."""
+    settings = options.feature_settings
     place_ids = {
         p.name: writer.add_place(p.name, p.description, p.attributes) for p in dataset.places
     }
@@ -317,10 +328,23 @@ def _write(
     image_ids = write_images(writer, kept, place_ids, settings)
     source = index_input_of(name, image_ids, kept, settings)
     features = {i.id: source.features(i.id) for i in source.images}
+    retrieval = None
     for request in indexes:
         steps.append(f"index:{request.indexer.key}")
         artefact = request.indexer.build(source, request.options, index_progress)
         writer.add_artefact(
             request.indexer.key, ARTEFACT_NAME, artefact.options, artefact.to_arrays()
         )
-    return sum(len(f) for f in features.values())
+        retrieval = artefact if isinstance(artefact, RetrievalIndex) else retrieval
+    edges_by = {"layout": len(dataset.edges)}
+    if retrieval is not None and wants_edges(options.overlap, bool(dataset.edges)):
+        steps.append("overlap")
+        number = {place: k for k, place in enumerate(place_ids)}
+        found = index_edges(retrieval.inverted, source, list(place_ids), options.overlap)
+        ids = list(place_ids.values())
+        given = {tuple(sorted((number[a], number[b]))) for a, b, _ in dataset.edges}
+        added = [(a, b, w) for a, b, w in found.edges if (a, b) not in given]
+        for a, b, weight in added:
+            writer.add_edge(ids[a], ids[b], weight)
+        edges_by |= found.counts(added)
+    return sum(len(f) for f in features.values()), edges_by

@@ -88,3 +88,30 @@ def _default_intrinsics(image: StoredImage) -> np.ndarray:
     # A map without intrinsics (folders of photos): a centred camera with a 60° field of view.
     focal = 0.5 * max(image.width, image.height) / np.tan(np.radians(30))
     return np.array([[focal, 0, image.width / 2], [0, focal, image.height / 2], [0, 0, 1]])
+
+
+#: Version of the place graph's JSON.
+PLACE_GRAPH_SCHEMA = "visloc.places/1"
+
+
+def place_graph(map_data: MapData) -> dict[str, Any]:
+    """A map's places and edges as plain JSON types (``map export --graph``): each place's
+    name, image count and centre (places made from poses), each edge's places and weight, and
+    how the build found the edges."""
+    name = {p.id: p.name for p in map_data.places}
+    counts: dict[int, int] = {}
+    for image in map_data.images:
+        counts[image.place_id] = counts.get(image.place_id, 0) + 1
+    return {
+        "schema": PLACE_GRAPH_SCHEMA,
+        "map": map_data.info.name,
+        "places": [
+            {"name": p.name, "images": counts.get(p.id, 0), "centre": p.attributes.get("centre")}
+            for p in map_data.places
+        ],
+        "edges": [
+            {"place": name[a], "neighbour": name[b], "weight": float(w)}
+            for a, b, w in map_data.edges
+        ],
+        "edges_by": map_data.info.summary.get("edges_by") or {"layout": len(map_data.edges)},
+    }

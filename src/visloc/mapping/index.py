@@ -7,7 +7,9 @@ from typing import Any
 
 from visloc.features.options import FeatureSettings
 from visloc.mapping.build import IndexRequest
+from visloc.mapping.overlap import OverlapOptions, index_edges, wants_edges
 from visloc.methods.indexing import ARTEFACT_NAME, IndexImage, IndexInput, ProgressCallback
+from visloc.methods.placevote.index import RetrievalIndex
 from visloc.store import MapData, MapStore
 
 
@@ -22,6 +24,22 @@ def index_input(map_data: MapData) -> IndexInput:
         features=map_data.features.__getitem__,
         settings=FeatureSettings.from_dict(map_data.info.feature_options),
     )
+
+
+def found_edges(
+    map_data: MapData, artefact: Any, options: OverlapOptions | None = None
+) -> tuple[list[tuple[int, int, float]], dict[str, Any]]:
+    """For a map without edges being given the default's index: the edges found by overlap
+    and capture order (:mod:`visloc.mapping.overlap`), as place ids, and how they were found
+    (``edges_by``); none for another index or a map with edges."""
+    options = options or OverlapOptions()
+    if not isinstance(artefact, RetrievalIndex) or not wants_edges(options, bool(map_data.edges)):
+        return [], {}
+    places = [p.name for p in map_data.places]
+    found = index_edges(artefact.inverted, index_input(map_data), places, options)
+    ids = [p.id for p in map_data.places]
+    edges = [(ids[a], ids[b], w) for a, b, w in found.edges]
+    return edges, {"edges_by": found.counts(found.edges)}
 
 
 def compute_artefact(
@@ -52,15 +70,22 @@ def index_map(
         )
     artefact = compute_artefact(map_data, request, progress)
     arrays = artefact.to_arrays()
-    store.write_artefact(
-        map_data.info.name,
-        request.indexer.key,
-        ARTEFACT_NAME,
-        artefact.options,
-        arrays,
-        replace=replace,
-    )
-    return {
+    edges, edges_by = found_edges(map_data, artefact)
+    if not edges:
+        store.write_artefact(
+            map_data.info.name,
+            request.indexer.key,
+            ARTEFACT_NAME,
+            artefact.options,
+            arrays,
+            replace=replace,
+        )
+    else:  # the index and the neighbours found with it, in one transaction
+        with store.extend_map(map_data.info.name) as writer:
+            writer.replace_artefact(request.indexer.key, ARTEFACT_NAME, artefact.options, arrays)
+            for edge in edges:
+                writer.add_edge(*edge)
+    return edges_by | {
         "map": map_data.info.name,
         "method": request.method,
         "index": request.indexer.key,

@@ -58,6 +58,12 @@ class Observer(Protocol):
     """A localizer whose answers come with the per-image evidence a tracker weighs (the
     default's): ``within``, a tracker's expected map images, most likely first."""
 
+    @property
+    def gives_poses(self) -> bool:
+        """Whether a localized answer of this map has a metric pose (the map has 3-D and
+        poses are on)."""
+        ...
+
     def observe(
         self,
         rgb: np.ndarray,
@@ -248,15 +254,17 @@ class FeatureLocalizer:
                     timings=timings,
                     details=details or {},
                 )
+        # One decision: an uncertain answer names no place, view or pose (its best match
+        # is its first candidate).
         return Localization(
             status="localized" if confident else "uncertain",
             method=self.name,
             n_features=len(features),
-            place=best.place if place is None else place,
+            place=(best.place if place is None else place) if confident else None,
             score=float(score),
-            view=view_of(best, view_pose),
-            camera_pose=camera_pose,
-            alternatives=alternatives or [],
+            view=view_of(best, view_pose) if confident else None,
+            camera_pose=camera_pose if confident else None,
+            alternatives=(alternatives or []) if confident else [],
             candidates=candidates,
             reason=None if confident else uncertain_reason,
             timings=timings,

@@ -224,8 +224,11 @@ window.visloc.frameMs = FRAME_MS;
 let follow = null;
 window.visloc.trail = [];
 
+function isLocalized(a) { return a.status === "localized" || a.status === "localized_place_only"; }
+
 function describeTracked(a) {
   if (a.status === "localized") return "Following you: you are in " + a.place;
+  if (a.status === "localized_place_only") return "Following you: you are in " + a.place + " (no camera pose: " + a.reason + ")";
   if (a.status === "ambiguous") return "Not sure: perhaps " + a.place + ", keep moving";
   if (a.status === "lost") return "Lost: looking over the whole map";
   return "Looking for where you are...";
@@ -246,12 +249,12 @@ function drawTrail() {
 function showTracked(a) {
   follow.frames += 1;
   const status = document.getElementById("status");
-  status.className = a.status === "localized" ? "localized" : (a.status === "lost" ? "not_found" : "ambiguous");
+  status.className = isLocalized(a) ? "localized" : (a.status === "lost" ? "not_found" : "ambiguous");
   status.textContent = describeTracked(a);
   let point = null;
   if (a.camera_pose && map.metric) point = project(a.camera_pose.position);
   else if (a.view_id !== null) { const image = map.images.find(i => i.id === a.view_id); if (image) point = [image.x, image.y]; }
-  if (point && a.status === "localized") follow.trail.push(point);
+  if (point && isLocalized(a)) follow.trail.push(point);
   drawTrail();
   setText("following", follow.frames + " frames");
   window.visloc.tracked = a;

@@ -35,6 +35,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from visloc.config import bounded
+from visloc.tracking.walk import PlaceWalk
 from visloc.types import FrameEvidence
 
 #: Speeds along the capture order, in map images per frame, before ``max_speed`` scales them
@@ -55,6 +56,9 @@ class TrackingOptions:
     #: Per frame: the share of belief carried anywhere on the map, the share that leaves the
     #: map, and the share of "not in this map" that comes back.
     teleport: float = bounded(0.002, 0.0, 0.5)
+    #: The share that walks to a neighbouring place by the place graph
+    #: (:mod:`visloc.tracking.walk`).
+    neighbour: float = bounded(0.01, 0.0, 0.5)
     leave: float = bounded(0.02, 0.0, 0.5)
     enter: float = bounded(0.1, 0.0, 1.0)
     #: The weight of one vote (a log distance ratio) and of one verified inlier above the
@@ -124,10 +128,15 @@ def pace_weights(options: TrackingOptions, pace: float) -> np.ndarray:
 
 
 def predict(
-    belief: np.ndarray, off_map: float, options: TrackingOptions, pace: float | None = None
+    belief: np.ndarray,
+    off_map: float,
+    options: TrackingOptions,
+    pace: float | None = None,
+    places: PlaceWalk | None = None,
 ) -> tuple[np.ndarray, float]:
     """The belief one frame later, before the frame is seen (the module docstring, step 1);
-    ``pace``: how far odometry says the camera moved, in map images (:func:`pace_weights`)."""
+    ``pace``: how far odometry says the camera moved, in map images (:func:`pace_weights`);
+    ``places``: the map's place graph, along which ``neighbour`` of it walks."""
     n_speeds, n_images = belief.shape
     per_image = belief.sum(axis=0)
     mixed = options.persistence * belief + (1.0 - options.persistence) * per_image / n_speeds
@@ -138,6 +147,8 @@ def predict(
             mixed = weighted * (float(mixed.sum()) / total)
     moved = np.stack([_shifted(mixed[k], by) for k, by in enumerate(speeds(options)[:n_speeds])])
     moved = gaussian_filter1d(moved, options.spread, axis=1, mode="constant", truncate=3.0)
+    if places is not None and options.neighbour > 0:
+        moved = (1.0 - options.neighbour) * moved + options.neighbour * places.walk(moved)
     on_map = float(moved.sum())
     if on_map > 0:
         moved *= (1.0 - off_map) / on_map  # what ran off the ends stays on the map

@@ -4,14 +4,14 @@ answer agrees with the tracked one (and so lends it its pose), and the state aft
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from visloc.geometry.places import NEAR_METRES
 from visloc.tracking.belief import Estimate, TrackingOptions, background, image_rows, scores
 from visloc.tracking.state import TrackState, TrackStatus
-from visloc.types import FrameEvidence, Localization
+from visloc.types import CameraPose, FrameEvidence, Localization
 
 
 def supports(
@@ -47,31 +47,54 @@ def judge(
     return ("lost" if lost else "ambiguous"), True, below
 
 
-def near_view(answer: Localization, view_pose: np.ndarray | None) -> bool:
+def near_view(own_pose: CameraPose | None, view_pose: np.ndarray | None) -> bool:
     """Whether the frame's own pose lies within :data:`NEAR_METRES` of the tracked view's
     (the distance of :func:`~visloc.geometry.places.view_is_near` alone: a pose whose heading
     differs from the view's still agrees with the tracked place)."""
-    if answer.camera_pose is None or view_pose is None:
+    if own_pose is None or view_pose is None:
         return False
-    where = np.asarray(answer.camera_pose.position, np.float64)
+    where = np.asarray(own_pose.position, np.float64)
     return float(np.linalg.norm(where - np.asarray(view_pose)[:3, 3])) <= NEAR_METRES
 
 
+@dataclass(frozen=True)
+class OwnMatch:
+    """The frame's own best match, whatever its answer's status: the answer's place (None
+    unless localized), the view's row in capture order (-1: none, or not a map image) and the
+    pose estimated from it."""
+
+    place: str | None
+    row: int
+    pose: CameraPose | None
+
+
+def own_match(
+    answer: Localization, evidence: FrameEvidence | None, positions: dict[int, int]
+) -> OwnMatch:
+    """The frame's own best match from its evidence (which keeps the view and pose of an
+    answer that is not localized), else its answer."""
+    view_id = evidence.view_id if evidence is not None else None
+    if view_id is None and answer.view is not None:
+        view_id = answer.view.image_id
+    pose = evidence.camera_pose if evidence is not None else answer.camera_pose
+    row = -1 if view_id is None else positions.get(view_id, -1)
+    return OwnMatch(answer.place, row, pose)
+
+
 def agrees(
-    answer: Localization,
+    own: OwnMatch,
     tracked_place: str,
-    own_row: int,
     tracked_row: int,
     view_pose: np.ndarray | None,
     window: int,
 ) -> bool:
-    """Whether the frame's own answer agrees with the tracked image (at ``tracked_row`` in
-    capture order; the answer's view at ``own_row``, -1 where it is not a map image): the
-    same place, a view within the window, or a pose near the tracked view."""
-    return answer.view is not None and (
-        answer.place == tracked_place
-        or (own_row >= 0 and abs(own_row - tracked_row) <= window)
-        or near_view(answer, view_pose)
+    """Whether the frame's own best match agrees with the tracked image (at ``tracked_row`` in
+    capture order): the same place, a view within the window, or a pose near the tracked
+    view."""
+    return own.row >= 0 and (
+        own.place == tracked_place
+        or abs(own.row - tracked_row) <= window
+        or near_view(own.pose, view_pose)
     )
 
 

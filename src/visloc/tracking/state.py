@@ -12,9 +12,12 @@ import numpy as np
 
 from visloc.errors import IncompatibleMapError, OptionError
 from visloc.tracking.belief import SPEEDS
-from visloc.types import CameraPose
+from visloc.types import LOCALIZED_STATUSES, CameraPose
 
 TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
+#: A tracked frame's status: the stream's, or ``localized_place_only`` for a localized frame
+#: of a map with 3-D that has no pose (its ``reason`` says why), or ``error``.
+FrameStatus = TrackStatus | Literal["localized_place_only", "error"]
 
 #: Version of a tracked frame's JSON.
 TRACK_SCHEMA = "visloc.track/1"
@@ -142,7 +145,7 @@ class TrackedFrame:
     #: be read, which the belief never saw).
     frame: int | None
     timestamp: float | None
-    status: TrackStatus | Literal["error"]
+    status: FrameStatus
     place: str | None = None
     #: The map image the belief is behind, and the belief within the window around it.
     view: str | None = None
@@ -156,9 +159,16 @@ class TrackedFrame:
     frame_view: str | None = None
     #: The frame was answered by verifying only where the belief is (no global search).
     followed: bool = False
+    #: Why a ``localized_place_only`` frame has no pose.
+    reason: str | None = None
     error: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
     schema: str = TRACK_SCHEMA
+
+    @property
+    def localized(self) -> bool:
+        """Whether the frame names its place with confidence (with a pose or without)."""
+        return self.status in LOCALIZED_STATUSES
 
     def to_dict(self) -> dict[str, Any]:
         """A plain dict of JSON types."""

@@ -37,9 +37,10 @@ from visloc.tracking.belief import (
     update,
     verify_rate,
 )
-from visloc.tracking.judge import agrees, folded, judge, supports
-from visloc.tracking.state import TrackedFrame, TrackState, TrackStatus
-from visloc.types import Camera, FrameEvidence, Localization, Query
+from visloc.tracking.judge import OwnMatch, agrees, folded, judge, own_match, supports
+from visloc.tracking.state import FrameStatus, TrackedFrame, TrackState, TrackStatus
+from visloc.tracking.walk import PlaceWalk
+from visloc.types import Camera, CameraPose, FrameEvidence, Localization, Query
 
 #: More than this between two frames is not odometry but a mistake (metres).
 MAX_ODOMETRY_M = 10.0
@@ -164,7 +165,20 @@ class Tracker:
         self._images: list[StoredImage] = images
         self._position = {image.id: k for k, image in enumerate(images)}
         self._spacing = map_spacing(images)
+        number = {p.id: k for k, p in enumerate(data.places)}
+        self._walk = PlaceWalk.of(
+            np.array([number[i.place_id] for i in images], np.int64),
+            [(number[a], number[b]) for a, b, _ in data.edges],
+            len(number),
+        )
+        # A localized frame of a map with 3-D answers a pose, or says why it has none.
+        self._poses_frames = localizer.gives_poses
         self.state = state or self._fresh()
+
+    @property
+    def data(self) -> MapData:
+        """The map the stream is tracked through."""
+        return self._data
 
     def reset(self) -> None:
         """Forget the stream: the next frame starts from no idea where."""
@@ -198,7 +212,7 @@ class Tracker:
         pace = self._pace(odometry)
         started = time.perf_counter()
         state, options = self.state, self.options
-        belief, off_map = predict(state.belief, state.off_map, options, pace)
+        belief, off_map = predict(state.belief, state.off_map, options, pace, self._walk)
         localized = state.fixed and state.below == 0 and state.frames > 0
         within, predicted = None, None
         if options.local_images and localized and state.frames % options.global_every != 0:
@@ -256,7 +270,7 @@ class Tracker:
         timings = dict(seen.answer.timings)
         timings["filter_ms"] = (time.perf_counter() - started) * 1000.0 + plan.elapsed_ms
         timings["frame_ms"] = seen.elapsed_ms + timings["filter_ms"]
-        tracked = self._answer(found, judged[0], seen, plan.timestamp, timings)
+        tracked = self._answer(found, judged[0], seen, plan.timestamp, timings, not state.fixed)
         answered = tracked.camera_pose
         self.state = self.state.posed(
             None if answered is None else np.asarray(answered.camera_to_world)
@@ -294,33 +308,75 @@ class Tracker:
         seen: Observed,
         timestamp: float | None,
         timings: dict[str, float],
+        before_fix: bool = False,
     ) -> TrackedFrame:
         """The frame's answer: the tracked image and place, and the frame's own pose where
-        its view agrees with the tracked image."""
+        its best match agrees with the tracked image. Until the stream's first fix (``before_fix``:
+        none before this frame), a frame the single-frame path localizes is answered as that
+        path answers it."""
         answer = seen.answer
-        image = self._images[found.image]
-        answered = status != "lost"
-        tracked_place = self._data.place_name(image.place_id)
-        own_row = self._position.get(answer.view.image_id, -1) if answer.view else -1
-        agreed = agrees(
-            answer, tracked_place, own_row, found.image, image.pose, self.options.window
-        )
-        pose = answer.camera_pose if status == "localized" and agreed else None
-        if pose is not None and answer.place is not None:
-            tracked_place = answer.place  # named by the pose, as the single-frame answer is
+        own = own_match(answer, seen.evidence, self._position)
+        if before_fix and status != "lost" and answer.status == "localized" and answer.view:
+            status, pose = "localized", answer.camera_pose
+            place, view = answer.place, (answer.view.image, answer.view.image_id)
+        else:
+            image = self._images[found.image]
+            place = self._data.place_name(image.place_id)
+            agreed = agrees(own, place, found.image, image.pose, self.options.window)
+            pose = own.pose if status == "localized" and agreed else None
+            if pose is not None and answer.place is not None:
+                place = answer.place  # named by the pose, as the single-frame answer is
+            view = (image.name, image.id)
+            if status == "lost":
+                place, view = None, None
+        frame_status: FrameStatus = status
+        reason = None
+        if status == "localized" and pose is None and self._poses_frames:
+            frame_status, reason = "localized_place_only", unposed_reason(answer, own)
+        return self._frame(
+            frame_status, seen, timestamp, timings, place=place, view=view, pose=pose,
+            mass=found.mass, off_map=found.off_map, reason=reason,
+        )  # fmt: skip
+
+    def _frame(
+        self,
+        status: FrameStatus,
+        seen: Observed,
+        timestamp: float | None,
+        timings: dict[str, float],
+        *,
+        place: str | None,
+        view: tuple[str, int] | None,
+        pose: CameraPose | None,
+        mass: float,
+        off_map: float,
+        reason: str | None,
+    ) -> TrackedFrame:
+        """A tracked frame's answer beside its own single-frame answer."""
+        answer = seen.answer
         return TrackedFrame(
             frame=self.state.frames - 1,
             timestamp=timestamp,
             status=status,
-            place=tracked_place if answered else None,
-            view=image.name if answered else None,
-            view_id=image.id if answered else None,
-            mass=found.mass,
-            off_map=found.off_map,
+            place=place,
+            view=None if view is None else view[0],
+            view_id=None if view is None else view[1],
+            mass=mass,
+            off_map=off_map,
             camera_pose=pose,
             frame_status=answer.status,
             frame_place=answer.place,
             frame_view=answer.view.image if answer.view is not None else None,
             followed=seen.followed,
+            reason=reason,
             timings=timings,
         )
+
+
+def unposed_reason(answer: Localization, own: OwnMatch) -> str:
+    """Why a localized frame of a map with 3-D has no pose: its own search found none (its
+    details' or answer's reason), or its pose belongs to another view than the tracked one."""
+    if own.pose is None:
+        why = answer.details.get("pose") or answer.reason or "no pose fits its matches"
+        return f"the frame's own search gave no pose: {why}"
+    return "the frame's own pose is of another part of the map than the tracked view"

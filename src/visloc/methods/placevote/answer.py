@@ -78,13 +78,72 @@ class Region:
         return max(self.inliers.values())
 
 
-def answer_place(prepared: PreparedMap, view_id: int, camera_pose: CameraPose | None) -> int:
-    """The view's place; for places made from poses, the place whose centre is nearest the
-    estimated camera pose (the view can sit just across a place boundary)."""
+def pose_place(prepared: PreparedMap, camera_pose: CameraPose | None) -> int | None:
+    """For places made from poses, the place whose centre is nearest the camera pose; None
+    without a pose or such places."""
     if camera_pose is None or prepared.centres is None:
-        return prepared.place_of[view_id]
+        return None
     pose = np.asarray(camera_pose.camera_to_world, np.float64)[None]
     return int(assign_to_places(pose, prepared.centres, prepared.heading_weight)[0])
+
+
+def inside_map(prepared: PreparedMap, camera_pose: CameraPose) -> bool:
+    """Whether the camera stands within the box of the map's camera positions (widened by a
+    near view's distance)."""
+    if prepared.bounds is None:
+        return False
+    where = np.asarray(camera_pose.position, np.float64)
+    return bool(np.all(where >= prepared.bounds[0]) and np.all(where <= prepared.bounds[1]))
+
+
+def decide_place(
+    prepared: PreparedMap,
+    scored: int,
+    view_id: int,
+    camera_pose: CameraPose | None,
+    scored_by: str = "vote",
+    among_neighbours: bool = False,
+) -> tuple[int, dict[str, Any]]:
+    """The answer's place and what its details say of it: the best-scored place (``scored_by``
+    "vote", or a followed frame's "view"); its neighbour holding the best-verified view where
+    ``among_neighbours`` (neighbours do not compete in the vote, so the verification tells
+    them apart); unless the pose is verified, stands inside the map and is nearest another
+    place (the view can sit just across a place boundary). ``place_from`` says which decided
+    ("vote", "view", "verification" or "pose"); where another disagrees, ``scored_place`` or
+    ``pose_place`` names it and ``place_note`` says why; ``view_place`` names the view's place
+    where it is not the answer's."""
+    names = prepared.place_names
+    view_place = prepared.place_of[view_id]
+    place, said = scored, {"place_from": scored_by}
+    if among_neighbours and view_place != scored:
+        place, said = (
+            view_place,
+            {
+                "place_from": "verification",
+                "scored_place": names[scored],
+                "place_note": f"the {scored_by} scored the neighbourhood of {names[scored]} best; "
+                f"its best-verified view is in {names[view_place]}",
+            },
+        )
+    at = pose_place(prepared, camera_pose)
+    if at is not None and at != place and camera_pose is not None:
+        if inside_map(prepared, camera_pose):
+            said = {
+                "place_from": "pose",
+                "scored_place": names[scored],
+                "place_note": f"the camera's pose stands in {names[at]}; the {scored_by} "
+                f"scored {names[scored]} best",
+            }
+            place = at
+        else:
+            said |= {
+                "pose_place": names[at],
+                "place_note": "the pose lies outside the map's camera positions: the "
+                f"{said['place_from']}'s place is answered",
+            }
+    if view_place != place:
+        said["view_place"] = names[view_place]
+    return place, said
 
 
 def ranked_candidates(
@@ -128,22 +187,23 @@ def build_answer(
     timings: dict[str, float],
 ) -> Localization:
     """The answer, built once from the outcome: place, view and pose only where the verdict
-    found the scene; the contenders of an ambiguous verdict as its places."""
+    is ``localized`` (the others' best match is their first candidate); the contenders of an
+    ambiguous verdict as its places."""
     verdict = outcome.verdict
     candidates = ranked_candidates(
         prepared, outcome.ids, outcome.image_scores, outcome.verified, outcome.view.position
     )
     view_id = outcome.view_id
     view = next(c for c in candidates if c.image_id == view_id)
-    found = verdict.status != "not_found"
+    localized = verdict.status == "localized"
     return Localization(
         status=verdict.status,
         method=method,
         n_features=n_features,
-        place=prepared.place_names[outcome.place] if found else None,
+        place=prepared.place_names[outcome.place] if localized else None,
         score=outcome.score,
-        view=view_of(view, prepared.images[view_id].pose) if found else None,
-        camera_pose=outcome.camera_pose if found else None,
+        view=view_of(view, prepared.images[view_id].pose) if localized else None,
+        camera_pose=outcome.camera_pose if localized else None,
         candidates=candidates[:top_k],
         places=verdict.contenders if verdict.contenders is not None else outcome.places,
         reason=verdict.reason,
@@ -170,21 +230,28 @@ def verified_details(
     return rows
 
 
-def search_evidence(voted: Voted, inliers: dict[int, int], floor: int) -> FrameEvidence:
-    """What a tracker weighs of a search over the map, per shortlisted image."""
+def search_evidence(
+    voted: Voted, inliers: dict[int, int], floor: int, outcome: Outcome
+) -> FrameEvidence:
+    """What a tracker weighs of a search over the map, per shortlisted image, and the
+    outcome's view and pose."""
     return FrameEvidence(
         image_ids=voted.ids,
         votes=image_share_of_votes(voted),
         neighbourhood=voted.scores[voted.image_place],
         inliers=np.array([inliers.get(k, -1) for k in range(len(voted.ids))], np.int64),
         inlier_floor=floor,
+        view_id=outcome.view_id,
+        camera_pose=outcome.camera_pose,
     )
 
 
-def followed_evidence(ids: np.ndarray, counts: np.ndarray, floor: int) -> FrameEvidence:
+def followed_evidence(counts: np.ndarray, floor: int, outcome: Outcome) -> FrameEvidence:
     """What a tracker weighs of a followed frame: the expected images' inliers, no votes."""
-    nothing = np.zeros(len(ids))
-    return FrameEvidence(ids, nothing, nothing, counts, floor, True)
+    nothing = np.zeros(len(outcome.ids))
+    return FrameEvidence(
+        outcome.ids, nothing, nothing, counts, floor, True, outcome.view_id, outcome.camera_pose
+    )
 
 
 def searched_outcome(
@@ -199,15 +266,19 @@ def searched_outcome(
 ) -> Outcome:
     """A search's outcome: the verdict on the vote and the verified region, the five best
     places by their neighbourhood's votes; ``pose_note`` says why there is no pose where the
-    pose was wanted and could not be tried (details "pose")."""
+    pose was wanted (details "pose")."""
     names = prepared.place_names
+    winner = int(voted.places[voted.winner])
+    view_id = int(voted.ids[region.view.position])
+    nearby = bool(voted.near[voted.winner][voted.image_place[region.view.position]])
+    place, said = decide_place(prepared, winner, view_id, camera_pose, among_neighbours=nearby)
     return Outcome(
         verdict=verdict,
         ids=voted.ids,
         image_scores=region.image_votes,
         verified=region.verified,
         view=region.view,
-        place=answer_place(prepared, int(voted.ids[region.view.position]), camera_pose),
+        place=place,
         score=float(voted.scores[voted.winner]),
         places=[
             PlaceScore(names[int(voted.places[k])], float(voted.scores[k]))
@@ -224,6 +295,7 @@ def searched_outcome(
             "rival_score": voted.rival,
             "retrieval_top_similarity": float(similarity[0]) if len(similarity) else 0.0,
         }
+        | said
         | ({"pose": pose_note} if pose_note else {}),
     )
 
@@ -239,7 +311,9 @@ def followed_outcome(
 ) -> Outcome:
     """A followed frame's outcome: localized at the view, scored by its inliers; its details
     say how the expected images were matched ("verification" or "projection")."""
-    place = answer_place(prepared, int(ids[view.position]), camera_pose)
+    view_id = int(ids[view.position])
+    seen_in = prepared.place_of[view_id]
+    place, said = decide_place(prepared, seen_in, view_id, camera_pose, "view")
     score = float(counts[view.position])
     return Outcome(
         verdict=Verdict("localized"),
@@ -249,7 +323,7 @@ def followed_outcome(
         view=view,
         place=place,
         score=score,
-        places=[PlaceScore(prepared.place_names[place], score)],
+        places=[PlaceScore(prepared.place_names[seen_in], score)],
         camera_pose=camera_pose,
         details={
             "followed": len(ids),
@@ -257,5 +331,6 @@ def followed_outcome(
             "shortlist": len(ids),
             "view_inliers": int(counts[view.position]),
             "evidence_inliers": int(counts[view.position]),
-        },
+        }
+        | said,
     )

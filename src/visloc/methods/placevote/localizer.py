@@ -12,9 +12,8 @@
    the view is the image with most inliers.
 5. Pose, where the map has 3-D points: the verified images' 2D-3D matches pooled, pycolmap's
    LO-RANSAC and refinement with the query camera (given, EXIF, the view's, or estimated).
-6. Decision: ``not_found`` when the best place has fewer than ``decision.min_votes`` or its
-   best view fewer than ``decision.min_inliers`` inliers; ``ambiguous`` when a competing place
-   scores more than 1 / ``decision.place_ratio`` of the best; else ``localized``.
+6. Decision: ``not_found`` below ``decision.min_votes`` votes or ``decision.min_inliers``
+   inliers; ``ambiguous`` when a rival scores over 1 / ``decision.place_ratio`` of the best.
 
 A tracker that knows where the camera should be follows it instead (:meth:`follow`): by
 projection from its predicted pose, or by verifying the images it expects; only where that
@@ -43,7 +42,7 @@ from visloc.methods.placevote.decision import Evidence, Verdict, judge, shows_sc
 from visloc.methods.placevote.guided import guided_follow
 from visloc.methods.placevote.neighbourhood import Likeness
 from visloc.methods.placevote.options import VislocOptions
-from visloc.methods.placevote.pose import pose_from_matches, unknown_camera
+from visloc.methods.placevote.pose import no_pose, pose_from_matches, unknown_camera
 from visloc.methods.placevote.prepared import PreparedMap, prepare_map, reread
 from visloc.methods.placevote.voting import Voted, vote, votes_per_image
 from visloc.store import MapData
@@ -81,8 +80,7 @@ class VislocLocalizer(FeatureLocalizer):
             prepared.search.close()
 
     def locate(self, rgb: np.ndarray, camera: Camera | None = None) -> Localization:
-        """Where was this image taken? Retrieve, vote, verify, pose, decide (the module
-        docstring)."""
+        """Where was this image taken? Retrieve, vote, verify, pose, decide (module doc)."""
         return self.observe(rgb, camera)[0]
 
     def observe(
@@ -140,7 +138,7 @@ class VislocLocalizer(FeatureLocalizer):
         )
         floor = self.options.decision.min_inliers
         return self._answer(outcome, features, timings), search_evidence(
-            voted, region.inliers, floor
+            voted, region.inliers, floor, outcome
         )
 
     def follow(
@@ -206,7 +204,7 @@ class VislocLocalizer(FeatureLocalizer):
             self.prepared, ids, counts, view, verified, camera_pose, matched_by
         )
         floor = self.options.decision.min_inliers
-        return self._answer(outcome, features, timings), followed_evidence(ids, counts, floor)
+        return self._answer(outcome, features, timings), followed_evidence(counts, floor, outcome)
 
     # The search's stages (the module docstring's steps), each on the previous one's result.
 
@@ -285,7 +283,8 @@ class VislocLocalizer(FeatureLocalizer):
         if more:
             pooled = pooled + self._verify(matched, features, voted.ids, more)
         matches = [v.matches for v in pooled]
-        return pose_from_matches(features, shape, camera, matches, view, self.options.pose), None
+        found = pose_from_matches(features, shape, camera, matches, view, self.options.pose)
+        return found, None if found is not None else no_pose(self.options.pose)
 
     def _judge(self, voted: Voted, region: Region) -> Verdict:
         """The decision on the vote and the verified images."""
@@ -345,17 +344,18 @@ class VislocLocalizer(FeatureLocalizer):
             timings=timings,
         )
 
+    @property
+    def gives_poses(self) -> bool:
+        """Whether a localized answer has a metric pose: poses on, and the map has 3-D."""
+        return self.options.pose.enabled and self.prepared.has_points
+
     def _wants_guided(self) -> bool:
         """Whether a followed frame is matched by projection first (on, the map has 3-D)."""
-        return self.options.follow.guided and self.options.pose.enabled and self.prepared.has_points
+        return self.options.follow.guided and self.gives_poses
 
     def _wants_pose(self, evidence_inliers: int) -> bool:
         """Whether a pose is estimated: on, the map has 3-D, and the scene shows."""
-        return (
-            self.options.pose.enabled
-            and self.prepared.has_points
-            and shows_scene(evidence_inliers, self.options.decision)
-        )
+        return self.gives_poses and shows_scene(evidence_inliers, self.options.decision)
 
     def _voters(self, matched: np.ndarray) -> np.ndarray:
         """The query rows that vote: its ``voting.query_features`` strongest (all: the query's
@@ -371,7 +371,7 @@ class VislocLocalizer(FeatureLocalizer):
         image_votes: np.ndarray,
     ) -> Verified:
         """The answer's view: the verified image with most inliers in the winning place, else
-        in its neighbourhood, else anywhere (votes break ties)."""
+        its neighbourhood, else anywhere (votes break ties); the winner's own first (§14)."""
         near = voted.near[voted.winner]
         in_region = [v for v in verified if near[voted.image_place[v.position]]]
         at_home = [v for v in in_region if voted.image_place[v.position] == voted.winner]

@@ -90,6 +90,14 @@ def pose_from_matches(
     return pnp_pose(estimate.camera_to_world, int(estimate.inliers.sum()), used, source, options)
 
 
+def no_pose(options: PoseOptions) -> str:
+    """Why a map with 3-D gave no pose once one was tried (details "pose")."""
+    return (
+        f"no pose: fewer than {options.min_inliers} of the matched map points agree with one "
+        "camera pose (pose.min_inliers)"
+    )
+
+
 def pnp_pose(
     camera_to_world: np.ndarray,
     inliers: int,

@@ -13,6 +13,7 @@ from scipy import sparse
 
 from visloc.errors import IncompatibleMapError
 from visloc.features.registry import LocalFeature
+from visloc.geometry.places import NEAR_METRES
 from visloc.index.binary_tree import WordTree
 from visloc.index.inverted_file import InvertedFile
 from visloc.matching.places import MAX_REACH_PAIRS, place_reach
@@ -48,6 +49,9 @@ class PreparedMap:
     #: the place by the same rule), else None.
     centres: np.ndarray | None
     heading_weight: float
+    #: (2, 3) the lowest and highest corner of the box the map's camera positions span,
+    #: widened by a near view's distance (None: no poses); a pose outside it names no place.
+    bounds: np.ndarray | None
     has_points: bool
     #: ``voting.ratio_squared`` on the unit rows of the map's feature...
     voting_ratio: float
@@ -132,10 +136,20 @@ def prepare_map(
         heading_weight=(
             float(map_data.places[0].attributes.get("heading_weight", 1.0)) if centres else 1.0
         ),
+        bounds=camera_bounds(map_data.images),
         has_points=search.has_points(),
         voting_ratio=feature.row_ratio(options.voting.ratio_squared),
         verification=dataclasses.replace(options.verification, ratio_squared=ratio),
     )
+
+
+def camera_bounds(images: list[StoredImage]) -> np.ndarray | None:
+    """The box of the posed images' camera positions widened by :data:`NEAR_METRES` on
+    every side (the lowest and the highest corner), None where no image has a pose."""
+    positions = np.array([i.pose[:3, 3] for i in images if i.pose is not None], np.float64)
+    if not len(positions):
+        return None
+    return np.stack([positions.min(axis=0) - NEAR_METRES, positions.max(axis=0) + NEAR_METRES])
 
 
 def choose_hops(
