@@ -568,6 +568,8 @@ def test_the_place_graph_is_shown_and_exported(built, tmp_path):
     shown = visloc("map", "info", "--db", str(db), "--map", "rooms")
     assert shown.returncode == 0 and "from" in shown.stdout and "neighbour" in shown.stdout
     assert_clean_failure(visloc("map", "export", "--db", str(db)), 2, "say what to export")
+    no_poses = visloc("map", "export", "--db", str(db), "--tum", str(tmp_path / "m.tum"))
+    assert_clean_failure(no_poses, 7, "no camera poses")
 
 
 def test_a_csv_index_names_the_map_images(built, tmp_path):

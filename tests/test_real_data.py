@@ -79,7 +79,7 @@ def test_kitchen_held_out_frames(kitchen, method, place_floor, near_floor):
     metrics = _query_metrics(map_data, queries, method)
     assert metrics["place_recall_at_1"] >= place_floor
     assert metrics["recall_at_1"] >= near_floor  # the returned view within 0.5 m and 30°
-    assert metrics["median_position_error_m"] < 0.25
+    assert metrics["view_position_error_median_m"] < 0.25
 
 
 def test_a_held_out_frame_of_another_size_is_posed_with_the_map_camera_scaled_or_not(kitchen):
@@ -207,7 +207,7 @@ def test_kitchen_hierarchical(kitchen_hierarchical, method, floor):
     metrics = _query_metrics(map_data, queries, method)
     assert metrics["recall_at_1"] >= floor  # measured 0.95 and 1.0
     assert metrics["false_positive_rate"] <= 0.1
-    assert metrics["median_position_error_m"] < 0.2
+    assert metrics["view_position_error_median_m"] < 0.2
 
 
 def test_kitchen_compact_topological(shared_data, tmp_path):

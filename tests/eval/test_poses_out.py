@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tests.synthetic import look_pose
-from visloc.eval.poses_out import timestamp, write_poses
+from visloc.eval.poses_out import trajectory_time, write_poses
 from visloc.eval.queries import QueryOutcome
 
 
@@ -70,8 +70,11 @@ def test_the_written_poses_read_back_exactly(tmp_path):
     )
 
 
-def test_timestamps_from_names():
-    assert timestamp("rgb/1305031102.175304.png", 3) == 1305031102.175304
-    assert timestamp("frames/frame-000010.color.jpg", 3) == 3.0
-    assert timestamp("42.jpg", 0) == 42.0
-    assert timestamp("nan.jpg", 7) == 7.0
+def test_timestamps_from_the_recording_the_name_the_frame_number_or_the_position():
+    assert trajectory_time("clip.mp4@12", 3, recorded=0.4) == (0.4, "recording")
+    assert trajectory_time("rgb/1305031102.175304.png", 3) == (1305031102.175304, "file name")
+    assert trajectory_time("42.jpg", 0) == (42.0, "file name")
+    # 7-Scenes: the frame number, whatever the stride (the position paired the wrong frames).
+    assert trajectory_time("frames/frame-000010.color.jpg", 3) == (10.0, "frame number")
+    assert trajectory_time("nan.jpg", 7) == (7.0, "position")
+    assert trajectory_time("kitchen.jpg", 7, recorded=float("nan")) == (7.0, "position")

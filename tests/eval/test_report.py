@@ -25,4 +25,27 @@ def test_a_wide_table_of_few_runs_is_turned_and_lists_read_as_words(tmp_path):
     assert "{'image'" not in page and "<td>none</td>" in page
     # A pair of numbers reads as the numbers, not as a list of 2.
     assert "<td>518.2, 518.2</td>" in page and "<td>480, 525.5</td>" in page
-    assert page.count('class="wide"') == 2
+    # The two tables, then the glossary of the metrics they show (focal_px_range here).
+    assert page.count('class="wide"') == 3
+    assert "<td>focal_px_range</td><td>smallest and largest such focal length</td>" in page
+
+
+def test_every_metric_a_run_reports_is_explained_in_the_glossary_and_the_readme():
+    from pathlib import Path
+
+    import numpy as np
+
+    from visloc.eval.glossary import GLOSSARY, explain
+    from visloc.eval.queries import QueryOutcome, summarise
+
+    pose = np.eye(4)
+    outcomes = [
+        QueryOutcome("a", "localized", 3.0, [True], "p", "v", 5.0, 0.1, 2.0, True, 0.01, 0.5,
+                     pose=pose, focal_px=500.0, right_or_adjacent=True),
+        QueryOutcome("b", "ambiguous", 1.0, [False], None, None, 7.0, right_or_adjacent=False),
+    ]  # fmt: skip
+    metrics, _ = summarise(outcomes)
+    assert [m for m in metrics if explain(m) is None] == []
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("### Metrics (`visloc eval`)")[1].split("\n### ")[0]
+    assert [k for k in GLOSSARY if f"`{k}`" not in section] == []

@@ -4,6 +4,7 @@ generated RGB-D wall (exact geometry) and on a real 7-Scenes frame."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 
@@ -145,9 +146,50 @@ def test_the_page_shows_where_the_photo_was_taken(wall_server, tmp_path):
     v, line_v = drawn["camera"][1], drawn["view"][1]
     assert abs(du * du + dv * dv - 1.0) < 1e-6 and abs(dv) > 0.95
     assert (v - line_v) * dv > 0 and abs(v - line_v) > 20
-    assert shown["timings"] >= 3 and "matched view: frames/" in shown["view"]
+    assert shown["timings"] >= 3 and "The matched view, frames/" in shown["view"]
+    assert shown["view"].endswith(".")
     assert (tmp_path / "page.png").stat().st_size > 10_000
     assert shown["errors"] == []
+
+
+def test_the_page_words_ambiguous_answers_and_neighbouring_views_in_whole_sentences(wall_server):
+    assert CHROMIUM, "chromium is not installed (make test installs it with apt-get)"
+    from playwright.sync_api import sync_playwright
+
+    ambiguous = {
+        "status": "ambiguous",
+        "places": [
+            {"place": "hall", "score": 12.0},
+            {"place": "lab", "score": 30.5},
+            {"place": "lift", "score": 20.0},
+        ],
+    }
+    nearby = {
+        "status": "localized",
+        "place": "lab",
+        "view": {"image": "a.jpg", "place": "hall"},
+        "details": {"place_note": "the camera's pose stands in lab"},
+    }
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        try:
+            page = browser.new_page()
+            page.goto(wall_server.url)
+            said = page.evaluate(f"describe({json.dumps(ambiguous)})")
+            caption = page.evaluate(f"viewCaption({json.dumps(nearby)})")
+            hidden = page.evaluate("document.getElementById('camera').hidden")
+        finally:
+            browser.close()
+    # The places by score, best first, in one sentence.
+    assert said == (
+        "Not sure where you are: perhaps lab (30.5), lift (20.0) or hall (12.0). "
+        "Take another photo."
+    )
+    assert caption == (
+        "The matched view, a.jpg, was taken in hall; you are in lab, next to it "
+        "(the camera's pose stands in lab)."
+    )
+    assert hidden  # the camera's preview shows only while following
 
 
 @pytest.mark.data
@@ -208,14 +250,19 @@ def test_follow_me_draws_the_trail_of_a_camera_stream(kitchen_server, shared_dat
             _wait_for(page, "window.visloc.state === 'ready'", timeout=30_000)
             page.click("#follow")
             _wait_for(page, "window.visloc.trail.length >= 16", timeout=120_000)
+            preview = page.is_visible("#camera")
+            pieces = page.evaluate("window.visloc.trailPieces")
             trail = np.array(page.evaluate("window.visloc.trail"))
             recorded = np.array(page.evaluate(f"{truth.tolist()}.map(p => project(p))"))
             status = page.text_content("#status")
             page.screenshot(path=str(tmp_path / "follow.png"), full_page=True)
             page.click("#follow")
             _wait_for(page, "window.visloc.state === 'ready'", timeout=30_000)
+            stopped_preview = page.is_visible("#camera")
         finally:
             browser.close()
+    # The camera's preview shows while following, and the trail is drawn in pieces.
+    assert preview and not stopped_preview and pieces >= 1
     nearest = np.linalg.norm(trail[:, None, :] - recorded[None, :, :], axis=2).min(axis=1)
     assert np.all(nearest < 0.25), nearest
     # The trail moves along the trajectory (the camera walks several metres in the clip).

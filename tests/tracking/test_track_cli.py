@@ -42,6 +42,9 @@ def test_track_writes_an_answer_per_frame_and_goes_on_past_a_bad_one(
     assert statuses[0] == "initializing" and "localized" in statuses[8:]
     lines = (out / "frames.jsonl").read_text().splitlines()
     assert [json.loads(line)["status"] for line in lines] == statuses
+    # Each frame names its image, and the trajectory is timed by the names' frame numbers.
+    assert [json.loads(line)["image"] for line in lines][:2] == ["0000000.jpg", "0000001.jpg"]
+    assert data["timestamps"] == "file name"
     assert (out / "queries.csv").read_text().count("\n") == 21
     assert (out / "poses.tum").exists()
 

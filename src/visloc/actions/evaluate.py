@@ -177,7 +177,7 @@ def _query_reports(
     """The outcome of query-set runs (one per method or run): metrics by run, a table of
     ``columns`` (the first column's name, then the metrics), the report section, and per
     query, with the estimated poses as TUM and COLMAP files, in <report>/<run>/."""
-    from visloc.eval.poses_out import write_poses
+    from visloc.eval.poses_out import time_source, write_poses
     from visloc.eval.studies import queries_section
 
     metrics = {
@@ -185,6 +185,8 @@ def _query_reports(
         "queries": str(root),
         **(extra or {}),
         "methods": {r.method: r.metrics for r in reports},
+        # Where each run's poses.tum takes its timestamps (the header comment says it too).
+        "timestamps": {r.method: time_source(r.outcomes) for r in reports},
     }
     first, names = columns
     table = Table(

@@ -329,13 +329,15 @@ def compact(db: str) -> Outcome:
     )
 
 
-def export(db: str, map_name: str | None, colmap: Path | None, graph: Path | None) -> Outcome:
-    """Write a map's poses, cameras and 3-D points as a COLMAP text model (``colmap``), and
-    its places and edges as JSON (``graph``)."""
+def export(
+    db: str, map_name: str | None, colmap: Path | None, graph: Path | None, tum: Path | None = None
+) -> Outcome:
+    """Write a map's poses, cameras and 3-D points as a COLMAP text model (``colmap``), its
+    places and edges as JSON (``graph``), its camera poses as a TUM trajectory (``tum``)."""
     from visloc.mapping.export import export_model, place_graph
 
-    if colmap is None and graph is None:
-        raise OptionError("say what to export: --colmap FOLDER and/or --graph FILE.json")
+    if colmap is None and graph is None and tum is None:
+        raise OptionError("say what to export: --colmap FOLDER, --graph FILE.json, --tum FILE")
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name, features="lazy" if colmap else "none")
         written = export_model(map_data, colmap) if colmap is not None else {}
@@ -346,6 +348,15 @@ def export(db: str, map_name: str | None, colmap: Path | None, graph: Path | Non
         lines.append(
             f"map {done['map']}: {written['images']} images, {written['cameras']} cameras, "
             f"{written['points3D']} 3-D points as a COLMAP model in {colmap}"
+        )
+    if tum is not None:
+        from visloc.eval.poses_out import write_map_tum
+
+        tum.parent.mkdir(parents=True, exist_ok=True)
+        written_poses, source = write_map_tum(map_data.images, tum)
+        done |= {"tum": str(tum), "poses": written_poses, "timestamps": source}
+        lines.append(
+            f"map {done['map']}: {written_poses} camera poses in {tum} (timed by {source})"
         )
     if graph is not None:
         places = place_graph(map_data)

@@ -64,7 +64,7 @@ def track(
     """Track every frame of ``source`` in capture order; per-frame answers into ``out`` as
     frames.jsonl, and queries.csv/.jsonl, poses.tum, images.txt as ``eval queries`` writes
     them. A frame that cannot be read answers its error; the stream goes on."""
-    from visloc.eval.poses_out import write_poses
+    from visloc.eval.poses_out import time_source, write_poses
     from visloc.eval.track import tracked_outcome
 
     answers: list[dict[str, Any]] = []
@@ -81,16 +81,19 @@ def track(
                         frame = tracker.update(image, timestamp=stamp)
                     except VislocError as exc:
                         frame = TrackedFrame(None, stamp, "error", error=str(exc))
-                    answer = frame.to_dict()
+                    answer = frame.to_dict() | {"image": name}
                     log.write(json.dumps(answer, default=str) + "\n")  # as it goes
                     log.flush()
                     answers.append(answer)
-                    outcomes.append(tracked_outcome(name, frame, None, {}))
+                    outcome = tracked_outcome(name, frame, None, {})
+                    outcome.timestamp = stamp if layout == "video" else None
+                    outcomes.append(outcome)
                     bar(k + 1, max(expected, k + 1))
             except STOPS as stop:  # Ctrl-C or SIGTERM: keep the frames done
                 stopped = stop
         state_bytes = tracker.state.nbytes
     write_poses(outcomes, out)
+    timestamps = time_source(outcomes)
     if stopped is not None:
         raise Interrupted.of(
             stopped,
@@ -103,7 +106,9 @@ def track(
         "statuses": dict(counts),
         "state_bytes": state_bytes,
         "out": str(out),
+        "timestamps": timestamps,
         "answers": answers,
     }
     table = Table(["status", "frames"], [[s, n] for s, n in counts.most_common()])
-    return Outcome(data, lines=[f"{len(answers)} frames tracked; answers in {out}"], tables=[table])
+    said = f"{len(answers)} frames tracked; answers in {out} (poses.tum timed by {timestamps})"
+    return Outcome(data, lines=[said], tables=[table])

@@ -287,10 +287,13 @@ def export(
     graph: Annotated[
         Path | None, typer.Option(help="JSON file for the places and their edges.")
     ] = None,
+    tum: Annotated[
+        Path | None, typer.Option(help="TUM trajectory file for the map's camera poses.")
+    ] = None,
     db: DbOption = "visloc.db",
     map_name: MapOption = None,
     as_json: JsonOption = False,
 ) -> None:
     """Export a map: its poses as a COLMAP model (cameras, images, points3D), its place graph
-    as JSON."""
-    emit(maps.export(db, map_name, colmap, graph), as_json)
+    as JSON, its camera poses as a TUM trajectory."""
+    emit(maps.export(db, map_name, colmap, graph, tum), as_json)

@@ -12,8 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from visloc.errors import DatasetError
 from visloc.eval.queries import QueryOutcome
 from visloc.io.colmap import colmap_pose
+from visloc.mapping.overlap import recording_key
+from visloc.store.records import StoredImage
 from visloc.types import Localization
 
 #: The per-query table's columns, in order.
@@ -35,6 +38,8 @@ COLUMNS = (
     "pose_rotation_error_deg",
     "view_position_error_m",
     "view_rotation_error_deg",
+    "right_at_1",
+    "right_or_adjacent",
     "place_correct",
     "latency_ms",
     "error",
@@ -60,6 +65,9 @@ def query_rows(outcomes: list[QueryOutcome]) -> list[dict[str, Any]]:
             "pose_rotation_error_deg": o.pose_rotation_error_deg,
             "view_position_error_m": o.position_error_m,
             "view_rotation_error_deg": o.rotation_error_deg,
+            # The truth's verdict where there is truth (None: no truth to score against).
+            "right_at_1": o.right_at_1 if o.correct_at else None,
+            "right_or_adjacent": o.right_or_adjacent,
             "place_correct": o.place_correct,
             "latency_ms": round(o.latency_ms, 3),
             "error": o.error,
@@ -90,31 +98,86 @@ def outcome_of(query: str, answer: Localization) -> QueryOutcome:
     )
 
 
-def timestamp(name: str, index: int) -> float:
-    """A query's time for a trajectory: its file name when that is a number (TUM's
-    ``1305031102.175304.png``), else its position in the query set."""
+#: Where a trajectory's timestamps come from, in the order they are tried.
+TIME_SOURCES = ("recording", "file name", "frame number", "position")
+
+
+def trajectory_time(name: str, index: int, recorded: float | None = None) -> tuple[float, str]:
+    """A query's time in a trajectory file, and where it came from (:data:`TIME_SOURCES`):
+    the recording's own (a video's or a bag's time, ``recorded``), else its file name when
+    that is a number (TUM's ``1305031102.175304.png``), else the frame number in its name
+    (7-Scenes ``frame-000123.color.jpg``: 123), else its position in the set — so that a
+    tool that pairs by time (evo) compares the same frames whatever the stride."""
+    if recorded is not None and math.isfinite(recorded):
+        return float(recorded), "recording"
     stem = Path(name).name
     for suffix in Path(stem).suffixes[::-1]:
         stem = stem.removesuffix(suffix) if not suffix[1:].isdigit() else stem
     try:
         value = float(stem)
     except ValueError:
-        return float(index)
-    return value if math.isfinite(value) else float(index)
+        value = math.nan
+    if math.isfinite(value):
+        return value, "file name"
+    numbered = recording_key(name)
+    if numbered is not None:
+        return float(numbered[1]), "frame number"
+    return float(index), "position"
 
 
-def write_tum(outcomes: list[QueryOutcome], path: Path) -> int:
+def write_tum(outcomes: list[QueryOutcome], path: Path) -> tuple[int, str]:
     """The estimated poses as a TUM trajectory (``timestamp tx ty tz qx qy qz qw``, camera to
-    world); queries without a pose are left out. Returns the number written."""
-    lines = ["# visloc estimated camera poses: timestamp tx ty tz qx qy qz qw"]
-    for index, row in enumerate(query_rows(outcomes)):
-        if row["tx"] is None:
-            continue
-        values = [row[k] for k in ("tx", "ty", "tz", "qx", "qy", "qz", "qw")]
-        stamp = timestamp(row["query"], index)
-        lines.append(f"{stamp:.6f} " + " ".join(f"{v:.9f}" for v in values))
+    world); queries without a pose are left out. Its header comment says where the
+    timestamps came from. Returns the number written and that source (the least exact one
+    used, where they differ)."""
+    stamped = []
+    for index, (outcome, row) in enumerate(zip(outcomes, query_rows(outcomes), strict=True)):
+        if row["tx"] is not None:
+            stamped.append((trajectory_time(row["query"], index, outcome.timestamp), row))
+    return write_trajectory(
+        [(stamp, [row[k] for k in ("tx", "ty", "tz", "qx", "qy", "qz", "qw")])
+         for (stamp, _), row in stamped],
+        [source for (_, source), _ in stamped],
+        path,
+        "visloc estimated camera poses",
+    )  # fmt: skip
+
+
+def write_trajectory(
+    poses: list[tuple[float, list[float]]], sources: list[str], path: Path, what: str
+) -> tuple[int, str]:
+    """TUM lines ``timestamp tx ty tz qx qy qz qw`` under a header naming ``what`` and where
+    the timestamps came from; the number written and that source."""
+    source = least_exact(sources)
+    lines = [
+        f"# {what}: timestamp tx ty tz qx qy qz qw",
+        f"# timestamps: {source}"
+        + (" (the query's position in its set)" if source == "position" else ""),
+    ]
+    lines += [f"{stamp:.6f} " + " ".join(f"{v:.9f}" for v in values) for stamp, values in poses]
     path.write_text("\n".join(lines) + "\n")
-    return len(lines) - 1
+    return len(poses), source
+
+
+def write_map_tum(images: list[StoredImage], path: Path) -> tuple[int, str]:
+    """A map's camera poses as a TUM trajectory, in capture order (the images without a pose
+    left out), timed as the queries' are (:func:`trajectory_time`); the number written and
+    where the timestamps came from."""
+    from scipy.spatial.transform import Rotation
+
+    posed = sorted((i for i in images if i.pose is not None), key=lambda i: i.sequence_index)
+    if not posed:
+        raise DatasetError("the map has no camera poses to export")
+    stamps = [trajectory_time(i.name, i.sequence_index) for i in posed]
+    poses = np.stack([np.asarray(i.pose, np.float64) for i in posed])
+    quaternions = Rotation.from_matrix(poses[:, :3, :3]).as_quat()
+    values = np.concatenate([poses[:, :3, 3], quaternions], axis=1).tolist()
+    return write_trajectory(
+        [(stamp, row) for (stamp, _), row in zip(stamps, values, strict=True)],
+        [source for _, source in stamps],
+        path,
+        "visloc map camera poses",
+    )
 
 
 def write_colmap_images(outcomes: list[QueryOutcome], path: Path) -> int:
@@ -149,7 +212,21 @@ def write_poses(outcomes: list[QueryOutcome], folder: Path) -> dict[str, Path]:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS)
         writer.writeheader()
         writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
-    paths["jsonl"].write_text("".join(json.dumps(row) + "\n" for row in rows))
+    # The JSON lines also carry each query's stage timings (milliseconds per stage).
+    lines = [row | {"timings": o.timings} for row, o in zip(rows, outcomes, strict=True)]
+    paths["jsonl"].write_text("".join(json.dumps(line) + "\n" for line in lines))
     write_tum(outcomes, paths["tum"])
     write_colmap_images(outcomes, paths["colmap"])
     return paths
+
+
+def time_source(outcomes: list[QueryOutcome]) -> str:
+    """Where the trajectory files' timestamps of these outcomes come from (as written)."""
+    return least_exact(
+        [trajectory_time(o.query, k, o.timestamp)[1] for k, o in enumerate(outcomes)]
+    )
+
+
+def least_exact(sources: list[str]) -> str:
+    """Of several timestamps' sources, the last in :data:`TIME_SOURCES` ("position": none)."""
+    return max(sources, key=TIME_SOURCES.index) if sources else "position"

@@ -129,6 +129,9 @@ class QueryOutcome:
     #: Whether the first candidate is right or its place one edge from a true place (None:
     #: not scored; :mod:`visloc.eval.adjacency`).
     right_or_adjacent: bool | None = None
+    #: The recording's own time of the frame (a video's), where the stream knows it: the
+    #: trajectory files' timestamp (:func:`visloc.eval.poses_out.trajectory_time`).
+    timestamp: float | None = None
 
     @property
     def right_at_1(self) -> bool:
@@ -211,7 +214,18 @@ def answer_outcome(
     if graph is not None:
         first = result.candidates[0].place if result.candidates else None
         outcome.right_or_adjacent = outcome.right_at_1 or graph.is_adjacent(first, query)
-    return score_errors(outcome, query, poses)
+    return score_place(score_errors(outcome, query, poses), query, graph)
+
+
+def score_place(outcome: QueryOutcome, query: Query, graph: PlaceGraph | None) -> QueryOutcome:
+    """The outcome's ``place_correct`` where its query has no true place of its own but true
+    images or a true pose: whether the answered place is one of theirs (the corridor's truth
+    lists images; their places are the true places)."""
+    if outcome.place_correct is None and outcome.place is not None and graph is not None:
+        truth = graph.true_places(query)
+        if truth:
+            outcome.place_correct = outcome.place in truth
+    return outcome
 
 
 def score_errors(
@@ -335,9 +349,11 @@ def summarise(outcomes: list[QueryOutcome]) -> tuple[dict[str, Any], dict[str, l
         rotations = [o.rotation_error_deg for o in outcomes if o.rotation_error_deg is not None]
         metrics.update(
             {
-                "median_position_error_m": float(np.median(errors)),
-                "mean_position_error_m": float(np.mean(errors)),
-                "median_rotation_error_deg": float(np.median(rotations)),
+                # The returned view's distance from the true pose (not the estimated pose's
+                # error, which is pose_position_error_*).
+                "view_position_error_median_m": float(np.median(errors)),
+                "view_position_error_mean_m": float(np.mean(errors)),
+                "view_rotation_error_median_deg": float(np.median(rotations)),
             }
         )
     order = np.argsort(-scores, kind="stable")

@@ -112,8 +112,20 @@ def _figure(path: Path) -> str:
 def write_report(
     directory: Path, title: str, sections: list[Section], data: dict[str, Any]
 ) -> Path:
-    """Write ``report.html`` (self-contained) and ``metrics.json`` into ``directory``."""
+    """Write ``report.html`` (self-contained) and ``metrics.json`` into ``directory``; the
+    page ends with a glossary of the metrics its tables show."""
+    from visloc.eval.glossary import glossary_rows
+
     directory.mkdir(parents=True, exist_ok=True)
+    shown = [
+        str(v) for s in sections for _, rows in s.tables for r in rows for v in (*r, *r.values())
+    ]
+    glossary = glossary_rows(shown)
+    if glossary:
+        sections = [
+            *sections,
+            Section("Glossary", "What each metric above means.", [("metrics", glossary)]),
+        ]
     parts = [
         f"<section><h2>{html.escape(s.title)}</h2><p>{html.escape(s.text)}</p>"
         + "".join(_table(caption, rows) for caption, rows in s.tables)

@@ -32,6 +32,7 @@ from visloc.eval.queries import (
     answer_outcome,
     is_correct,
     score_errors,
+    score_place,
     summarise,
 )
 from visloc.io.layouts import Query
@@ -210,7 +211,7 @@ def tracked_outcome(
         return outcome
     if graph is not None:
         outcome.right_or_adjacent = outcome.right_at_1 or graph.is_adjacent(frame.place, query)
-    return score_errors(outcome, query, poses)
+    return score_place(score_errors(outcome, query, poses), query, graph)
 
 
 def stream_metrics(run: TrackRun) -> dict[str, Any]:

@@ -25,6 +25,7 @@ h1{font-size:1.4rem;margin:.2rem 0}
 canvas{width:100%;border:1px solid #ccc;border-radius:6px;background:#fafafa;touch-action:none}
 .row{display:flex;gap:1rem;flex-wrap:wrap;align-items:flex-start;margin-top:.6rem}
 #view{max-width:240px;border-radius:6px}
+#camera{max-width:240px;border-radius:6px;display:block;margin:.4rem 0}
 table{border-collapse:collapse;font-size:.9rem}td{padding:.1rem .6rem;border-bottom:1px solid #eee}
 button,input{font-size:1rem}
 figure{margin:0}[hidden]{display:none!important}
@@ -127,10 +128,17 @@ function drawAnswer(answer) {
   }
 }
 
+// Places and scores as words, best first: "place-08 (64.7), place-09 (64.7) or place-05 (57.3)".
+function rankedPlaces(places) {
+  const ranked = [...(places || [])].sort((a, b) => b.score - a.score);
+  const named = ranked.map(p => p.place + " (" + Number(p.score).toFixed(1) + ")");
+  return named.length > 1 ? named.slice(0, -1).join(", ") + " or " + named[named.length - 1] : (named[0] || "");
+}
+
 function describe(answer) {
-  if (answer.status === "localized") return "You are in " + answer.place + (answer.camera_pose ? " (camera pose estimated)" : "");
-  if (answer.status === "ambiguous") return answer.reason || "ambiguous";
-  if (answer.status === "not_found") return "Not found in this map";
+  if (answer.status === "localized") return "You are in " + answer.place + (answer.camera_pose ? "; the camera pose is estimated." : ".");
+  if (answer.status === "ambiguous") return "Not sure where you are: perhaps " + rankedPlaces(answer.places) + ". Take another photo.";
+  if (answer.status === "not_found") return "Not found in this map.";
   return answer.reason || answer.status;
 }
 
@@ -205,11 +213,13 @@ document.getElementById("form").addEventListener("submit", async (event) => {
 });
 
 // The answer's place is where the camera is; its matched view can sit across a place
-// boundary (places made from poses): then the caption says so.
+// boundary (the pose or the verification chose a neighbour): then the caption says so, and why.
 function viewCaption(answer) {
   const view = answer.view;
-  if (!answer.place || view.place === answer.place) return "matched view: " + view.image + " (" + view.place + ")";
-  return "matched view: " + view.image + ", taken in " + view.place + " next to " + answer.place + ", where the camera pose is";
+  const matched = "The matched view, " + view.image + ", was taken in " + view.place;
+  if (!answer.place || view.place === answer.place) return matched + ".";
+  const why = (answer.details || {}).place_note;
+  return matched + "; you are in " + answer.place + ", next to it" + (why ? " (" + why + ")." : ".");
 }
 
 // "Follow me": the camera's stream tracked through a session, a frame every FRAME_MS (one
@@ -227,23 +237,30 @@ window.visloc.trail = [];
 function isLocalized(a) { return a.status === "localized" || a.status === "localized_place_only"; }
 
 function describeTracked(a) {
-  if (a.status === "localized") return "Following you: you are in " + a.place;
-  if (a.status === "localized_place_only") return "Following you: you are in " + a.place + " (no camera pose: " + a.reason + ")";
-  if (a.status === "ambiguous") return "Not sure: perhaps " + a.place + ", keep moving";
-  if (a.status === "lost") return "Lost: looking over the whole map";
+  if (a.status === "localized") return "Following you: you are in " + a.place + ".";
+  if (a.status === "localized_place_only") return "Following you: you are in " + a.place + " (no camera pose: " + a.reason + ").";
+  if (a.status === "ambiguous") return "Not sure: perhaps " + a.place + ". Keep moving.";
+  if (a.status === "lost") return "Lost: looking over the whole map.";
   return "Looking for where you are...";
 }
 
+// The trail: the tracked camera's poses (the matched views' on a map without them), a piece
+// per stretch the stream stayed localized: a gap where it was lost or unsure.
 function drawTrail() {
   drawMap();
-  const trail = follow ? follow.trail : [];
-  if (trail.length) {
-    ctx.strokeStyle = "#d00"; ctx.lineWidth = 3; ctx.beginPath();
-    trail.forEach(([x, y], k) => { const [u, v] = frame.px(x, y); k ? ctx.lineTo(u, v) : ctx.moveTo(u, v); });
+  const pieces = follow ? follow.pieces.filter(piece => piece.length) : [];
+  ctx.strokeStyle = "#d00"; ctx.lineWidth = 3;
+  for (const piece of pieces) {
+    ctx.beginPath();
+    piece.forEach(([x, y], k) => { const [u, v] = frame.px(x, y); k ? ctx.lineTo(u, v) : ctx.moveTo(u, v); });
     ctx.stroke();
-    const [u, v] = frame.px(...trail[trail.length - 1]);
+  }
+  if (pieces.length) {
+    const last = pieces[pieces.length - 1];
+    const [u, v] = frame.px(...last[last.length - 1]);
     ctx.fillStyle = "#d00"; ctx.beginPath(); ctx.arc(u, v, 6, 0, 2 * Math.PI); ctx.fill();
   }
+  window.visloc.trailPieces = pieces.length;
 }
 
 function showTracked(a) {
@@ -252,9 +269,10 @@ function showTracked(a) {
   status.className = isLocalized(a) ? "localized" : (a.status === "lost" ? "not_found" : "ambiguous");
   status.textContent = describeTracked(a);
   let point = null;
-  if (a.camera_pose && map.metric) point = project(a.camera_pose.position);
+  if (map.metric) point = a.camera_pose ? project(a.camera_pose.position) : null;
   else if (a.view_id !== null) { const image = map.images.find(i => i.id === a.view_id); if (image) point = [image.x, image.y]; }
-  if (point && isLocalized(a)) follow.trail.push(point);
+  if (point && isLocalized(a)) { follow.trail.push(point); follow.pieces[follow.pieces.length - 1].push(point); }
+  else if (!isLocalized(a) && follow.pieces[follow.pieces.length - 1].length) follow.pieces.push([]);
   drawTrail();
   setText("following", follow.frames + " frames");
   window.visloc.tracked = a;
@@ -301,8 +319,9 @@ async function startFollow() {
   }
   const video = document.getElementById("camera");
   video.srcObject = stream;
+  video.hidden = false;  // the camera's preview, while following
   await video.play();
-  follow = {session: reply.session, stream, trail: [], frames: 0, busy: false, started: performance.now()};
+  follow = {session: reply.session, stream, trail: [], pieces: [[]], frames: 0, busy: false, started: performance.now()};
   window.visloc.trail = follow.trail;
   follow.timer = setInterval(sendFrame, FRAME_MS);
   setText("follow", "Stop");
@@ -314,6 +333,7 @@ async function stopFollow() {
   follow = null;
   clearInterval(current.timer);
   current.stream.getTracks().forEach(track => track.stop());
+  document.getElementById("camera").hidden = true;
   setText("follow", "Follow me");
   // A frame still on its way would find its session gone (a 404 the browser reports): the
   // session is closed once it is answered (at most the service's deadline later).

@@ -93,5 +93,6 @@ def judge(evidence: Evidence, options: DecisionOptions) -> Verdict:
         if inliers >= options.min_inliers and name not in seen:
             close.append(PlaceScore(name, float(evidence.scores[place])))
             seen.add(name)
+    close.sort(key=lambda p: -p.score)  # best first (stable: the winner leads its ties)
     reason = "ambiguous between " + ", ".join(f"{p.place} ({p.score:.1f})" for p in close)
     return Verdict(status, reason, close)

@@ -1,0 +1,71 @@
+"""Our trajectory files as evo's users read them: a kitchen stream tracked at stride 4, its
+poses.tum against the 7-Scenes ground truth through evo's own association by timestamp, gives
+back visloc's own median position error (the stream's position as the timestamp paired the
+wrong frames: 0.318 m against 0.032 m)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tests.test_cli import visloc
+
+evo_sync = pytest.importorskip("evo.core.sync", reason="evo (the test extra) is not installed")
+from evo.core import metrics  # noqa: E402
+from evo.tools import file_interface  # noqa: E402
+
+pytestmark = pytest.mark.data
+
+
+def _ground_truth_tum(scene, path):
+    """Every 7-Scenes frame's pose, stamped by its frame number."""
+    lines = []
+    for pose_file in sorted((scene / "frames").glob("frame-*.pose.txt")):
+        number = int(pose_file.name.split("-")[1].split(".")[0])
+        pose = np.loadtxt(pose_file)
+        q = Rotation.from_matrix(pose[:3, :3]).as_quat()
+        lines.append(f"{number} " + " ".join(f"{v:.9f}" for v in [*pose[:3, 3], *q]))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_evo_pairs_a_strided_track_with_the_ground_truth_by_its_timestamps(shared_data, tmp_path):
+    scene = shared_data / "7scenes-redkitchen"
+    db = str(tmp_path / "map.db")
+    built = visloc(
+        "map", "build", str(scene), "--layout", "7scenes", "--stride", "40", "--until", "400",
+        "--db", db, "--name", "k",
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    report = tmp_path / "report"
+    run = visloc(
+        "eval", "track", "--db", db, "--map", "k", "--layout", "7scenes", "--queries",
+        str(scene), "--stride", "4", "--offset", "402", "--no-kidnap", "--report", str(report),
+        "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    measured = json.loads(run.stdout)
+    assert measured["timestamps"]["visloc-track"] == "frame number"
+    ours = measured["methods"]["visloc-track"]["pose_position_error_median_m"]
+    estimated = report / "visloc-track" / "poses.tum"
+    assert "# timestamps: frame number" in estimated.read_text()
+    _ground_truth_tum(scene, tmp_path / "truth.tum")
+    truth = file_interface.read_tum_trajectory_file(str(tmp_path / "truth.tum"))
+    track = file_interface.read_tum_trajectory_file(str(estimated))
+    truth, track = evo_sync.associate_trajectories(truth, track, max_diff=0.01)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((truth, track))
+    assert track.num_poses >= 80  # of 100 frames (measured 85 on this sparse map)
+    assert ape.get_statistic(metrics.StatisticsType.median) == pytest.approx(ours, abs=1e-6)
+    # The map's own camera poses, exported the same way, are the ground truth's frames.
+    exported = visloc("map", "export", "--db", db, "--map", "k", "--tum", str(tmp_path / "m.tum"))
+    assert exported.returncode == 0, exported.stderr
+    mapped = file_interface.read_tum_trajectory_file(str(tmp_path / "m.tum"))
+    assert mapped.timestamps.tolist() == [float(k) for k in range(0, 400, 40)]
+    truth_again = file_interface.read_tum_trajectory_file(str(tmp_path / "truth.tum"))
+    truth_again, mapped = evo_sync.associate_trajectories(truth_again, mapped, max_diff=0.01)
+    same = metrics.APE(metrics.PoseRelation.translation_part)
+    same.process_data((truth_again, mapped))
+    assert same.get_statistic(metrics.StatisticsType.max) < 1e-6
