@@ -56,9 +56,24 @@ class MapSession:
             raise
 
     @classmethod
-    def open(cls, db: str, name: str | None = None, **options: Any) -> Self:
-        """Open a map (the only one in ``db`` when ``name`` is None)."""
-        return cls(db, name, **options)
+    def open(
+        cls,
+        db: str,
+        name: str | None = None,
+        *,
+        cache_mb: int = 256,
+        features: Literal["all", "lazy", "none"] = "lazy",
+        indexes: bool = True,
+        settings: list[str] | None = None,
+    ) -> Self:
+        """Open a map (the only one in ``db``, a SQLite path or a database URL, when ``name``
+        is None). ``cache_mb``: MiB of map features kept in memory (an LRU over the store);
+        ``features``: read them on demand ("lazy"), all at once ("all") or never ("none": no
+        localization); ``indexes``: read the methods' stored indexes; ``settings``: ``--set``
+        assignments every localizer of this session starts from."""
+        return cls(
+            db, name, cache_mb=cache_mb, features=features, indexes=indexes, settings=settings
+        )
 
     @classmethod
     def over(cls, map_data: MapData) -> Self:

@@ -174,6 +174,29 @@ class CameraPose:
         """The focal length used (pixels)."""
         return float(self.K[0][0])
 
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 4x4 camera-to-world pose as a NumPy array (metres)."""
+        return np.asarray(self.camera_to_world, np.float64)
+
+    @property
+    def xyz(self) -> np.ndarray:
+        """The camera's position in the map's world, a NumPy array (metres)."""
+        return self.matrix[:3, 3].copy()
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """The 3x3 camera-to-world rotation."""
+        return self.matrix[:3, :3].copy()
+
+    @property
+    def quaternion_wxyz(self) -> np.ndarray:
+        """The camera-to-world rotation as a unit quaternion, scalar first (w, x, y, z)."""
+        from scipy.spatial.transform import Rotation
+
+        x, y, z, w = Rotation.from_matrix(self.rotation).as_quat()
+        return np.array([w, x, y, z]) * (1.0 if w >= 0 else -1.0)
+
 
 @dataclass
 class PlaceScore:

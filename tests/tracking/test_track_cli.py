@@ -135,8 +135,17 @@ def test_track_reads_a_bags_image_topic(shared_data, tmp_path):
         "--set", topic, "--set", written, "--out", str(tmp_path / "out"), "--json",
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
-    answers = json.loads(run.stdout)["answers"]
+    data = json.loads(run.stdout)
+    answers = data["answers"]
     assert len(answers) == 10
+    # The trajectory is timed by the bag's own stamps (10 Hz), not by the frames' positions.
+    assert data["timestamps"] == "recording"
+    tum = (tmp_path / "out" / "poses.tum").read_text().splitlines()
+    stamps = np.array([float(line.split()[0]) for line in tum if not line.startswith("#")])
+    # write_bag stamps frame k at 1000 + k / 10 s.
+    tenths = (stamps - 1000.0) * 10.0
+    assert len(stamps) >= 6 and stamps[0] >= 1000.0
+    assert np.allclose(tenths, np.round(tenths), atol=1e-3)
     assert sum(a["status"] == "localized" for a in answers) >= 7
     assert sum(a["camera_pose"] is not None for a in answers) >= 6
     unknown = visloc("track", str(bag), "--layout", "rosbag", "--db", str(db), "--map", "k",

@@ -23,8 +23,9 @@ from visloc.tracking import TrackedFrame, open_tracker
 Progress = Callable[[int, int], None]
 
 
-#: One frame of a stream: its name, the image (a path or RGB pixels) and its time (s).
-StreamItem = tuple[str, Path | np.ndarray, float]
+#: One frame of a stream: its name, the image (a path or RGB pixels), its time (s) and whether
+#: that is the recording's own (a video's or a bag's; else the frame's position).
+StreamItem = tuple[str, Path | np.ndarray, float, bool]
 
 
 def stream_frames(
@@ -35,7 +36,7 @@ def stream_frames(
     s), or a layout's own frames (7-Scenes, TUM: by time; a ROS bag's image topic)."""
     if layout == "video":
         video = Video(source, fps)
-        frames = ((f.name, f.rgb, f.timestamp) for f in video.frames())
+        frames = ((f.name, f.rgb, f.timestamp, True) for f in video.frames())
         return frames, video.expected_frames
     if fps is not None:
         raise OptionError("--fps subsamples a video (--layout video)")
@@ -46,7 +47,13 @@ def stream_frames(
         queries = [Query(p.name, p) for p in files]
     else:
         queries = get_reader(layout).queries(source, layout_options, None)
-    return ((q.name, q.path, float(k)) for k, q in enumerate(queries)), len(queries)
+    stamped = (
+        (q.name, q.path, q.timestamp, True)
+        if q.timestamp is not None
+        else (q.name, q.path, float(k), False)
+        for k, q in enumerate(queries)
+    )
+    return stamped, len(queries)
 
 
 def track(
@@ -76,7 +83,7 @@ def track(
         out.mkdir(parents=True, exist_ok=True)
         with progress(f"{expected or '?'} frames") as bar, (out / "frames.jsonl").open("w") as log:
             try:
-                for k, (name, image, stamp) in enumerate(frames):
+                for k, (name, image, stamp, recorded) in enumerate(frames):
                     try:
                         frame = tracker.update(image, timestamp=stamp)
                     except VislocError as exc:
@@ -86,7 +93,7 @@ def track(
                     log.flush()
                     answers.append(answer)
                     outcome = tracked_outcome(name, frame, None, {})
-                    outcome.timestamp = stamp if layout == "video" else None
+                    outcome.timestamp = stamp if recorded else None
                     outcomes.append(outcome)
                     bar(k + 1, max(expected, k + 1))
             except STOPS as stop:  # Ctrl-C or SIGTERM: keep the frames done

@@ -109,8 +109,11 @@ def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[i
                 TimeElapsedColumn(),
                 console=err_console,
             )
+            # The task starts with the first update's numbers: a task made with rich's
+            # default total showed "0/100" before the real count.
+            task = progress.add_task(escape(description), total=total, completed=done)
             progress.start()
-            state["progress"], state["task"] = progress, progress.add_task(escape(description))
+            state["progress"], state["task"] = progress, task
         state["progress"].update(state["task"], completed=done, total=total)
 
     try:

@@ -210,6 +210,7 @@ def answer_outcome(
         inliers=None if result.camera_pose is None else result.camera_pose.inliers,
         evidence=decision_evidence(result),
         reason=result.reason,
+        timestamp=query.timestamp,
     )
     if graph is not None:
         first = result.candidates[0].place if result.candidates else None

@@ -206,6 +206,7 @@ def tracked_outcome(
         focal_px=None if pose is None else pose.focal_px,
         inliers=None if pose is None else pose.inliers,
         error=frame.error,
+        timestamp=None if query is None else query.timestamp,
     )
     if query is None:
         return outcome

@@ -93,6 +93,8 @@ class Query:
     truth_images: frozenset[str] = frozenset()
     truth_place: str | None = None
     pose: np.ndarray | None = None
+    #: The recording's own time of the frame (a bag message's stamp, seconds), where known.
+    timestamp: float | None = None
 
 
 class DatasetReader(Protocol):

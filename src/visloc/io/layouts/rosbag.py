@@ -286,4 +286,7 @@ class RosbagReader:
 
     def queries(self, root: Path, options: RosbagOptions, truth: Path | None) -> list[Query]:
         """The chosen frames with their recorded poses (true places come from the map)."""
-        return [Query(r.name, r.path, pose=r.pose) for r, _ in records(Path(root), options)]
+        return [
+            Query(r.name, r.path, pose=r.pose, timestamp=stamp)
+            for r, stamp in records(Path(root), options)
+        ]
