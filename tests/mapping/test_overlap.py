@@ -107,6 +107,10 @@ def test_a_corridor_a_folder_per_segment_joins_consecutive_segments(shared_data,
     assert _edges(db, "views") == consecutive
     assert summary.edges_by["overlap"] == 11 and summary.edges_by["capture_order"] == 0
     assert 0 < summary.edges_by["pairs_verified"] <= 111 * OverlapOptions().places_per_image
+    # The cost bound cuts the images verified, not the map their candidates come from.
+    capped = ["overlap.visual=true", "overlap.max_pairs=30"]
+    summary = visloc.build(views, db, layout="folders", name="capped", settings=capped)
+    assert 0 < summary.edges_by["pairs_verified"] <= 30
 
 
 @pytest.mark.data

@@ -7,12 +7,12 @@ images taken near its true pose."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from visloc.geometry.places import view_is_near
+from visloc.geometry.places import views_near
 from visloc.io.layouts import Query
 from visloc.store import MapData
 
@@ -24,8 +24,10 @@ class PlaceGraph:
 
     neighbours: dict[str, frozenset[str]]
     image_place: dict[str, str]
-    #: Each posed map image's place and camera-to-world pose (for queries known by pose only).
-    posed: tuple[tuple[str, np.ndarray], ...] = ()
+    #: Each posed map image's place and its (N, 4, 4) camera-to-world poses (for queries known
+    #: by their pose only).
+    posed_places: tuple[str, ...] = ()
+    posed: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
 
     @classmethod
     def of(cls, map_data: MapData) -> PlaceGraph:
@@ -39,10 +41,13 @@ class PlaceGraph:
         for image in map_data.images:
             image_place[image.name] = name[image.place_id]
             image_place.setdefault(Path(image.name).name, name[image.place_id])
-        posed = tuple(
-            (name[i.place_id], np.asarray(i.pose)) for i in map_data.images if i.pose is not None
+        posed = [i for i in map_data.images if i.pose is not None]
+        return cls(
+            {k: frozenset(v) for k, v in linked.items()},
+            image_place,
+            tuple(name[i.place_id] for i in posed),
+            np.array([i.pose for i in posed], np.float64).reshape(-1, 4, 4),
         )
-        return cls({k: frozenset(v) for k, v in linked.items()}, image_place, posed)
 
     def true_places(self, query: Query) -> frozenset[str]:
         """The places a right answer to ``query`` may name (the module docstring)."""
@@ -51,13 +56,17 @@ class PlaceGraph:
             return frozenset(self.image_place[n] for n in known)
         if query.truth_place is not None:
             return frozenset({query.truth_place})
-        if query.pose is not None:
-            return frozenset(p for p, pose in self.posed if view_is_near(query.pose, pose))
+        if query.pose is not None and len(self.posed):
+            near = views_near(np.asarray(query.pose, np.float64), self.posed)
+            return frozenset(self.posed_places[k] for k in np.flatnonzero(near))
         return frozenset()
 
     def is_adjacent(self, place: str | None, query: Query) -> bool:
         """Whether ``place`` is a true place of ``query`` or one edge from one."""
+        return self.adjacent_to(place, self.true_places(query))
+
+    def adjacent_to(self, place: str | None, truth: frozenset[str]) -> bool:
+        """Whether ``place`` is one of the places ``truth`` or one edge from one."""
         if place is None:
             return False
-        truth = self.true_places(query)
         return place in truth or bool(self.neighbours.get(place, frozenset()) & truth)

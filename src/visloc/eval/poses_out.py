@@ -128,27 +128,25 @@ def trajectory_time(name: str, index: int, recorded: float | None = None) -> tup
 def write_tum(outcomes: list[QueryOutcome], path: Path) -> tuple[int, str]:
     """The estimated poses as a TUM trajectory (``timestamp tx ty tz qx qy qz qw``, camera to
     world); queries without a pose are left out. Its header comment says where the
-    timestamps came from. Returns the number written and that source (the least exact one
-    used, where they differ)."""
-    stamped = []
-    for index, (outcome, row) in enumerate(zip(outcomes, query_rows(outcomes), strict=True)):
-        if row["tx"] is not None:
-            stamped.append((trajectory_time(row["query"], index, outcome.timestamp), row))
-    return write_trajectory(
-        [(stamp, [row[k] for k in ("tx", "ty", "tz", "qx", "qy", "qz", "qw")])
-         for (stamp, _), row in stamped],
-        [source for (_, source), _ in stamped],
-        path,
-        "visloc estimated camera poses",
-    )  # fmt: skip
+    timestamps came from (:func:`time_source`, what ``--json`` says). Returns the number
+    written and that source."""
+    poses = [
+        (trajectory_time(o.query, index, o.timestamp)[0], [row[k] for k in TUM_VALUES])
+        for index, (o, row) in enumerate(zip(outcomes, query_rows(outcomes), strict=True))
+        if row["tx"] is not None
+    ]
+    return write_trajectory(poses, time_source(outcomes), path, "visloc estimated camera poses")
+
+
+#: A TUM line's values after its timestamp.
+TUM_VALUES = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
 
 def write_trajectory(
-    poses: list[tuple[float, list[float]]], sources: list[str], path: Path, what: str
+    poses: list[tuple[float, list[float]]], source: str, path: Path, what: str
 ) -> tuple[int, str]:
     """TUM lines ``timestamp tx ty tz qx qy qz qw`` under a header naming ``what`` and where
-    the timestamps came from; the number written and that source."""
-    source = least_exact(sources)
+    the timestamps came from (``source``); the number written and that source."""
     lines = [
         f"# {what}: timestamp tx ty tz qx qy qz qw",
         f"# timestamps: {source}"
@@ -174,7 +172,7 @@ def write_map_tum(images: list[StoredImage], path: Path) -> tuple[int, str]:
     values = np.concatenate([poses[:, :3, 3], quaternions], axis=1).tolist()
     return write_trajectory(
         [(stamp, row) for (stamp, _), row in zip(stamps, values, strict=True)],
-        [source for _, source in stamps],
+        least_exact([source for _, source in stamps]),
         path,
         "visloc map camera poses",
     )
@@ -221,7 +219,8 @@ def write_poses(outcomes: list[QueryOutcome], folder: Path) -> dict[str, Path]:
 
 
 def time_source(outcomes: list[QueryOutcome]) -> str:
-    """Where the trajectory files' timestamps of these outcomes come from (as written)."""
+    """Where the trajectory files' timestamps of these outcomes come from: the least exact
+    source any of them needs (what the header comment and ``--json`` say)."""
     return least_exact(
         [trajectory_time(o.query, k, o.timestamp)[1] for k, o in enumerate(outcomes)]
     )

@@ -212,20 +212,23 @@ def answer_outcome(
         reason=result.reason,
         timestamp=query.timestamp,
     )
-    if graph is not None:
-        first = result.candidates[0].place if result.candidates else None
-        outcome.right_or_adjacent = outcome.right_at_1 or graph.is_adjacent(first, query)
-    return score_place(score_errors(outcome, query, poses), query, graph)
+    first = result.candidates[0].place if result.candidates else None
+    return score_on_graph(score_errors(outcome, query, poses), query, graph, first)
 
 
-def score_place(outcome: QueryOutcome, query: Query, graph: PlaceGraph | None) -> QueryOutcome:
-    """The outcome's ``place_correct`` where its query has no true place of its own but true
-    images or a true pose: whether the answered place is one of theirs (the corridor's truth
+def score_on_graph(
+    outcome: QueryOutcome, query: Query, graph: PlaceGraph | None, first_place: str | None
+) -> QueryOutcome:
+    """With the map's place graph: whether the first answer (in ``first_place``) is right or
+    adjacent, and ``place_correct`` where the query has no true place of its own but true
+    images or a true pose — whether the answered place is one of theirs (the corridor's truth
     lists images; their places are the true places)."""
-    if outcome.place_correct is None and outcome.place is not None and graph is not None:
-        truth = graph.true_places(query)
-        if truth:
-            outcome.place_correct = outcome.place in truth
+    if graph is None:
+        return outcome
+    truth = graph.true_places(query)
+    outcome.right_or_adjacent = outcome.right_at_1 or graph.adjacent_to(first_place, truth)
+    if outcome.place_correct is None and outcome.place is not None and truth:
+        outcome.place_correct = outcome.place in truth
     return outcome
 
 

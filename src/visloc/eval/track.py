@@ -32,7 +32,7 @@ from visloc.eval.queries import (
     answer_outcome,
     is_correct,
     score_errors,
-    score_place,
+    score_on_graph,
     summarise,
 )
 from visloc.io.layouts import Query
@@ -210,9 +210,7 @@ def tracked_outcome(
     )
     if query is None:
         return outcome
-    if graph is not None:
-        outcome.right_or_adjacent = outcome.right_at_1 or graph.is_adjacent(frame.place, query)
-    return score_place(score_errors(outcome, query, poses), query, graph)
+    return score_on_graph(score_errors(outcome, query, poses), query, graph, frame.place)
 
 
 def stream_metrics(run: TrackRun) -> dict[str, Any]:

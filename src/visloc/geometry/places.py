@@ -135,6 +135,12 @@ def view_is_near(camera_pose: np.ndarray, view_pose: np.ndarray | None) -> bool:
     :data:`NEAR_DEGREES`."""
     if view_pose is None:
         return False
-    distance = float(np.linalg.norm(camera_pose[:3, 3] - view_pose[:3, 3]))
-    angle = float(rotation_angle_deg(camera_pose, view_pose))
-    return distance <= NEAR_METRES and angle <= NEAR_DEGREES
+    return bool(views_near(camera_pose, np.asarray(view_pose)[None])[0])
+
+
+def views_near(camera_pose: np.ndarray, view_poses: np.ndarray) -> np.ndarray:
+    """:func:`view_is_near` for many views at once: which of the (N, 4, 4) ``view_poses``
+    are near the camera."""
+    distance = np.linalg.norm(view_poses[:, :3, 3] - camera_pose[:3, 3], axis=1)
+    angle = rotation_angle_deg(np.asarray(camera_pose)[None], view_poses)
+    return (distance <= NEAR_METRES) & (angle <= NEAR_DEGREES)

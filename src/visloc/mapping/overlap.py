@@ -14,9 +14,8 @@ compete, a tracker's moves and the "right or adjacent" score all need them.
   (ie-tower's floors verify 100+ inliers between each other, more than the corridor's real
   neighbours), so it is a choice for buildings that do not repeat.
 
-The cost is bounded whatever the map: at most ``pairs_per_place`` pairs per pair of places
-and ``max_pairs`` in all are verified; the similarities are computed a block of rows at a
-time.
+The cost is bounded whatever the map: at most ``places_per_image`` pairs per image and
+``max_pairs`` in all are verified; the similarities are computed a block of rows at a time.
 """
 
 from __future__ import annotations
@@ -236,23 +235,20 @@ def visual_edges(
     ids = inverted.image_ids
     row_place = np.array([place_of[int(i)] for i in ids], np.int64)
     chosen, _ = candidate_pairs(inverted, row_place, options.places_per_image)
-    if len(chosen) * chosen.shape[1] > options.max_pairs:
-        chosen = chosen[: options.max_pairs // max(chosen.shape[1], 1)]
-        row_place = row_place[: len(chosen)]
-    listed = sorted(
-        {(min(r, int(c)), max(r, int(c))) for r, row in enumerate(chosen) for c in row if c >= 0}
-    )
+    # The cost bound: the first images' candidates only (their candidates may be any image).
+    chosen = chosen[: options.max_pairs // max(chosen.shape[1], 1)]
+    # Each candidate pair once (a, b and b, a are one pair), verified once.
+    rows = np.broadcast_to(np.arange(len(chosen))[:, None], chosen.shape)
+    real = chosen >= 0
+    pairs = np.sort(np.stack([rows[real], chosen[real]], axis=1), axis=1)
+    unique, which = np.unique(pairs, axis=0, return_inverse=True)
     verified = pair_inliers(
-        [(int(ids[a]), int(ids[b])) for a, b in listed], features, feature, ratio_squared
+        [(int(ids[a]), int(ids[b])) for a, b in unique], features, feature, ratio_squared
     )
-    found = dict(zip(listed, verified.tolist(), strict=True))
-    inliers = np.array(
-        [[found.get((min(r, int(c)), max(r, int(c))), 0) if c >= 0 else 0 for c in row]
-         for r, row in enumerate(chosen)],
-        np.int64,
-    ).reshape(chosen.shape)  # fmt: skip
+    inliers = np.zeros(chosen.shape, np.int64)
+    inliers[real] = verified[which.ravel()]
     votes = overlap_votes(row_place, chosen, inliers, options)
-    return {pair: float(n) for pair, n in votes.items() if n >= options.min_pairs}, len(listed)
+    return {pair: float(n) for pair, n in votes.items() if n >= options.min_pairs}, len(unique)
 
 
 def place_edges(
