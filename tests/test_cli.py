@@ -570,6 +570,11 @@ def test_the_place_graph_is_shown_and_exported(built, tmp_path):
     assert_clean_failure(visloc("map", "export", "--db", str(db)), 2, "say what to export")
     no_poses = visloc("map", "export", "--db", str(db), "--tum", str(tmp_path / "m.tum"))
     assert_clean_failure(no_poses, 7, "no camera poses")
+    (tmp_path / "a-file").write_text("")
+    unwritable = str(tmp_path / "a-file" / "places.json")  # its folder is a file
+    failed = visloc("map", "export", "--db", str(db), "--graph", unwritable)
+    assert_clean_failure(failed, 4, "a-file")
+    assert "internal error" not in failed.stderr
 
 
 def test_a_csv_index_names_the_map_images(built, tmp_path):

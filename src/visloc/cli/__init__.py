@@ -2,10 +2,10 @@
 group).
 
 Exit codes: 0 success; 1 internal error; 2 bad usage or option; 3 unreadable image;
-4 missing file, folder or map; 5 database unreachable or bad URL; 6 incompatible map;
-7 unusable dataset; 8 query with too few features; 9 the service cannot start; 130
-interrupted by Ctrl-C, 143 by SIGTERM (a build's transaction is rolled back; ``track``, ``eval
-queries`` and ``eval track`` write the frames done and say where).
+4 missing file, folder or map, or a path that cannot be written; 5 database unreachable or
+bad URL; 6 incompatible map; 7 unusable dataset; 8 query with too few features; 9 the service
+cannot start; 130 interrupted by Ctrl-C, 143 by SIGTERM (a build's transaction is rolled
+back; ``track``, ``eval queries`` and ``eval track`` write the frames done and say where).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import typer
 
 from visloc.cli import cluster, demo, eval, locate, map, serve, track
 from visloc.cli.common import err_console
-from visloc.errors import Interrupted, VislocError
+from visloc.errors import Interrupted, NotFoundError, VislocError
 
 app = typer.Typer(
     help="visloc: indoor visual localization. Build a map from images, then locate photos in it.",
@@ -69,6 +69,19 @@ def _terminate(signal_number: int, _frame: FrameType | None) -> None:
     raise Interrupted(signal_number)
 
 
+def _internal_error(exc: Exception) -> None:
+    """A bug: one line naming it (the traceback with ``VISLOC_DEBUG=1``), exit 1."""
+    if os.environ.get("VISLOC_DEBUG"):
+        raise exc
+    err_console.print(
+        f"internal error: {type(exc).__name__}: {exc} (set VISLOC_DEBUG=1 for a traceback)",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
+    sys.exit(1)
+
+
 def main() -> None:
     """Console entry point: user errors become one line on stderr and a documented exit code."""
     signal.signal(signal.SIGTERM, _terminate)
@@ -92,20 +105,23 @@ def main() -> None:
     except (typer.Abort, KeyboardInterrupt):
         _interrupted()
         sys.exit(INTERRUPTED)
+    except OSError as exc:
+        if exc.filename is None:  # not about a path the user named: a bug
+            _internal_error(exc)
+        # A file or folder named on the command line that cannot be read or written.
+        err_console.print(
+            f"error: {exc.strerror or exc}: {exc.filename}",
+            highlight=False,
+            soft_wrap=True,
+            markup=False,
+        )
+        sys.exit(NotFoundError.exit_code)
     except Exception as exc:
         if _is_usage_error(exc):
             # A click usage error (_is_usage_error): click is imported only when one comes.
             exc.show()  # type: ignore[attr-defined]
             sys.exit(exc.exit_code)  # type: ignore[attr-defined]
-        if os.environ.get("VISLOC_DEBUG"):
-            raise
-        err_console.print(
-            f"internal error: {type(exc).__name__}: {exc} (set VISLOC_DEBUG=1 for a traceback)",
-            highlight=False,
-            soft_wrap=True,
-            markup=False,
-        )
-        sys.exit(1)
+        _internal_error(exc)
     if code == INTERRUPTED:  # click hands Typer's Exit(130) back as the return value
         _interrupted()
     sys.exit(code if isinstance(code, int) else 0)
