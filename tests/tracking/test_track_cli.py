@@ -114,6 +114,54 @@ def test_track_follows_a_video_and_refuses_one_it_cannot_open(corridor_map, shar
     assert_clean_failure(odd, 2, "--fps")
 
 
+def test_a_filmed_walk_is_mapped_and_a_second_walk_scored_by_time(shared_data, tmp_path):
+    """The corridor's two passes as videos: one mapped (``map build --layout video``), the
+    other tracked against it with its truth by time (``eval track --layout video``)."""
+    from tests.io.test_video import write_video
+
+    corridor = shared_data / "corridor"
+    for name in ("ref", "query"):
+        frames = sorted((corridor / name).glob("*.jpg"))
+        write_video(tmp_path / f"{name}.avi", [cv2.imread(str(p))[:, :, ::-1] for p in frames], 10)
+    db = str(tmp_path / "video.db")
+    built = visloc(
+        "map", "build", str(tmp_path / "ref.avi"), "--layout", "video", "--every-seconds", "0.1",
+        "--db", db,
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    assert "map ref:" in built.stdout and "111 images" in built.stdout
+    assert "no camera intrinsics" in built.stdout  # 2-D is fine; a camera would need --focal
+    # The second pass's truth by time: query k at k/10 s shows the references k-2 .. k+2.
+    rows = ["time,matching_refs"]
+    for line in (corridor / "ground_truth.csv").read_text().splitlines()[1:]:
+        query, refs = line.split(",")
+        names = " ".join(f"ref_frame_{int(r[:-4]):06d}.jpg" for r in refs.split())
+        rows.append(f"{int(query[:-4]) / 10},{names}")
+    (tmp_path / "truth.csv").write_text("\n".join(rows) + "\n")
+    report = tmp_path / "report"
+    run = visloc(
+        "eval", "track", "--db", db, "--layout", "video", "--queries", str(tmp_path / "query.avi"),
+        "--truth", str(tmp_path / "truth.csv"), "--no-kidnap", "--report", str(report), "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    measured = json.loads(run.stdout)
+    tracked = measured["methods"]["visloc-track"]
+    assert tracked["queries"] == 111 and measured["timestamps"]["visloc-track"] == "recording"
+    # The floors of the same walk as image folders (above); as videos (frames compressed
+    # twice) it measured 0.901 / 0.784 / 0.989.
+    assert tracked["recall_at_1"] >= 0.80
+    assert tracked["localized_share"] >= 0.6
+    assert tracked["precision_when_localized"] >= 0.92
+    assert (
+        (report / "visloc-track" / "queries.csv")
+        .read_text()
+        .splitlines()[2]
+        .startswith("query_frame_000001.jpg,")
+    )
+    refused = visloc("eval", "track", "--db", db, "--layout", "video", "--queries", str(tmp_path))
+    assert_clean_failure(refused, 2, "--truth")
+
+
 def test_track_reads_a_bags_image_topic(shared_data, tmp_path):
     import numpy as np
 

@@ -128,7 +128,7 @@ def build_summary(
     """Read the dataset and build the map into the database (the CLI's and the Python API's
     build)."""
     dataset = get_reader(plan.layout).read(data, plan.layout_options)
-    map_name = name or Path(data).resolve().name
+    map_name = name or (Path(data).stem if Path(data).is_file() else Path(data).resolve().name)
     with (
         closing(create_executor(executor, workers, ray_address)) as pool,
         MapStore.open(db, create=True) as store,
@@ -174,6 +174,7 @@ def summary_lines(summary: BuildSummary) -> list[str]:
             )
         lines.append(line)
     lines += [f"  skipped {item['image']}: {item['reason']}" for item in summary.skipped]
+    lines += [f"  note: {note}" for note in summary.notes]
     if summary.empty_places:
         lines.append(f"  places left without images: {', '.join(summary.empty_places)}")
     return lines

@@ -30,7 +30,9 @@ NodeMethodOption = Annotated[
     str, typer.Option("--method", help="A node-matching method (thesis-sift, visloc-exhaustive).")
 ]
 MaxImagesOption = Annotated[int | None, typer.Option(help="Evenly sample this many images.")]
-QueriesOption = Annotated[Path, typer.Option(help="Query images (a folder, or a 7-Scenes folder).")]
+QueriesOption = Annotated[
+    Path, typer.Option(help="Query images: a folder, a 7-Scenes folder, a video, ...")
+]
 TruthOption = Annotated[
     Path | None, typer.Option(help="Ground truth CSV query,matching_refs (sequence, folders).")
 ]
@@ -41,11 +43,14 @@ QueryLayoutOption = Annotated[
         help=f"Query layout: {', '.join(READERS)} ('folder' = sequence with --truth).",
     ),
 ]
-StrideOption = Annotated[int | None, typer.Option(help="7scenes: every N-th frame.")]
+StrideOption = Annotated[int | None, typer.Option(help="7scenes, tum, video: every N-th frame.")]
 IndexFileOption = Annotated[
     str | None, typer.Option("--index", help="csv: the CSV file (default: --queries itself).")
 ]
-OffsetOption = Annotated[int | None, typer.Option(help="7scenes: first frame.")]
+OffsetOption = Annotated[int | None, typer.Option(help="7scenes, tum, video: first frame.")]
+EverySecondsOption = Annotated[
+    float | None, typer.Option(help="video: a frame every this many seconds (not --stride).")
+]
 
 
 @app.command("loo")
@@ -113,6 +118,7 @@ def queries(
     layout: QueryLayoutOption = "folder",
     stride: StrideOption = None,
     offset: OffsetOption = None,
+    every_seconds: EverySecondsOption = None,
     index_file: IndexFileOption = None,
     place_column: PlaceColumnOption = None,
     map_name: MapOption = None,
@@ -127,7 +133,13 @@ def queries(
     """Locate a query set with ground truth: recall@1/@5, precision/recall, latency."""
     options = evaluate.query_options(
         layout,
-        {"stride": stride, "offset": offset, "index": index_file, "place_column": place_column},
+        {
+            "stride": stride,
+            "offset": offset,
+            "every_seconds": every_seconds,
+            "index": index_file,
+            "place_column": place_column,
+        },
     )
     outcome = evaluate.queries(
         db,
@@ -153,6 +165,7 @@ def track(
     layout: QueryLayoutOption = "folder",
     stride: StrideOption = None,
     offset: OffsetOption = None,
+    every_seconds: EverySecondsOption = None,
     index_file: IndexFileOption = None,
     place_column: PlaceColumnOption = None,
     map_name: MapOption = None,
@@ -178,7 +191,13 @@ def track(
     """
     options = evaluate.query_options(
         layout,
-        {"stride": stride, "offset": offset, "index": index_file, "place_column": place_column},
+        {
+            "stride": stride,
+            "offset": offset,
+            "every_seconds": every_seconds,
+            "index": index_file,
+            "place_column": place_column,
+        },
     )
     outcome = evaluate.track(
         db,

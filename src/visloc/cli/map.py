@@ -32,13 +32,18 @@ app = typer.Typer(help="Build, index and inspect maps.", no_args_is_help=True)
 
 @app.command("build")
 def build(
-    data: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    data: Annotated[Path, typer.Argument(help="Dataset folder (a video file: --layout video).")],
     db: DbOption = "visloc.db",
     layout: LayoutOption = "folders",
     name: Annotated[str | None, typer.Option(help="Map name (default: folder name).")] = None,
     group: GroupOption = None,
-    stride: Annotated[int | None, typer.Option(help="7scenes: take every N-th frame.")] = None,
-    offset: Annotated[int | None, typer.Option(help="7scenes: first frame taken.")] = None,
+    stride: Annotated[
+        int | None, typer.Option(help="7scenes, tum, video: take every N-th frame.")
+    ] = None,
+    offset: Annotated[int | None, typer.Option(help="7scenes, tum, video: first frame.")] = None,
+    every_seconds: Annotated[
+        float | None, typer.Option(help="video: a frame every this many seconds (not --stride).")
+    ] = None,
     until: Annotated[
         int | None, typer.Option(help="7scenes: stop before this frame (default: the end).")
     ] = None,
@@ -49,7 +54,11 @@ def build(
         bool | None, typer.Option(help="7scenes: estimate poses by registering the scans.")
     ] = None,
     focal: Annotated[
-        float | None, typer.Option(help="7scenes: focal length in pixels (visloc eval focal).")
+        float | None,
+        typer.Option(help="7scenes, tum, video: focal length in pixels (visloc eval focal)."),
+    ] = None,
+    camera: Annotated[
+        Path | None, typer.Option(help="video: the camera's K (3x3 text, or JSON fx fy cx cy).")
     ] = None,
     heading_weight: Annotated[
         float | None, typer.Option(help="Metres per unit of viewing direction (poses).")
@@ -127,6 +136,8 @@ def build(
             "layout.offset": offset,
             "layout.until": until,
             "layout.focal": focal,
+            "layout.every_seconds": every_seconds,
+            "layout.camera": None if camera is None else str(camera),
             "layout.ignore_poses": ignore_poses,
             "layout.index": index_file,
             "layout.place_column": place_column,

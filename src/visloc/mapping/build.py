@@ -97,6 +97,8 @@ class BuildSummary:
     #: How the edges were found: the layout's or place policy's, by visual overlap, by the
     #: order of capture (and how many image pairs were verified for the overlap).
     edges_by: dict[str, int] = field(default_factory=dict)
+    #: What the layout's reader said about the map (a video without a camera, say).
+    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -264,6 +266,7 @@ def build_map(
             steps=steps,
             sfm=sfm,
             edges_by=edges_by,
+            notes=list(dataset.notes),
         )
         writer.set_summary(summary.to_dict())
     return summary

@@ -31,7 +31,8 @@ from visloc.geometry.rgbd import to_world
 from visloc.geometry.rigid import similarity
 from visloc.io.colmap import model_images
 from visloc.io.images import load_depth
-from visloc.io.layouts import Dataset
+from visloc.io.layouts import Dataset, ImageRecord
+from visloc.io.layouts.base import NO_CAMERA
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,9 @@ def reconstruct(dataset: Dataset, options: SfmOptions) -> tuple[Dataset, dict[st
         database = work_dir / "database.db"
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = "PINHOLE"  # undistorted frames: a K is what visloc stores
+        known = shared_camera(records)
+        if known is not None:  # the user's camera (--focal, --camera) as COLMAP's start
+            reader.camera_params = ",".join(f"{v:.6g}" for v in known[[0, 1, 0, 1], [0, 1, 2, 2]])
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.max_image_size = options.max_image_size
         extraction.sift.max_num_features = options.max_features
@@ -131,7 +135,17 @@ def reconstruct(dataset: Dataset, options: SfmOptions) -> tuple[Dataset, dict[st
         "scale": scale,
         "features": "COLMAP SIFT (pycolmap), matching " + options.matching,
     }
-    return dataclasses.replace(dataset, images=placed), summary
+    notes = [n for n in dataset.notes if n != NO_CAMERA]  # the reconstruction has a camera
+    return dataclasses.replace(dataset, images=placed, notes=notes), summary
+
+
+def shared_camera(records: list[ImageRecord]) -> np.ndarray | None:
+    """The K every record shares, or None (none given, or several cameras)."""
+    cameras = [r.intrinsics for r in records]
+    first = cameras[0]
+    if first is None or any(c is None or not np.array_equal(c, first) for c in cameras):
+        return None
+    return np.asarray(first, np.float64)
 
 
 def _fix_scale(

@@ -28,6 +28,7 @@ from visloc.io.layouts.rosbag import RosbagReader
 from visloc.io.layouts.sequence import SequenceReader
 from visloc.io.layouts.sevenscenes import SevenScenesReader
 from visloc.io.layouts.tum import TumReader
+from visloc.io.layouts.video import VideoReader
 
 READERS: dict[str, DatasetReader] = {
     reader.name: reader
@@ -39,6 +40,7 @@ READERS: dict[str, DatasetReader] = {
         TumReader(),
         RosbagReader(),
         ColmapReader(),
+        VideoReader(),
     )
 }
 

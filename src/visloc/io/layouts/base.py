@@ -52,6 +52,12 @@ class ImageRecord:
     model_points: np.ndarray | None = None
 
 
+#: The note of a map whose images come without a camera (a video without --focal).
+NO_CAMERA = (
+    "no camera intrinsics: give --focal or --camera for a camera with the map (--sfm estimates one)"
+)
+
+
 @dataclass(frozen=True)
 class PlaceSpec:
     """A place (node) of a dataset."""
@@ -75,6 +81,8 @@ class Dataset:
     places: list[PlaceSpec]
     edges: list[tuple[str, str, float]]
     place_policy: str = ""
+    #: What the reader wants the user to know about the map it gives (a missing camera).
+    notes: list[str] = field(default_factory=list)
 
     @property
     def needs_registration(self) -> bool:
@@ -128,6 +136,20 @@ def require_folder(root: Path) -> Path:
     if not root.is_dir():
         raise NotFoundError(f"no dataset folder at {root}")
     return root
+
+
+def frames_folder(source: Path, chosen: str | None) -> Path:
+    """The folder a recording's (a bag's, a video's) frames are written to: ``chosen``, else
+    ``<source>.frames`` beside it; created, or an error naming the option that moves it."""
+    folder = Path(chosen) if chosen else source.parent / f"{source.name}.frames"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DatasetError(
+            f"cannot write the frames of {source.name} to {folder} ({exc.strerror}); "
+            "choose a folder with --set layout.frames=DIR"
+        ) from None
+    return folder
 
 
 def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:

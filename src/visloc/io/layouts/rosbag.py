@@ -23,7 +23,14 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.errors import DatasetError, NotFoundError
-from visloc.io.layouts.base import Dataset, ImageRecord, PlaceSpec, Query, pose_from_quaternion
+from visloc.io.layouts.base import (
+    Dataset,
+    ImageRecord,
+    PlaceSpec,
+    Query,
+    frames_folder,
+    pose_from_quaternion,
+)
 from visloc.io.layouts.tum import nearest
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -191,11 +198,6 @@ def _write_frames(
                 cv2.imwrite(str(target), array if role == "depth" else array[:, :, ::-1])
 
 
-def frames_folder(bag: Path, options: RosbagOptions) -> Path:
-    """Where a bag's chosen frames are written."""
-    return Path(options.frames) if options.frames else bag.parent / f"{bag.name}.frames"
-
-
 def records(bag: Path, options: RosbagOptions) -> list[tuple[ImageRecord, float]]:
     """The chosen frames, written as images, with their pose, depth, K and time."""
     found = _read_bag(bag, options)
@@ -228,8 +230,7 @@ def records(bag: Path, options: RosbagOptions) -> list[tuple[ImageRecord, float]
         keep = np.array(chosen, np.int64)
     if len(keep) == 0:
         raise DatasetError(f"{bag}: no frame has a pose within {options.max_difference} s")
-    folder = frames_folder(bag, options)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = frames_folder(bag, options.frames)
     result = []
     jobs: dict[str, dict[int, list[Path]]] = {role: {} for role in IMAGE_ROLES}
     for index, k in enumerate(keep.tolist()):
