@@ -331,17 +331,30 @@ def compact(db: str) -> Outcome:
 
 
 def export(
-    db: str, map_name: str | None, colmap: Path | None, graph: Path | None, tum: Path | None = None
+    db: str,
+    map_name: str | None,
+    colmap: Path | None,
+    graph: Path | None,
+    tum: Path | None = None,
+    *,
+    overrides: list[str] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> Outcome:
-    """Write a map's poses, cameras and 3-D points as a COLMAP text model (``colmap``), its
-    places and edges as JSON (``graph``), its camera poses as a TUM trajectory (``tum``)."""
+    """Write a map's poses, cameras and 3-D points as a COLMAP text model (``colmap``; its
+    tracks as ``overrides`` set :class:`~visloc.mapping.tracks.TrackOptions`), its places and
+    edges as JSON (``graph``), its camera poses as a TUM trajectory (``tum``)."""
     from visloc.mapping.export import export_model, place_graph
+    from visloc.mapping.tracks import TrackOptions
 
     if colmap is None and graph is None and tum is None:
         raise OptionError("say what to export: --colmap FOLDER, --graph FILE.json, --tum FILE")
+    assignments = [a.removeprefix("tracks.") for a in overrides or []]
+    options = apply_overrides(TrackOptions(), assignments)
     with MapStore.open(db) as store:
         map_data = store.load_map(map_name, features="lazy" if colmap else "none")
-        written = export_model(map_data, colmap) if colmap is not None else {}
+        written = (
+            export_model(map_data, colmap, options, progress=progress) if colmap is not None else {}
+        )
     done: dict[str, Any] = {"map": map_data.info.name}
     lines = []
     if colmap is not None:
@@ -349,6 +362,11 @@ def export(
         lines.append(
             f"map {done['map']}: {written['images']} images, {written['cameras']} cameras, "
             f"{written['points3D']} 3-D points as a COLMAP model in {colmap}"
+            + (
+                f" (mean track length {written['mean_track_length']:.2f} views)"
+                if written["points3D"]
+                else ""
+            )
         )
     if tum is not None:
         from visloc.eval.poses_out import write_map_tum

@@ -303,8 +303,17 @@ def export(
     ] = None,
     db: DbOption = "visloc.db",
     map_name: MapOption = None,
+    overrides: SetOption = None,
     as_json: JsonOption = False,
 ) -> None:
     """Export a map: its poses as a COLMAP model (cameras, images, points3D), its place graph
-    as JSON, its camera poses as a TUM trajectory."""
-    emit(maps.export(db, map_name, colmap, graph, tum), as_json)
+    as JSON, its camera poses as a TUM trajectory.
+
+    The model's 3-D points are merged across neighbouring views into tracks; ``--set
+    tracks.field=value`` changes how (neighbours, max_angle_deg, max_reprojection_px,
+    max_depth_ratio, min_track_length: 1 keeps the points one view sees)."""
+    with progress_bar("view pairs", not as_json) as progress:
+        outcome = maps.export(
+            db, map_name, colmap, graph, tum, overrides=overrides, progress=progress
+        )
+    emit(outcome, as_json)
