@@ -252,7 +252,12 @@ def test_follow_me_draws_the_trail_of_a_camera_stream(kitchen_server, shared_dat
             _wait_for(page, "window.visloc.trail.length >= 16", timeout=120_000)
             preview = page.is_visible("#camera")
             pieces = page.evaluate("window.visloc.trailPieces")
-            trail = np.array(page.evaluate("window.visloc.trail"))
+            trail, smoothed = page.evaluate(
+                "(() => { const a = window.visloc.tracked;"
+                " return [window.visloc.trail.slice(), a.trail ? project(a.trail) : null];"
+                " })()"
+            )
+            trail = np.array(trail)
             recorded = np.array(page.evaluate(f"{truth.tolist()}.map(p => project(p))"))
             status = page.text_content("#status")
             page.screenshot(path=str(tmp_path / "follow.png"), full_page=True)
@@ -265,6 +270,9 @@ def test_follow_me_draws_the_trail_of_a_camera_stream(kitchen_server, shared_dat
     assert preview and not stopped_preview and pieces >= 1
     nearest = np.linalg.norm(trail[:, None, :] - recorded[None, :, :], axis=2).min(axis=1)
     assert np.all(nearest < 0.25), nearest
+    # Drawn through the tracker's smoothed positions (frame.trail), not its raw poses: the
+    # last point is the last frame's trail position (where that frame was localized).
+    assert smoothed is None or np.allclose(trail[-1], smoothed)
     # The trail moves along the trajectory (the camera walks several metres in the clip).
     assert np.linalg.norm(trail.max(axis=0) - trail.min(axis=0)) > 0.3
     assert status.startswith(("Following you", "Not sure")), status

@@ -40,7 +40,7 @@ def test_a_stream_is_tracked_through_a_session(corridor_db, shared_data, tmp_pat
         opened = client.post(f"{server.url}/sessions")
         assert opened.status_code == 201, opened.text
         session = opened.json()["session"]
-        assert opened.json()["state_bytes"] == 4 * 11 * 111 + 64 + 2 * 128  # + two poses
+        assert opened.json()["state_bytes"] == 4 * 11 * 111 + 64 + 2 * 128 + 48  # poses, trail
         answers = []
         for k, path in enumerate(frames):
             reply = send(client, server.url, session, path, str(float(k)))

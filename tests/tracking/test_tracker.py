@@ -220,6 +220,22 @@ def test_a_stream_at_camera_rate_is_followed_by_projection(shared_data, tmp_path
     by_projection = [error(a, t) for a, t, b in posed if b == "projection"]
     searched = [error(a, t) for a, t, b in posed if b != "projection"]
     assert np.median(by_projection) <= max(0.05, 1.5 * np.median(searched))
+    # The trail through the posed frames, smoothed by the tracker: as near the truth (measured
+    # 1.27 cm against the raw poses' 1.17), far less jagged (the median change of a frame's
+    # step 0.39 cm against 1.06; the true path's 0.47).
+    trailed = [(np.array(a.trail), a, t) for a, t, _ in posed if a.trail is not None]
+    assert len(trailed) == len(posed)
+    trail = np.array([p for p, _, _ in trailed])
+    raw = np.array([np.asarray(a.camera_pose.camera_to_world)[:3, 3] for _, a, _ in trailed])
+    true = np.array([t[:3, 3] for _, _, t in trailed])
+
+    def jagged(positions: np.ndarray) -> float:
+        return float(np.median(np.linalg.norm(np.diff(positions, 2, axis=0), axis=1)))
+
+    trail_error = np.median(np.linalg.norm(trail - true, axis=1))
+    raw_error = np.median(np.linalg.norm(raw - true, axis=1))
+    assert jagged(trail) < 0.6 * jagged(raw)
+    assert trail_error <= raw_error + 0.01
 
 
 def test_every_localized_frame_of_a_3d_map_has_a_pose_or_says_why(kitchen):

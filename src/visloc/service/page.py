@@ -244,8 +244,9 @@ function describeTracked(a) {
   return "Looking for where you are...";
 }
 
-// The trail: the tracked camera's poses (the matched views' on a map without them), a piece
-// per stretch the stream stayed localized: a gap where it was lost or unsure.
+// The trail: the tracked camera's positions as the tracker smooths them (frame.trail; the
+// matched views' on a map without poses), a piece per stretch the stream stayed localized:
+// a gap where it was lost or unsure.
 function drawTrail() {
   drawMap();
   const pieces = follow ? follow.pieces.filter(piece => piece.length) : [];
@@ -269,7 +270,7 @@ function showTracked(a) {
   status.className = isLocalized(a) ? "localized" : (a.status === "lost" ? "not_found" : "ambiguous");
   status.textContent = describeTracked(a);
   let point = null;
-  if (map.metric) point = a.camera_pose ? project(a.camera_pose.position) : null;
+  if (map.metric) point = a.trail ? project(a.trail) : (a.camera_pose ? project(a.camera_pose.position) : null);
   else if (a.view_id !== null) { const image = map.images.find(i => i.id === a.view_id); if (image) point = [image.x, image.y]; }
   if (point && isLocalized(a)) { follow.trail.push(point); follow.pieces[follow.pieces.length - 1].push(point); }
   else if (!isLocalized(a) && follow.pieces[follow.pieces.length - 1].length) follow.pieces.push([]);

@@ -100,6 +100,11 @@ class TrackingOptions:
     global_every: int = bounded(5, 1, 10_000)
     #: The most map images a stream may be tracked over (the state's size is bounded by it).
     max_images: int = bounded(200_000, 1, 10_000_000)
+    #: The trail's smoothing (:mod:`visloc.tracking.trail`): the share of the way to each new
+    #: position (1: the raw poses), and the fastest the camera moves (m/s) before a jump
+    #: restarts it.
+    trail_gain: float = bounded(0.5, 0.01, 1.0)
+    trail_max_speed: float = bounded(3.0, 0.01, 1000.0)
 
 
 def speeds(options: TrackingOptions) -> np.ndarray:

@@ -123,3 +123,12 @@ def folded(
         verified_frames=state.verified_frames + int(verified),
         observed_frames=state.observed_frames + int(evidence is not None),
     )
+
+
+def unposed_reason(answer: Localization, own: OwnMatch) -> str:
+    """Why a localized frame of a map with 3-D has no pose: its own search found none (its
+    details' or answer's reason), or its pose belongs to another view than the tracked one."""
+    if own.pose is None:
+        why = answer.details.get("pose") or answer.reason or "no pose fits its matches"
+        return f"the frame's own search gave no pose: {why}"
+    return "the frame's own pose is of another part of the map than the tracked view"

@@ -12,6 +12,7 @@ import numpy as np
 
 from visloc.errors import IncompatibleMapError, OptionError
 from visloc.tracking.belief import SPEEDS
+from visloc.tracking.trail import Trail
 from visloc.types import LOCALIZED_STATUSES, CameraPose
 
 TrackStatus = Literal["localized", "ambiguous", "lost", "initializing"]
@@ -21,8 +22,9 @@ FrameStatus = TrackStatus | Literal["localized_place_only", "error"]
 
 #: Version of a tracked frame's JSON.
 TRACK_SCHEMA = "visloc.track/1"
-#: The state's bytes besides the belief (its counters and times, two 4x4 poses).
-STATE_OVERHEAD_BYTES = 64 + 2 * 128
+#: The state's bytes besides the belief (its counters and times, two 4x4 poses, the trail's
+#: position and velocity).
+STATE_OVERHEAD_BYTES = 64 + 2 * 128 + 48
 
 
 def state_bytes(n_images: int) -> int:
@@ -53,6 +55,8 @@ class TrackState:
     #: from the frame before it where both were posed: the next frame's prediction.
     pose: np.ndarray | None = None
     motion: np.ndarray | None = None
+    #: The trail's position and velocity (:mod:`visloc.tracking.trail`; None: no trail).
+    trail: Trail | None = None
 
     @property
     def predicted(self) -> np.ndarray | None:
@@ -81,7 +85,10 @@ class TrackState:
         numbers = {name: getattr(self, name) for name in _STATE_NUMBERS}
         belief = base64.b64encode(data.tobytes()).decode("ascii")
         poses = {name: _matrix_json(getattr(self, name)) for name in _STATE_POSES}
-        return {"belief": belief, "shape": list(data.shape), **numbers, **poses}
+        trail = None
+        if self.trail is not None:
+            trail = [float(v) for v in (*self.trail.position, *self.trail.velocity)]
+        return {"belief": belief, "shape": list(data.shape), **numbers, **poses, "trail": trail}
 
     @classmethod
     def from_json(cls, data: dict[str, Any], n_images: int) -> TrackState:
@@ -92,6 +99,7 @@ class TrackState:
             numbers = {name: _STATE_NUMBERS[name](data[name]) for name in _STATE_NUMBERS}
             # Absent in the states of streams begun before the motion model: no prediction.
             poses = {name: _matrix(data.get(name)) for name in _STATE_POSES}
+            trail = _trail(data.get("trail"))
         except (KeyError, TypeError, ValueError) as exc:
             raise OptionError(f"not a tracking state: {exc}") from None
         if shape != (len(SPEEDS), n_images) or len(raw) != 4 * len(SPEEDS) * n_images:
@@ -99,7 +107,7 @@ class TrackState:
                 f"a tracking state over {shape[-1:]} images does not fit a map of {n_images}"
             )
         belief = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
-        return cls(belief, **numbers, pose=poses["pose"], motion=poses["motion"])
+        return cls(belief, **numbers, pose=poses["pose"], motion=poses["motion"], trail=trail)
 
 
 def _matrix_json(matrix: np.ndarray | None) -> list[float] | None:
@@ -114,6 +122,16 @@ def _matrix(value: Any) -> np.ndarray | None:
     if matrix.shape != (16,) or not np.isfinite(matrix).all():
         raise ValueError("a pose is 16 finite numbers")
     return matrix.reshape(4, 4)
+
+
+def _trail(value: Any) -> Trail | None:
+    """A trail from its 6 numbers (position, velocity), checked finite."""
+    if value is None:
+        return None
+    numbers = np.array([float(v) for v in value], np.float64)
+    if numbers.shape != (6,) or not np.isfinite(numbers).all():
+        raise ValueError("a trail is 6 finite numbers")
+    return Trail(numbers[:3], numbers[3:])
 
 
 #: The state's poses (4x4, as 16 numbers or null).
@@ -153,6 +171,9 @@ class TrackedFrame:
     mass: float = 0.0
     off_map: float = 0.0
     camera_pose: CameraPose | None = None
+    #: The stream's smoothed position at this frame (m; :mod:`visloc.tracking.trail`), what
+    #: a trail is drawn through; None where the frame has no pose (a gap).
+    trail: list[float] | None = None
     #: The frame's own single-frame answer (status, place, view).
     frame_status: str | None = None
     frame_place: str | None = None

@@ -13,6 +13,7 @@ stays as it was.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,8 +38,16 @@ from visloc.tracking.belief import (
     update,
     verify_rate,
 )
-from visloc.tracking.judge import OwnMatch, agrees, folded, judge, own_match, supports
+from visloc.tracking.judge import (
+    agrees,
+    folded,
+    judge,
+    own_match,
+    supports,
+    unposed_reason,
+)
 from visloc.tracking.state import FrameStatus, TrackedFrame, TrackState, TrackStatus
+from visloc.tracking.trail import follow
 from visloc.tracking.walk import PlaceWalk
 from visloc.types import Camera, CameraPose, FrameEvidence, Localization, Query
 
@@ -275,7 +284,25 @@ class Tracker:
         self.state = self.state.posed(
             None if answered is None else np.asarray(answered.camera_to_world)
         )
-        return tracked
+        return self._trailed(tracked, state.timestamp)
+
+    def _trailed(self, tracked: TrackedFrame, last_time: float | None) -> TrackedFrame:
+        """The frame with the trail's position, the state with the trail after it."""
+        pose = tracked.camera_pose
+        elapsed = None
+        if tracked.timestamp is not None and last_time is not None:
+            elapsed = tracked.timestamp - last_time
+        trail = follow(
+            self.state.trail,
+            None if pose is None else np.asarray(pose.position, np.float64),
+            elapsed,
+            gain=self.options.trail_gain,
+            max_speed=self.options.trail_max_speed,
+        )
+        self.state = dataclasses.replace(self.state, trail=trail)
+        if trail is None:
+            return tracked
+        return dataclasses.replace(tracked, trail=[float(v) for v in trail.position])
 
     def _check_time(self, timestamp: float | None) -> None:
         """Refuse a timestamp that is not a number or comes before the stream's last one."""
@@ -371,12 +398,3 @@ class Tracker:
             reason=reason,
             timings=timings,
         )
-
-
-def unposed_reason(answer: Localization, own: OwnMatch) -> str:
-    """Why a localized frame of a map with 3-D has no pose: its own search found none (its
-    details' or answer's reason), or its pose belongs to another view than the tracked one."""
-    if own.pose is None:
-        why = answer.details.get("pose") or answer.reason or "no pose fits its matches"
-        return f"the frame's own search gave no pose: {why}"
-    return "the frame's own pose is of another part of the map than the tracked view"
