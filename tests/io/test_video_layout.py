@@ -108,3 +108,14 @@ def test_truth_poses_from_a_tum_trajectory_nearest_in_time(walk, tmp_path):
     far.write_text("30 1 2 3 0 0 0 1\n")
     with pytest.raises(DatasetError, match="no sampled frame"):
         READER.queries(walk, READER.options, far)
+
+
+def test_a_truncated_video_keeps_its_frames_and_says_so(tmp_path):
+    whole = tmp_path / "whole.avi"
+    write_video(whole, grey_frames(20), fps=10)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size * 3 // 4])  # past the header
+    data = READER.read(cut, READER.options)
+    assert 0 < len(data.images) < 20
+    assert any("ends after" in note and "of the 20 frames" in note for note in data.notes)
+    assert not any("ends after" in note for note in READER.read(whole, READER.options).notes)

@@ -42,6 +42,9 @@ class Video:
         self.source_fps = rate if np.isfinite(rate) and rate > 0 else DEFAULT_FPS
         self.fps = fps
         self.frame_count = max(0, int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
+        #: Frames decoded so far (all of them once :meth:`frames` is done): fewer than
+        #: ``frame_count`` says the file ends early.
+        self.decoded = 0
 
     @property
     def expected_frames(self) -> int:
@@ -59,6 +62,7 @@ class Video:
                     break
                 stamp = index / self.source_fps
                 index += 1
+                self.decoded = index
                 if self.fps is not None and stamp + 1e-9 < next_time:
                     continue
                 next_time = stamp + (0.0 if self.fps is None else 1.0 / self.fps)

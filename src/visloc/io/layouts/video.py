@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import itertools
 import json
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,9 +95,10 @@ def camera_file(options: VideoOptions) -> np.ndarray | None:
     return K
 
 
-def sampled_frames(video_path: Path, options: VideoOptions) -> Iterator[SampledFrame]:
+def sampled_frames(video_path: Path, options: VideoOptions) -> tuple[list[SampledFrame], str]:
     """Decode the chosen frames one at a time and write each as ``<stem>_frame_NNNNNN.jpg``
-    (NNNNNN: its frame number in the video)."""
+    (NNNNNN: its frame number in the video); and a note where the file ended before the
+    frames its header announces ("" where it did not)."""
     if options.every_seconds is not None and options.stride != 1:
         raise OptionError("sample a video by --stride or by --every-seconds, not both")
     fps = None if options.every_seconds is None else 1.0 / options.every_seconds
@@ -112,12 +112,20 @@ def sampled_frames(video_path: Path, options: VideoOptions) -> Iterator[SampledF
         )
     folder = frames_folder(video_path, options.frames)
     frames = (f for f in video.frames() if int(f.name.removeprefix("frame-")) >= options.offset)
+    sampled = []
     for frame in itertools.islice(frames, 0, options.max_frames * step, step):
         path = folder / f"{video_path.stem}_{frame.name.replace('-', '_')}.jpg"
         bgr = np.ascontiguousarray(frame.rgb[:, :, ::-1])
         if not cv2.imwrite(str(path), bgr, [cv2.IMWRITE_JPEG_QUALITY, FRAME_QUALITY]):
             raise DatasetError(f"cannot write {path}")
-        yield SampledFrame(path, frame.timestamp, bgr.shape[1], bgr.shape[0])
+        sampled.append(SampledFrame(path, frame.timestamp, bgr.shape[1], bgr.shape[0]))
+    note = ""
+    if len(sampled) < options.max_frames and video.decoded < video.frame_count:
+        note = (
+            f"{video_path.name} ends after {video.decoded} of the {video.frame_count} frames "
+            "its header announces (a truncated file?)"
+        )
+    return sampled, note
 
 
 def video_file(root: Path) -> Path:
@@ -140,7 +148,7 @@ class VideoReader:
     def read(self, root: Path, options: VideoOptions) -> Dataset:
         """The sampled frames, written to disk, with the camera's K where one was given."""
         K = camera_file(options)
-        frames = list(sampled_frames(video_file(root), options))
+        frames, truncated = sampled_frames(video_file(root), options)
         if not frames:
             raise DatasetError(f"{root}: no frame after frame {options.offset}")
         if options.focal is not None:
@@ -148,7 +156,7 @@ class VideoReader:
         images = [
             ImageRecord(f.path.name, f.path, "", k, intrinsics=K) for k, f in enumerate(frames)
         ]
-        notes = [NO_CAMERA] if K is None else []
+        notes = ([NO_CAMERA] if K is None else []) + ([truncated] if truncated else [])
         return Dataset(Path(root), self.name, images, [], [], place_policy="sequence", notes=notes)
 
     def queries(self, root: Path, options: VideoOptions, truth: Path | None) -> list[Query]:
@@ -161,7 +169,7 @@ class VideoReader:
                 "--truth FILE is needed with --layout video: a TUM trajectory (time tx ty tz "
                 "qx qy qz qw) or a CSV with columns time and matching_refs or place"
             )
-        frames = list(sampled_frames(video_file(root), options))
+        frames, _ = sampled_frames(video_file(root), options)
         times = np.array([f.timestamp for f in frames], np.float64)
         if Path(truth).suffix.lower() == ".csv":
             queries = truth_by_rows(frames, times, Path(truth))
