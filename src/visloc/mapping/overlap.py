@@ -34,8 +34,7 @@ from visloc.engine import LocalExecutor
 from visloc.features.registry import LocalFeature, local_feature
 from visloc.geometry.places import trajectory_edges
 from visloc.index.inverted_file import InvertedFile
-from visloc.matching.places import matchable_unit
-from visloc.matching.verify import verified_matches
+from visloc.matching.verify import verified_feature_matches
 from visloc.methods.indexing import IndexInput
 from visloc.types import Features
 
@@ -182,23 +181,13 @@ def pair_inliers(
     """Verified inliers of each image pair (map image ids), on local threads."""
 
     def one(pair: tuple[int, int]) -> int:
-        a, b = features(pair[0]), features(pair[1])
-        rows_a, rows_b = _matchable(a, feature), _matchable(b, feature)
-        _, _, inliers = verified_matches(
-            a.keypoints, rows_a, b.keypoints, rows_b,
-            ratio_squared=feature.row_ratio(ratio_squared), binary=feature.binary,
-        )  # fmt: skip
+        _, _, inliers = verified_feature_matches(
+            features(pair[0]), features(pair[1]), feature, ratio_squared
+        )
         return int(inliers.sum())
 
     with LocalExecutor(workers) as executor:
         return np.array(list(executor.map(one, pairs)), np.int64)
-
-
-def _matchable(features: Features, feature: LocalFeature) -> np.ndarray:
-    """Descriptors as the verification compares them: packed bits, or unit rows."""
-    if feature.binary:
-        return features.descriptors
-    return matchable_unit(features.descriptors, feature.unit_rows)
 
 
 def overlap_votes(

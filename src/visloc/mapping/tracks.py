@@ -20,8 +20,7 @@ import numpy as np
 from visloc.config import bounded
 from visloc.engine import LocalExecutor
 from visloc.features.registry import LocalFeature
-from visloc.matching.places import matchable_unit
-from visloc.matching.verify import verified_matches
+from visloc.matching.verify import verified_feature_matches
 from visloc.types import Features
 
 
@@ -103,8 +102,9 @@ def _in_camera(
     return pixels, z
 
 
-def agreeing(view_a: View, view_b: View, rows_a: np.ndarray, rows_b: np.ndarray,
-             options: TrackOptions) -> np.ndarray:  # fmt: skip
+def agreeing(
+    view_a: View, view_b: View, rows_a: np.ndarray, rows_b: np.ndarray, options: TrackOptions
+) -> np.ndarray:
     """Which matched keypoints (rows of a, rows of b) are one surface point: both have a
     world point, each reprojects within ``max_reprojection_px`` of the other keypoint, at a
     depth within ``max_depth_ratio`` of the other's."""
@@ -133,15 +133,12 @@ def match_pairs(
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Each pair's verified matches whose points agree (:func:`agreeing`), as keypoint rows;
     ``progress(done, total)`` after each pair."""
-    ratio = feature.row_ratio(options.ratio_squared)
 
     def one(pair: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a, b = int(pair[0]), int(pair[1])
-        fa, fb = features(a), features(b)
-        rows, columns, inliers = verified_matches(
-            fa.keypoints, _matchable(fa, feature), fb.keypoints, _matchable(fb, feature),
-            ratio_squared=ratio, binary=feature.binary,
-        )  # fmt: skip
+        rows, columns, inliers = verified_feature_matches(
+            features(a), features(b), feature, options.ratio_squared
+        )
         rows, columns = rows[inliers], columns[inliers]
         keep = agreeing(views[a], views[b], rows, columns, options)
         return rows[keep], columns[keep]
@@ -153,13 +150,6 @@ def match_pairs(
             if progress is not None:
                 progress(done, len(pairs))
     return found
-
-
-def _matchable(features: Features, feature: LocalFeature) -> np.ndarray:
-    """Descriptors as the verification compares them: packed bits, or unit rows."""
-    if feature.binary:
-        return features.descriptors
-    return matchable_unit(features.descriptors, feature.unit_rows)
 
 
 def build_tracks(

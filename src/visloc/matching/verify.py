@@ -13,9 +13,12 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from visloc.features.registry import LocalFeature
 from visloc.matching import hamming
 from visloc.matching.nn import mutual_matches
 from visloc.matching.options import MatchOptions
+from visloc.matching.places import matchable_unit
+from visloc.types import Features
 
 Model = Literal["fundamental", "homography", "none"]
 
@@ -81,6 +84,22 @@ def verified_matches(
         keypoints_a[rows, :2], keypoints_b[columns, :2], model, threshold_px=threshold_px
     )
     return rows, columns, inliers
+
+
+def verified_feature_matches(
+    a: Features, b: Features, feature: LocalFeature, ratio_squared: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`verified_matches` of two images' features as ``feature`` compares them (packed
+    bits, or its unit rows; Lowe's ``ratio_squared`` on the scale of its distances)."""
+    if feature.binary:
+        rows_a, rows_b = a.descriptors, b.descriptors
+    else:
+        rows_a = matchable_unit(a.descriptors, feature.unit_rows)
+        rows_b = matchable_unit(b.descriptors, feature.unit_rows)
+    return verified_matches(
+        a.keypoints, rows_a, b.keypoints, rows_b,
+        ratio_squared=feature.row_ratio(ratio_squared), binary=feature.binary,
+    )  # fmt: skip
 
 
 def verified_inliers(
