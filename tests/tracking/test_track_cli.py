@@ -106,6 +106,17 @@ def test_track_follows_a_video_and_refuses_one_it_cannot_open(corridor_map, shar
     assert "localized" in [a["status"] for a in data["answers"]]
     rows = (out / "queries.csv").read_text().splitlines()
     assert rows[1].startswith("frame-000000,") and rows[2].startswith("frame-000002,")
+    # Or every 2nd frame from the 4th, as a video map is sampled.
+    strided = visloc(
+        "track", str(video), "--layout", "video", "--stride", "2", "--offset", "4",
+        "--db", str(db), "--map", "c", "--out", str(tmp_path / "strided"), "--json",
+    )  # fmt: skip
+    assert strided.returncode == 0, strided.stderr
+    names = [a["image"] for a in json.loads(strided.stdout)["answers"]]
+    assert names == [f"frame-{k:06d}" for k in range(4, 24, 2)]
+    both = visloc("track", str(video), "--layout", "video", "--fps", "5", "--stride", "2",
+                  "--db", str(db), "--map", "c")  # fmt: skip
+    assert_clean_failure(both, 2, "not both")
     broken = tmp_path / "broken.avi"
     broken.write_bytes(b"RIFF not really a video")
     failed = visloc("track", str(broken), "--layout", "video", "--db", str(db), "--map", "c")

@@ -25,8 +25,10 @@ def track(
     layout: Annotated[
         str, typer.Option("--layout", help=f"One of: {', '.join(TRACK_LAYOUTS)}.")
     ] = "sequence",
-    stride: Annotated[int | None, typer.Option(help="7scenes: every N-th frame.")] = None,
-    offset: Annotated[int | None, typer.Option(help="7scenes: first frame.")] = None,
+    stride: Annotated[
+        int | None, typer.Option(help="7scenes, tum, video: every N-th frame.")
+    ] = None,
+    offset: Annotated[int | None, typer.Option(help="7scenes, tum, video: first frame.")] = None,
     fps: Annotated[
         float | None, typer.Option(help="video: frames a second to track (default: every one).")
     ] = None,
@@ -46,12 +48,8 @@ def track(
         raise OptionError(f"--layout must be one of {', '.join(TRACK_LAYOUTS)}, got {layout!r}")
     settings = overrides or []
     layout_settings = [a.removeprefix("layout.") for a in settings if a.startswith("layout.")]
-    options = None
-    if layout != "video":
-        options = evaluate.query_options(layout, {"stride": stride, "offset": offset})
-        options = apply_overrides(options, layout_settings)
-    elif layout_settings or stride is not None or offset is not None:
-        raise OptionError("a video takes --fps, not --stride, --offset or layout settings")
+    options = evaluate.query_options(layout, {"stride": stride, "offset": offset})
+    options = apply_overrides(options, layout_settings)
     outcome = track_action(
         source,
         db,
