@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tests.test_cli import visloc
+from tests.test_cli import assert_clean_failure, visloc
 
 evo_sync = pytest.importorskip("evo.core.sync", reason="evo (the test extra) is not installed")
 from evo.core import metrics  # noqa: E402
@@ -118,3 +118,18 @@ def test_a_video_scored_against_a_tum_truth_pairs_by_video_time(shared_data, kit
     assert paired >= 0.7 * len(chosen)
     assert median == pytest.approx(tracked["pose_position_error_median_m"], abs=1e-6)
     assert median < 0.1
+    # The frames' camera given (--focal): the map's own 585 px poses them alike; a wrong one
+    # does not, and no focal length at all is refused.
+    same = visloc(
+        "eval", "track", "--db", kitchen_map, "--map", "k", "--layout", "video",
+        "--queries", str(tmp_path / "second.avi"), "--truth", str(truth), "--no-kidnap",
+        "--focal", "585", "--report", str(tmp_path / "again"), "--json",
+    )  # fmt: skip
+    assert same.returncode == 0, same.stderr
+    again = json.loads(same.stdout)["methods"]["visloc-track"]
+    assert again["pose_position_error_median_m"] == tracked["pose_position_error_median_m"]
+    refused = visloc(
+        "eval", "track", "--db", kitchen_map, "--layout", "video", "--queries",
+        str(tmp_path / "second.avi"), "--truth", str(truth), "--focal", "0",
+    )  # fmt: skip
+    assert_clean_failure(refused, 2, "--focal")

@@ -13,6 +13,7 @@ from visloc.config import apply_overrides, config_assignments
 from visloc.engine import LocalExecutor
 from visloc.errors import DatasetError, Interrupted, OptionError
 from visloc.eval.report import Section, write_report
+from visloc.io.images import check_focal
 from visloc.io.layouts import get_reader
 from visloc.methods import ConfiguredMethod, configure
 from visloc.results import Outcome, Table
@@ -329,12 +330,14 @@ def track(
     distractors: Path | None,
     kidnap: bool,
     per_sequence: bool = False,
+    focal: float | None = None,
     progress: ProgressFactory,
 ) -> Outcome:
     """A query sequence as a stream: tracked beside the same frames judged one by one, the
     kidnapped-camera splice and frames of other buildings inserted (``visloc.eval.track``);
     ``per_sequence``: each run of frames whose names differ only in their last number is a
-    stream of its own (ie-tower's clips), without the splice and the insertion."""
+    stream of its own (ie-tower's clips), without the splice and the insertion; ``focal``:
+    the frames' camera (pixels) where a frame's EXIF gives none."""
     from visloc.eval.protocol import evaluate_stream
     from visloc.eval.queries import load_queries
     from visloc.eval.track import (
@@ -345,8 +348,9 @@ def track(
     )
     from visloc.session import MapSession
 
+    check_focal(focal, "--focal")
     with MapSession(db, map_name) as session:
-        tracker = open_tracker(session, overrides)
+        tracker = open_tracker(session, overrides, focal=focal)
         map_data = session.data
         query_list = load_queries(layout, root, layout_options, truth, map_data)
         poses = {i.name: i.pose for i in map_data.images}

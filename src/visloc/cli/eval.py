@@ -181,6 +181,10 @@ def track(
         bool,
         typer.Option(help="Each run of frames named alike but for a number is its own stream."),
     ] = False,
+    focal: Annotated[
+        float | None,
+        typer.Option(help="The frames' focal length in pixels (default: EXIF, else the map's)."),
+    ] = None,
     report: ReportOption = Path("out/eval-track"),
     as_json: JsonOption = False,
 ) -> None:
@@ -211,6 +215,7 @@ def track(
         distractors=distractors,
         kidnap=kidnap,
         per_sequence=per_sequence,
+        focal=focal,
         progress=bars(not as_json),
     )
     emit(outcome, as_json)

@@ -144,3 +144,13 @@ def views_near(camera_pose: np.ndarray, view_poses: np.ndarray) -> np.ndarray:
     distance = np.linalg.norm(view_poses[:, :3, 3] - camera_pose[:3, 3], axis=1)
     angle = rotation_angle_deg(np.asarray(camera_pose)[None], view_poses)
     return (distance <= NEAR_METRES) & (angle <= NEAR_DEGREES)
+
+
+def capture_spacing(poses: list[np.ndarray | None]) -> float | None:
+    """The median distance between consecutive posed camera-to-world poses in capture order
+    (metres), None without two posed ones (or without a step between them)."""
+    positions = np.array([pose[:3, 3] for pose in poses if pose is not None])
+    if len(positions) < 2:
+        return None
+    step = float(np.median(np.linalg.norm(np.diff(positions, axis=0), axis=1)))
+    return step if step > 0 else None

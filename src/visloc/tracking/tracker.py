@@ -23,6 +23,7 @@ import numpy as np
 
 from visloc.config import apply_overrides
 from visloc.errors import FrameOrderError, OptionError
+from visloc.geometry.places import capture_spacing
 from visloc.methods.base import Localizer, Observer
 from visloc.store import MapData
 from visloc.store.records import StoredImage
@@ -56,17 +57,6 @@ MAX_ODOMETRY_M = 10.0
 
 #: A frame as RGB and its camera where the upload tells it, from a query and a focal length.
 FrameReader = Callable[[Query, float | None], tuple[np.ndarray, Camera | None]]
-
-
-def map_spacing(images: list[Any]) -> float | None:
-    """The median distance between consecutive posed map images in capture order (metres),
-    None where the map has no poses (or no step between them)."""
-    positions = np.array([i.pose[:3, 3] for i in images if i.pose is not None])
-    if len(positions) < 2:
-        return None
-    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
-    step = float(np.median(steps))
-    return step if step > 0 else None
 
 
 @dataclass(frozen=True)
@@ -133,18 +123,23 @@ class TrackedMap(Protocol):
 
 
 def open_tracker(
-    source: TrackedMap, settings: list[str] | None = None, state: TrackState | None = None
+    source: TrackedMap,
+    settings: list[str] | None = None,
+    state: TrackState | None = None,
+    *,
+    focal: float | None = None,
 ) -> Tracker:
     """A tracker over a session's map with its default localizer: ``tracking.*`` settings go
-    to the tracker, the others to the localizer."""
+    to the tracker, the others to the localizer; ``focal`` (pixels) is the frames' camera
+    where a frame does not give its own."""
     tracking, method_settings = split_settings(settings or [])
     options = tracking_options(tracking)
     localizer = source.localizer("visloc", method_settings)
     if not isinstance(localizer, Observer):
         raise OptionError("tracking needs the default method's evidence (method visloc)")
 
-    def read(image: Query, focal: float | None) -> tuple[np.ndarray, Camera | None]:
-        return source.frame(image, localizer, focal=focal)
+    def read(image: Query, given: float | None) -> tuple[np.ndarray, Camera | None]:
+        return source.frame(image, localizer, focal=focal if given is None else given)
 
     return Tracker(localizer, source.data, read, options, state)
 
@@ -173,7 +168,7 @@ class Tracker:
             )
         self._images: list[StoredImage] = images
         self._position = {image.id: k for k, image in enumerate(images)}
-        self._spacing = map_spacing(images)
+        self._spacing = capture_spacing([i.pose for i in images])
         number = {p.id: k for k, p in enumerate(data.places)}
         self._walk = PlaceWalk.of(
             np.array([number[i.place_id] for i in images], np.int64),
