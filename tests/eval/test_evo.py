@@ -133,3 +133,21 @@ def test_a_video_scored_against_a_tum_truth_pairs_by_video_time(shared_data, kit
         str(tmp_path / "second.avi"), "--truth", str(truth), "--focal", "0",
     )  # fmt: skip
     assert_clean_failure(refused, 2, "--focal")
+
+
+def test_eval_queries_takes_the_queries_camera(shared_data, kitchen_map, tmp_path):
+    """``eval queries --focal``: the map's own camera (585 px) answers as the default does, a
+    wrong one poses the same frames elsewhere, and none at all is refused."""
+    scene = str(shared_data / "7scenes-redkitchen")
+    common = ["eval", "queries", "--db", kitchen_map, "--map", "k", "--layout", "7scenes",
+              "--queries", scene, "--stride", "100", "--offset", "402", "--method", "visloc",
+              "--json"]  # fmt: skip
+    medians = []
+    for k, focal in enumerate([None, "585", "300"]):
+        extra = [] if focal is None else ["--focal", focal]
+        run = visloc(*common, *extra, "--report", str(tmp_path / f"r{k}"))
+        assert run.returncode == 0, run.stderr
+        found = json.loads(run.stdout)["methods"]["visloc"]
+        medians.append(found.get("pose_position_error_median_m"))
+    assert medians[0] is not None and medians[1] == medians[0] and medians[2] != medians[0]
+    assert_clean_failure(visloc(*common, "--focal", "0"), 2, "--focal")

@@ -132,12 +132,15 @@ def queries(
     overrides: list[str] | None,
     config: dict[str, Any] | None,
     progress: ProgressFactory,
+    focal: float | None = None,
 ) -> Outcome:
-    """Locate a query set with ground truth: recall@k, precision/recall, latency, map bytes."""
+    """Locate a query set with ground truth: recall@k, precision/recall, latency, map bytes;
+    ``focal``: the queries' camera (pixels; default: each method's, the map's scaled)."""
     from visloc.eval.queries import QUERY_COLUMNS, load_queries
     from visloc.eval.studies import run_methods
     from visloc.session import MapSession
 
+    check_focal(focal, "--focal")
     configured = [configure(name, overrides, config) for name in methods]
     stopped: Interrupted | None = None
     with MapSession(db, map_name) as session:
@@ -145,7 +148,7 @@ def queries(
         stored = session.store.stored_bytes(map_data.info.name)
         query_list = load_queries(layout, root, layout_options, truth, map_data)
         try:
-            reports = run_methods(session, query_list, configured, progress)
+            reports = run_methods(session, query_list, configured, progress, focal)
         except Interrupted as stop:
             stopped, reports = stop, stop.partial
             if not reports:

@@ -48,6 +48,12 @@ IndexFileOption = Annotated[
     str | None, typer.Option("--index", help="csv: the CSV file (default: --queries itself).")
 ]
 OffsetOption = Annotated[int | None, typer.Option(help="7scenes, tum, video: first frame.")]
+FocalOption = Annotated[
+    float | None,
+    typer.Option(
+        help="The queries' focal length, pixels (default: EXIF in track, else the map's)."
+    ),
+]
 EverySecondsOption = Annotated[
     float | None, typer.Option(help="video: a frame every this many seconds (not --stride).")
 ]
@@ -127,6 +133,7 @@ def queries(
     ] = None,
     overrides: SetOption = None,
     config: ConfigOption = None,
+    focal: FocalOption = None,
     report: ReportOption = Path("out/queries"),
     as_json: JsonOption = False,
 ) -> None:
@@ -153,6 +160,7 @@ def queries(
         overrides=overrides,
         config=config_of(config),
         progress=bars(not as_json),
+        focal=focal,
     )
     emit(outcome, as_json)
 
@@ -181,10 +189,7 @@ def track(
         bool,
         typer.Option(help="Each run of frames named alike but for a number is its own stream."),
     ] = False,
-    focal: Annotated[
-        float | None,
-        typer.Option(help="The frames' focal length in pixels (default: EXIF, else the map's)."),
-    ] = None,
+    focal: FocalOption = None,
     report: ReportOption = Path("out/eval-track"),
     as_json: JsonOption = False,
 ) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 from visloc.errors import STOPS, DatasetError, Interrupted, VislocError
 from visloc.eval.adjacency import PlaceGraph
 from visloc.geometry.places import assign_to_places, rotation_angle_deg, view_is_near
-from visloc.io.images import load_image
+from visloc.io.images import centred_camera, load_image
 from visloc.io.layouts import Query, get_reader
 from visloc.methods import Localizer
 from visloc.store import MapData
@@ -154,8 +154,10 @@ def run_queries(
     map_data: MapData,
     queries: list[Query],
     progress: Callable[[int, int], None] | None = None,
+    focal: float | None = None,
 ) -> QueryReport:
-    """Locate every query through the real path (decode -> features -> match) and score it."""
+    """Locate every query through the real path (decode -> features -> match) and score it;
+    ``focal`` (pixels): the queries' camera, else the method's default (the map's, scaled)."""
     poses = {i.name: i.pose for i in map_data.images}
     graph = PlaceGraph.of(map_data)
     outcomes: list[QueryOutcome] = []
@@ -163,7 +165,9 @@ def run_queries(
         for done, query in enumerate(queries, start=1):
             started = time.perf_counter()
             try:
-                result: Localization = localizer.locate(load_image(query.path))
+                rgb = load_image(query.path)
+                camera = None if focal is None else centred_camera(focal, *rgb.shape[1::-1])
+                result: Localization = localizer.locate(rgb, camera)
             except VislocError as exc:
                 outcomes.append(
                     QueryOutcome(query.name, "error", 0.0, [], None, None, 0.0, error=str(exc))

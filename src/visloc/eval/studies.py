@@ -188,15 +188,17 @@ def run_methods(
     queries: list[Query],
     configs: list[ConfiguredMethod[Any]],
     progress: Callable[[str], AbstractContextManager[Progress]],
+    focal: float | None = None,
 ) -> list[QueryReport]:
     """Each method prepared on the session's map and run on every query, then released;
-    ``progress(label)`` gives a (done, total) callback for each run."""
+    ``progress(label)`` gives a (done, total) callback for each run; ``focal``: the queries'
+    camera (pixels)."""
     reports = []
     for config in configs:
         localizer = session.prepare(config)
         try:
             with progress(f"{config.name}: {len(queries)} queries") as bar:
-                reports.append(run_queries(localizer, session.data, queries, bar))
+                reports.append(run_queries(localizer, session.data, queries, bar, focal))
         except Interrupted as stop:  # the runs done, and the one stopped, for the caller
             done = [*reports, *([stop.partial] if stop.partial is not None else [])]
             raise Interrupted.of(stop, partial=done) from None

@@ -17,6 +17,7 @@ import numpy as np
 
 from visloc.config import bounded
 from visloc.errors import DatasetError, NotFoundError, OptionError
+from visloc.io.images import centred_camera
 from visloc.io.layouts.base import (
     NO_CAMERA,
     Dataset,
@@ -63,11 +64,6 @@ class SampledFrame:
     timestamp: float
     width: int
     height: int
-
-
-def focal_camera(focal: float, width: int, height: int) -> np.ndarray:
-    """K of a camera with fx = fy = ``focal`` and its principal point at the frame's centre."""
-    return np.array([[focal, 0, width / 2.0], [0, focal, height / 2.0], [0, 0, 1]], np.float64)
 
 
 def camera_file(options: VideoOptions) -> np.ndarray | None:
@@ -152,7 +148,7 @@ class VideoReader:
         if not frames:
             raise DatasetError(f"{root}: no frame after frame {options.offset}")
         if options.focal is not None:
-            K = focal_camera(options.focal, frames[0].width, frames[0].height)
+            K = centred_camera(options.focal, frames[0].width, frames[0].height).matrix()
         images = [
             ImageRecord(f.path.name, f.path, "", k, intrinsics=K) for k, f in enumerate(frames)
         ]
