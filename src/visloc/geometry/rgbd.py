@@ -48,13 +48,21 @@ def project(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (N, 2) of world points (N, 3) in a pinhole camera (``camera_to_world`` 4x4, K),
     and which lie in front of it (at least ``min_depth_m``); behind it the pixels are NaN."""
+    pixels, z = project_with_depth(points, camera_to_world, K, min_depth_m=min_depth_m)
+    return pixels, z >= min_depth_m
+
+
+def project_with_depth(
+    points: np.ndarray, camera_to_world: np.ndarray, K: np.ndarray, *, min_depth_m: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project`'s pixels, and each point's depth along the optical axis (metres)."""
     local = (points - camera_to_world[:3, 3]) @ camera_to_world[:3, :3]
     z = local[:, 2]
     in_front = z >= min_depth_m
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.where(in_front, K[0, 0] * local[:, 0] / z + K[0, 2], np.nan)
         v = np.where(in_front, K[1, 1] * local[:, 1] / z + K[1, 2], np.nan)
-    return np.column_stack([u, v]), in_front
+    return np.column_stack([u, v]), z
 
 
 def bearings(pixels: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -52,9 +52,10 @@ def export_model(
     ]
     views, colours = _views(map_data, images, Ks)
     feature = local_feature(FeatureSettings.from_dict(map_data.info.feature_options).extractor)
+    # Only views that both have 3-D can share a point.
+    has_points = np.array([v.points3d is not None for v in views])
     pairs = neighbour_pairs(np.stack([v.pose for v in views]), options)
-    if not any(v.points3d is not None for v in views):
-        pairs = pairs[:0]
+    pairs = pairs[has_points[pairs].all(axis=1)]
     matches = match_pairs(
         views, pairs, lambda n: map_data.features[images[n].id], feature, options, workers,
         progress,

@@ -20,6 +20,7 @@ import numpy as np
 from visloc.config import bounded
 from visloc.engine import LocalExecutor
 from visloc.features.registry import LocalFeature
+from visloc.geometry.rgbd import project_with_depth
 from visloc.matching.verify import verified_feature_matches
 from visloc.types import Features
 
@@ -90,18 +91,6 @@ def neighbour_pairs(poses: np.ndarray, options: TrackOptions) -> np.ndarray:
     return np.unique(pairs, axis=0)
 
 
-def _in_camera(
-    points: np.ndarray, pose: np.ndarray, K: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels and depths of world points in a camera (pixels NaN behind it)."""
-    local = (points - pose[:3, 3]) @ pose[:3, :3]
-    z = local[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pixels = local[:, :2] / z[:, None] * K[[0, 1], [0, 1]] + K[:2, 2]
-    pixels[z <= 0] = np.nan
-    return pixels, z
-
-
 def agreeing(
     view_a: View, view_b: View, rows_a: np.ndarray, rows_b: np.ndarray, options: TrackOptions
 ) -> np.ndarray:
@@ -113,8 +102,9 @@ def agreeing(
     xa, xb = view_a.points3d[rows_a], view_b.points3d[rows_b]
     ok = np.isfinite(xa).all(axis=1) & np.isfinite(xb).all(axis=1)
     for camera, rows, own, other in ((view_a, rows_a, xa, xb), (view_b, rows_b, xb, xa)):
-        pixels, depth = _in_camera(other, camera.pose, camera.K)
-        _, own_depth = _in_camera(own, camera.pose, camera.K)
+        # Depth 0 projects to infinity, which no tolerance accepts: the same as behind.
+        pixels, depth = project_with_depth(other, camera.pose, camera.K, min_depth_m=0.0)
+        _, own_depth = project_with_depth(own, camera.pose, camera.K, min_depth_m=0.0)
         with np.errstate(invalid="ignore"):
             offset = np.linalg.norm(pixels - camera.keypoints[rows, :2], axis=1)
             ok &= offset <= options.max_reprojection_px
