@@ -3,7 +3,6 @@ sequence, a ROS bag's image topic) tracked through a map, one answer per frame."
 
 from __future__ import annotations
 
-import itertools
 import json
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -16,8 +15,7 @@ import numpy as np
 from visloc.errors import STOPS, DatasetError, Interrupted, OptionError, VislocError
 from visloc.io.layouts import Query, get_reader
 from visloc.io.layouts.base import image_files, require_folder
-from visloc.io.layouts.video import VideoOptions
-from visloc.io.video import Video
+from visloc.io.layouts.video import VideoOptions, chosen_frames
 from visloc.results import Outcome, Table
 from visloc.session import MapSession
 from visloc.tracking import TrackedFrame, open_tracker
@@ -59,20 +57,10 @@ def stream_frames(
 def video_stream(
     source: Path, options: VideoOptions | None, fps: float | None
 ) -> tuple[Iterator[StreamItem], int]:
-    """A video's frames as a stream: every 1/``fps`` (or ``every_seconds``) s, or every
-    ``stride``-th frame, from frame ``offset``; decoded as they are tracked."""
-    options = options or VideoOptions()
-    if fps is not None and options.every_seconds is not None:
-        raise OptionError("a video is sampled by --fps or by layout.every_seconds, not both")
-    if options.every_seconds is not None:
-        fps = 1.0 / options.every_seconds
-    if fps is not None and options.stride != 1:
-        raise OptionError("a video is sampled by --fps or by --stride, not both")
-    video = Video(source, fps)
-    frames = (f for f in video.frames() if int(f.name.removeprefix("frame-")) >= options.offset)
-    chosen = itertools.islice(frames, 0, None, options.stride)
-    expected = -(-max(0, video.expected_frames - options.offset) // options.stride)
-    return ((f.name, f.rgb, f.timestamp, True) for f in chosen), expected
+    """A video's frames as a stream, chosen as a video map's are
+    (:func:`~visloc.io.layouts.video.chosen_frames`), decoded as they are tracked."""
+    _, frames, expected = chosen_frames(source, options or VideoOptions(), fps)
+    return ((f.name, f.rgb, f.timestamp, True) for f in frames), expected
 
 
 def track(

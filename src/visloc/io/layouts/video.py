@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from visloc.io.layouts.base import (
     read_matrix,
 )
 from visloc.io.layouts.tum import nearest, pose_matrix, read_stamped
-from visloc.io.video import Video
+from visloc.io.video import Video, VideoFrame
 
 #: JPEG quality of the written frames: visually lossless, a fifth of a PNG's size.
 FRAME_QUALITY = 95
@@ -91,25 +92,39 @@ def camera_file(options: VideoOptions) -> np.ndarray | None:
     return K
 
 
+def chosen_frames(
+    video_path: Path, options: VideoOptions, fps: float | None = None
+) -> tuple[Video, Iterator[VideoFrame], int]:
+    """The opened video, the frames ``options`` choose (decoded as they are taken) and about
+    how many: every ``stride``-th from frame ``offset``, or one every ``every_seconds`` of
+    video time (or ``fps`` a second, ``visloc track``'s way to say it)."""
+    if fps is not None and options.every_seconds is not None:
+        raise OptionError("sample a video by --fps or by --every-seconds, not both")
+    if options.every_seconds is not None:
+        fps = 1.0 / options.every_seconds
+    if fps is not None and options.stride != 1:
+        raise OptionError(
+            "sample a video by --stride or by time (--every-seconds, --fps), not both"
+        )
+    video = Video(video_path, fps)
+    frames = (f for f in video.frames() if int(f.name.removeprefix("frame-")) >= options.offset)
+    expected = -(-max(0, video.expected_frames - options.offset) // options.stride)
+    return video, itertools.islice(frames, 0, None, options.stride), expected
+
+
 def sampled_frames(video_path: Path, options: VideoOptions) -> tuple[list[SampledFrame], str]:
     """Decode the chosen frames one at a time and write each as ``<stem>_frame_NNNNNN.jpg``
     (NNNNNN: its frame number in the video); and a note where the file ended before the
     frames its header announces ("" where it did not)."""
-    if options.every_seconds is not None and options.stride != 1:
-        raise OptionError("sample a video by --stride or by --every-seconds, not both")
-    fps = None if options.every_seconds is None else 1.0 / options.every_seconds
-    video = Video(video_path, fps)
-    step = 1 if fps is not None else options.stride
-    expected = int(np.ceil(max(0, video.expected_frames - options.offset) / step))
+    video, frames, expected = chosen_frames(video_path, options)
     if expected > options.max_frames:
         raise OptionError(
             f"{video_path} gives about {expected} frames sampled this way, more than "
             f"layout.max_frames ({options.max_frames}): raise --stride or --every-seconds"
         )
     folder = frames_folder(video_path, options.frames)
-    frames = (f for f in video.frames() if int(f.name.removeprefix("frame-")) >= options.offset)
     sampled = []
-    for frame in itertools.islice(frames, 0, options.max_frames * step, step):
+    for frame in itertools.islice(frames, options.max_frames):
         path = folder / f"{video_path.stem}_{frame.name.replace('-', '_')}.jpg"
         bgr = np.ascontiguousarray(frame.rgb[:, :, ::-1])
         if not cv2.imwrite(str(path), bgr, [cv2.IMWRITE_JPEG_QUALITY, FRAME_QUALITY]):
