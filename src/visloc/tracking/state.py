@@ -114,24 +114,26 @@ def _matrix_json(matrix: np.ndarray | None) -> list[float] | None:
     return None if matrix is None else [float(v) for v in np.asarray(matrix).ravel()]
 
 
-def _matrix(value: Any) -> np.ndarray | None:
-    """A 4x4 pose from its 16 numbers (row-major), checked finite."""
+def _numbers(value: Any, count: int, what: str) -> np.ndarray | None:
+    """``count`` finite numbers from JSON (None stays None), or a ValueError naming ``what``."""
     if value is None:
         return None
-    matrix = np.array([float(v) for v in value], np.float64)
-    if matrix.shape != (16,) or not np.isfinite(matrix).all():
-        raise ValueError("a pose is 16 finite numbers")
-    return matrix.reshape(4, 4)
+    numbers = np.array([float(v) for v in value], np.float64)
+    if numbers.shape != (count,) or not np.isfinite(numbers).all():
+        raise ValueError(f"{what} is {count} finite numbers")
+    return numbers
+
+
+def _matrix(value: Any) -> np.ndarray | None:
+    """A 4x4 pose from its 16 numbers (row-major), checked finite."""
+    numbers = _numbers(value, 16, "a pose")
+    return None if numbers is None else numbers.reshape(4, 4)
 
 
 def _trail(value: Any) -> Trail | None:
     """A trail from its 6 numbers (position, velocity), checked finite."""
-    if value is None:
-        return None
-    numbers = np.array([float(v) for v in value], np.float64)
-    if numbers.shape != (6,) or not np.isfinite(numbers).all():
-        raise ValueError("a trail is 6 finite numbers")
-    return Trail(numbers[:3], numbers[3:])
+    numbers = _numbers(value, 6, "a trail")
+    return None if numbers is None else Trail(numbers[:3], numbers[3:])
 
 
 #: The state's poses (4x4, as 16 numbers or null).
